@@ -1,0 +1,45 @@
+"""The controller interface shared by the rule-based and the layered controller."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from .. import encoding as enc
+from ..observation import Observation
+
+
+@dataclass(frozen=True)
+class Decision:
+    """A controller's choice for one cycle.
+
+    ``behaviour`` is the executed behaviour index (``4*offset + speed``);
+    ``trace`` holds the intermediate choices (per layer) for telemetry.
+    """
+
+    behaviour: int
+    trace: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def offset(self) -> int:
+        return enc.behaviour_offset(self.behaviour)
+
+    @property
+    def speed(self) -> int:
+        return enc.behaviour_speed(self.behaviour)
+
+
+class Controller(Protocol):
+    """One robot's decision maker; stateful controllers keep per-robot memory."""
+
+    name: str
+
+    def reset(self) -> None:
+        """Forget any memory (a new run or a new goal)."""
+
+    def decide(self, obs: Observation) -> Decision:
+        """Choose the behaviour for the coming cycle."""
+
+
+def goal_behaviour(obs: Observation) -> int:
+    """Head to the goal at full speed (the behaviour with nothing received)."""
+    return enc.behaviour_index(obs.goal_sector, enc.N_SPEEDS - 1)

@@ -1,0 +1,163 @@
+"""The one encoding of behaviours and situations used everywhere.
+
+Controllers, the trainer, the table files, the CAN drivers and the telemetry all
+index behaviours and situations through these functions and nowhere else.  The
+functions are pure and use only integer arithmetic, so each one works on plain
+``int`` values (the runtime) and on numpy integer arrays (the trainer) alike.
+
+Conventions (SPEC sections 1, 2 and 4):
+
+* physical channel ``k`` (0..7) is centred at body angle 45k degrees, CCW;
+  sectors are half-open: ``[45k - 22.5, 45k + 22.5)`` degrees;
+* ``m`` is the motion direction, the body sector the robot moves in;
+* sensor number ``n = (k - m) mod 8``: sensor 0 looks where the robot goes,
+  1 is front-left, 7 front-right; every robot transmits ``n`` as its code ``c``
+  on channel ``k``;
+* a behaviour is (direction offset ``d`` 0..7, speed level ``s`` 0..3); its
+  index is ``b = 4 d + s``; the new motion direction is ``(m + d) mod 8``;
+* a robot seen on sensor ``n`` sending code ``c`` moves in direction
+  ``(n + 4 - c) mod 8`` relative to our own motion direction.
+"""
+from __future__ import annotations
+
+import math
+from typing import TypeVar
+
+import numpy as np
+
+IntLike = TypeVar("IntLike", int, np.ndarray)
+
+N_DIRECTIONS = 8
+N_SPEEDS = 4
+N_BEHAVIOURS = N_DIRECTIONS * N_SPEEDS  # 32
+SECTOR = 2.0 * math.pi / N_DIRECTIONS  # 45 degrees
+
+#: direction offsets with a name (the rule table's vocabulary)
+STRAIGHT, LEFT, BACK, RIGHT = 0, 1, 4, 7
+
+#: layer-2 object codes: robots 0..31 (relative direction x speed), obstacle 32
+N_ROBOT_OBJECTS = N_DIRECTIONS * N_SPEEDS
+OBSTACLE_OBJECT = N_ROBOT_OBJECTS  # 32
+N_OBJECTS = N_ROBOT_OBJECTS + 1  # 33
+NO_OBJECT = -1  # sensor receives nothing: its layer-2 controller passes b_g through
+
+#: sensor groups of layer 3 (paper Fig. 14); sensor 0 is in A and in C
+SENSOR_GROUPS: tuple[tuple[int, int, int], ...] = ((0, 1, 2), (3, 4, 5), (6, 7, 0))
+GROUP_NAMES = ("A", "B", "C")
+
+#: situations per controller and controllers per layer (paper Table 1)
+GOAL_SITUATIONS = N_DIRECTIONS * N_SPEEDS  # 32
+SINGLE_OBJECT_SITUATIONS = N_OBJECTS * N_BEHAVIOURS  # 1056 per sensor
+GROUP_SITUATIONS = N_BEHAVIOURS**3  # 32768 per group
+FINAL_SITUATIONS = N_BEHAVIOURS**3  # 32768
+
+
+# --- behaviours -------------------------------------------------------------
+
+def behaviour_index(offset: IntLike, speed: IntLike) -> IntLike:
+    """Index of the behaviour (direction offset 0..7, speed level 0..3)."""
+    return offset * N_SPEEDS + speed
+
+
+def behaviour_offset(b: IntLike) -> IntLike:
+    """Direction offset (0..7, CCW in 45 degree steps) of behaviour ``b``."""
+    return b // N_SPEEDS
+
+
+def behaviour_speed(b: IntLike) -> IntLike:
+    """Speed level (0..3) of behaviour ``b``."""
+    return b % N_SPEEDS
+
+
+STOP = behaviour_index(STRAIGHT, 0)
+
+
+def new_motion_direction(m: IntLike, b: IntLike) -> IntLike:
+    """Body sector the robot moves in after executing behaviour ``b`` from ``m``."""
+    return (m + behaviour_offset(b)) % N_DIRECTIONS
+
+
+def behaviour_towards(m: IntLike, target_direction: IntLike, speed: IntLike) -> IntLike:
+    """The behaviour that makes a robot moving in ``m`` move in body sector ``target_direction``."""
+    return behaviour_index((target_direction - m) % N_DIRECTIONS, speed)
+
+
+# --- sensing geometry ----------------------------------------------------------
+
+def sector_of_angle(angle: float) -> int:
+    """Body sector (0..7) containing a body-frame angle in radians."""
+    return int(math.floor(angle / SECTOR + 0.5)) % N_DIRECTIONS
+
+
+def sectors_of_angles(angle: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`sector_of_angle`."""
+    return np.floor(angle / SECTOR + 0.5).astype(np.int64) % N_DIRECTIONS
+
+
+def sensor_number(channel: IntLike, m: IntLike) -> IntLike:
+    """Sensor number of physical channel ``channel`` for motion direction ``m``."""
+    return (channel - m) % N_DIRECTIONS
+
+
+def channel_of_sensor(n: IntLike, m: IntLike) -> IntLike:
+    """Physical channel carrying sensor number ``n`` for motion direction ``m``."""
+    return (n + m) % N_DIRECTIONS
+
+
+def relative_direction(n: IntLike, c: IntLike) -> IntLike:
+    """Motion direction of a robot seen on sensor ``n`` sending code ``c``, relative to ours."""
+    return (n + 4 - c) % N_DIRECTIONS
+
+
+# --- situations ------------------------------------------------------------------
+
+def goal_situation(goal_sector: IntLike, own_speed: IntLike) -> IntLike:
+    """Layer 1: goal sector in the motion frame (0..7) x own speed level (0..3)."""
+    return goal_sector * N_SPEEDS + own_speed
+
+
+def robot_object(rel_direction: IntLike, speed: IntLike) -> IntLike:
+    """Layer-2 object code of a robot: its relative direction and speed level."""
+    return rel_direction * N_SPEEDS + speed
+
+
+def single_object_situation(obj: IntLike, b_goal: IntLike) -> IntLike:
+    """Layer 2 (per sensor): object code (0..32) x the goal behaviour b_g (0..31)."""
+    return obj * N_BEHAVIOURS + b_goal
+
+
+def triple_situation(b1: IntLike, b2: IntLike, b3: IntLike) -> IntLike:
+    """Layers 3 and 4: three input behaviours, in group order, as one index."""
+    return (b1 * N_BEHAVIOURS + b2) * N_BEHAVIOURS + b3
+
+
+group_situation = triple_situation
+final_situation = triple_situation
+
+
+def split_triple(index: IntLike) -> tuple[IntLike, IntLike, IntLike]:
+    """Inverse of :func:`triple_situation`."""
+    return (index // (N_BEHAVIOURS * N_BEHAVIOURS), (index // N_BEHAVIOURS) % N_BEHAVIOURS,
+            index % N_BEHAVIOURS)
+
+
+def layer_sizes() -> list[tuple[str, int, int]]:
+    """(layer name, controllers, situations per controller) of the four layers."""
+    return [
+        ("goal", 1, GOAL_SITUATIONS),
+        ("single object", N_DIRECTIONS, SINGLE_OBJECT_SITUATIONS),
+        ("sensor groups", len(SENSOR_GROUPS), GROUP_SITUATIONS),
+        ("all objects", 1, FINAL_SITUATIONS),
+    ]
+
+
+def flat_situations() -> int:
+    """Situations a single flat table would need (paper Fig. 11, about 5.7e13).
+
+    Each of the 8 sensors sees nothing, an obstacle, or a robot with one of 8
+    relative directions and 4 speeds (8*4 + 1 + 1 = 34 states); with the goal
+    sector (8) and own speed (4): ``32 * 34**8`` situations, times 32 scores
+    each gives the paper's "about 1.8e15".
+    """
+    per_sensor = N_OBJECTS + 1
+    return GOAL_SITUATIONS * per_sensor**N_DIRECTIONS

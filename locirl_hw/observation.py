@@ -1,0 +1,98 @@
+"""What a controller sees in one cycle, and its encoding into layer-2 object codes.
+
+The same records come from the world model (direct runs) and from the LOCISS
+driver (the daemon), so a controller never knows where its data came from.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from . import encoding as enc
+
+
+class Reception(IntEnum):
+    """What one LOCISS channel received in one cycle."""
+
+    NONE = 0
+    OBSTACLE = 1  # the robot's own ID came back: a reflection from a static obstacle
+    ROBOT = 2  # another robot's ID, sensor code and speed level
+
+
+@dataclass(frozen=True)
+class ChannelReport:
+    """One physical channel's reception (``code`` and ``speed`` only for ROBOT)."""
+
+    kind: Reception = Reception.NONE
+    sender_id: int = 0
+    code: int = 0
+    speed: int = 0
+
+
+NOTHING = ChannelReport()
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Everything a controller decides from, in one control cycle.
+
+    ``channels`` is indexed by *physical* channel k (0..7); ``motion_dir`` and
+    ``speed`` are what the robot currently executes; the goal comes from the
+    robot's own (dead-reckoned) pose, as body-frame bearing and distance.
+    """
+
+    channels: tuple[ChannelReport, ...]
+    motion_dir: int
+    speed: int
+    goal_bearing: float  # radians, body frame
+    goal_distance: float  # metres
+
+    @property
+    def goal_sector(self) -> int:
+        """Goal sector in the motion frame (0..7): layer 1's input."""
+        return (enc.sector_of_angle(self.goal_bearing) - self.motion_dir) % enc.N_DIRECTIONS
+
+
+def object_code(report: ChannelReport, n: int) -> int:
+    """Layer-2 object code of one report seen on sensor number ``n`` (or NO_OBJECT)."""
+    if report.kind == Reception.ROBOT:
+        return enc.robot_object(enc.relative_direction(n, report.code), report.speed)
+    if report.kind == Reception.OBSTACLE:
+        return enc.OBSTACLE_OBJECT
+    return enc.NO_OBJECT
+
+
+def sensor_objects(obs: Observation) -> list[int]:
+    """Object code per sensor number 0..7 (NO_OBJECT where nothing was received)."""
+    return [object_code(obs.channels[enc.channel_of_sensor(n, obs.motion_dir)], n)
+            for n in range(enc.N_DIRECTIONS)]
+
+
+def sensor_objects_batch(kind: np.ndarray, code: np.ndarray, speed: np.ndarray,
+                         motion_dir: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`sensor_objects`.
+
+    ``kind``, ``code`` and ``speed`` have shape (..., 8) over physical channels;
+    ``motion_dir`` has shape (...). Returns (..., 8) object codes by sensor number.
+    """
+    n = np.arange(enc.N_DIRECTIONS)
+    k = enc.channel_of_sensor(n, motion_dir[..., None])
+    kind_n = np.take_along_axis(kind, k, axis=-1)
+    code_n = np.take_along_axis(code, k, axis=-1)
+    speed_n = np.take_along_axis(speed, k, axis=-1)
+    robot = enc.robot_object(enc.relative_direction(n, code_n), speed_n)
+    return np.where(kind_n == Reception.ROBOT, robot,
+                    np.where(kind_n == Reception.OBSTACLE, enc.OBSTACLE_OBJECT, enc.NO_OBJECT))
+
+
+def goal_sectors_batch(goal_bearing: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
+    """Vectorised :attr:`Observation.goal_sector`."""
+    return (enc.sectors_of_angles(goal_bearing) - motion_dir) % enc.N_DIRECTIONS
+
+
+def body_bearing(dx: float, dy: float, heading: float) -> float:
+    """Body-frame bearing of a world-frame vector for a robot with body ``heading``."""
+    return math.atan2(dy, dx) - heading

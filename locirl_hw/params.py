@@ -1,0 +1,89 @@
+"""Physical and learning parameters (SPEC sections 1 and 3), one record each.
+
+Every part of the stack (world model, controllers, trainer, table files, daemon)
+takes its numbers from these records, so a table file can be checked against the
+parameters of the runtime that loads it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+__all__ = ["PhysicalParams", "LearningParams", "SPEED_LEVELS", "N_CHANNELS"]
+
+#: Number of LOCISS channels (and of motion directions).
+N_CHANNELS = 8
+#: Speed of each speed level, m/s (SPEC 1).
+SPEED_LEVELS = (0.0, 0.10, 0.20, 0.30)
+
+
+@dataclass(frozen=True)
+class PhysicalParams:
+    """The physical model of SPEC section 1 (SI units).
+
+    Attributes beyond the SPEC defaults are the optional realism knobs a
+    scenario's ``[params]`` table may set.
+    """
+
+    robot_radius: float = 0.20
+    cycle: float = 0.200
+    comm_range: float = 1.2
+    obstacle_range: float = 0.60
+    goal_tolerance: float = 0.10
+    substeps: int = 4
+    #: probability that one channel's reception is lost in one cycle
+    ir_loss: float = 0.0
+    #: relative std-dev of wheel odometry noise (per encoder sample)
+    odom_noise: float = 0.0
+    #: fraction of commanded wheel travel lost to slip (0 = none)
+    wheel_slip: float = 0.0
+    #: wheel speed limit of the base, m/s at the wheel rim
+    max_wheel_speed: float = 0.5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "substeps":
+                if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100:
+                    raise ValueError(f"params.substeps must be an integer in 1..100, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"params.{f.name} must be a finite number, got {v!r}")
+        for name in ("robot_radius", "cycle", "comm_range", "obstacle_range", "goal_tolerance",
+                     "max_wheel_speed"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"params.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("ir_loss", "wheel_slip"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"params.{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.odom_noise < 0:
+            raise ValueError(f"params.odom_noise must be >= 0, got {self.odom_noise!r}")
+
+    @property
+    def max_speed(self) -> float:
+        """Top speed level, m/s."""
+        return SPEED_LEVELS[-1]
+
+    def with_overrides(self, overrides: dict[str, Any]) -> "PhysicalParams":
+        """A copy with some fields replaced; unknown names raise ``KeyError``."""
+        known = {f.name for f in fields(self)}
+        for k in overrides:
+            if k not in known:
+                raise KeyError(k)
+        return replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class LearningParams:
+    """The score-learning rule of SPEC section 3."""
+
+    alpha: float = 50.0  # per metre of obstacle-distance change
+    beta: float = 50.0  # per metre of robot-distance change
+    gamma: float = 100.0  # per metre of goal-distance change
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

@@ -1,0 +1,1 @@
+"""The simulator: batched world model, scenario files, device emulators, time modes."""
