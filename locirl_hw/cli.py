@@ -83,9 +83,9 @@ def write_run_outputs(out: Path, scenario, result) -> list[Path]:
 # --- subcommands -------------------------------------------------------------
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    scenario = _load_scenario(args.scenario)
     from sim_bus.runner import run_direct
 
-    scenario = _load_scenario(args.scenario)
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
                                         seed=args.seed)
     result = run_direct(scenario, factory, name, seed=args.seed)

@@ -1,0 +1,1 @@
+"""Score tables: layout, file format, batched policy, learning (the trainer imports the simulator; the runtime never imports the trainer)."""

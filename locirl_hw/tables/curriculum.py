@@ -1,0 +1,181 @@
+"""Randomised training situations for each layer of the curriculum (paper section 4).
+
+Layer 1: one robot, no objects.  Layer 2: one robot and one object, another
+robot on a conflicting course or one obstacle (disc or wall) near the path.
+Layer 3: several objects per sensor group (3-4 robots converging on one area,
+sometimes an obstacle).  Layer 4: several objects all around (4-8 robots
+crossing, with walls and obstacles).
+
+Each sampler writes one fresh episode into world ``w`` of a batch; nothing is
+taken from the shipped scenario files, so the tables generalise instead of
+memorising them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import encoding as enc
+
+
+@dataclass(frozen=True)
+class LayerCurriculum:
+    """Shape of one layer's worlds and how long an episode lasts."""
+
+    layer: int
+    n_robots: int
+    n_walls: int
+    n_obstacles: int
+    episode_cycles: int
+
+
+CURRICULA = (
+    LayerCurriculum(0, 1, 0, 0, 60),
+    LayerCurriculum(1, 2, 1, 1, 120),
+    LayerCurriculum(2, 4, 1, 1, 160),
+    LayerCurriculum(3, 8, 2, 2, 220),
+)
+
+
+def _unit(a: float) -> np.ndarray:
+    return np.array([math.cos(a), math.sin(a)])
+
+
+def _clear_of_static(p: np.ndarray, walls: list, obstacles: list, margin: float) -> bool:
+    for a, b in walls:
+        d = b - a
+        t = min(1.0, max(0.0, float(np.dot(p - a, d) / np.dot(d, d))))
+        if np.linalg.norm(p - a - t * d) < margin:
+            return False
+    for c, r in obstacles:
+        if np.linalg.norm(p - c) < r + margin:
+            return False
+    return True
+
+
+def _place_robots(rng: np.random.Generator, n: int, centre: np.ndarray, walls: list, obstacles: list,
+                  radius: float, spread: tuple[float, float], tries: int = 60):
+    """Starts and goals of ``n`` robots whose straight paths pass near ``centre``."""
+    starts: list[np.ndarray] = []
+    goals: list[np.ndarray] = []
+    margin = radius + 0.15
+    for _ in range(n):
+        for _ in range(tries):
+            a = rng.uniform(0, 2 * math.pi)
+            r_s = rng.uniform(*spread)
+            r_g = rng.uniform(*spread)
+            s = centre + r_s * _unit(a) + rng.normal(0, 0.3, 2)
+            g = centre - r_g * _unit(a + rng.normal(0, 0.5)) + rng.normal(0, 0.3, 2)
+            if np.linalg.norm(g - s) < 1.0:
+                continue
+            if any(np.linalg.norm(s - o) < 2 * radius + 0.25 for o in starts):
+                continue
+            if any(np.linalg.norm(g - o) < 2 * radius + 0.25 for o in goals):
+                continue
+            if not (_clear_of_static(s, walls, obstacles, margin)
+                    and _clear_of_static(g, walls, obstacles, margin)):
+                continue
+            starts.append(s)
+            goals.append(g)
+            break
+    return starts, goals
+
+
+def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float):
+    """(starts, goals, headings, walls, obstacles) of one random episode of layer ``cur``."""
+    walls: list[tuple[np.ndarray, np.ndarray]] = []
+    obstacles: list[tuple[np.ndarray, float]] = []
+    centre = rng.uniform(-2.0, 2.0, 2)
+    if cur.layer == 0:
+        s = centre
+        g = s + rng.uniform(0.5, 4.0) * _unit(rng.uniform(0, 2 * math.pi))
+        starts, goals = [s], [g]
+    elif cur.layer == 1:
+        a = rng.uniform(0, 2 * math.pi)
+        length = rng.uniform(2.5, 4.5)
+        s = centre - 0.5 * length * _unit(a)
+        g = centre + 0.5 * length * _unit(a)
+        starts, goals = [s], [g]
+        kind = rng.random()
+        if kind < 0.55:  # a second robot on a conflicting course through the middle of the path
+            frac = rng.uniform(0.3, 0.7)
+            meet = s + frac * (g - s)
+            b = a + rng.choice([math.pi, math.pi, rng.uniform(0.5, 2 * math.pi - 0.5), 0.0])
+            travel = frac * length * rng.uniform(0.6, 1.6)
+            s2 = meet - travel * _unit(b)
+            g2 = meet + rng.uniform(1.0, 2.5) * _unit(b)
+            if b % (2 * math.pi) == a % (2 * math.pi):  # same way: the other one starts ahead, slower
+                s2 = s + rng.uniform(0.6, 1.2) * _unit(a)
+                g2 = g + 0.5 * _unit(a)
+            if np.linalg.norm(s2 - s) >= 2 * radius + 0.2 and np.linalg.norm(g2 - g) >= 2 * radius + 0.2:
+                starts.append(s2)
+                goals.append(g2)
+        elif kind < 0.8:  # a disc obstacle on or near the path
+            c = s + rng.uniform(0.35, 0.65) * (g - s) + rng.uniform(-0.3, 0.3) * _unit(a + math.pi / 2)
+            obstacles.append((c, float(rng.uniform(0.1, 0.45))))
+        else:  # a wall beside or across the path
+            mid = s + rng.uniform(0.3, 0.7) * (g - s)
+            if rng.random() < 0.6:
+                off = rng.uniform(0.25, 0.7) * rng.choice([-1, 1])
+                w_a = a + rng.normal(0, 0.25)
+                c = mid + off * _unit(a + math.pi / 2)
+                half = rng.uniform(0.5, 2.0)
+            else:
+                w_a = a + math.pi / 2 + rng.normal(0, 0.3)
+                c = mid + rng.uniform(-0.5, 0.5) * _unit(w_a)
+                half = rng.uniform(0.2, 0.5)
+            walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
+        if not all(_clear_of_static(p, walls, obstacles, radius + 0.15) for p in starts + goals):
+            walls.clear()
+            obstacles.clear()
+    else:
+        n = int(rng.integers(3, 5)) if cur.layer == 2 else int(rng.integers(4, cur.n_robots + 1))
+        for _ in range(cur.n_obstacles):
+            if rng.random() < (0.3 if cur.layer == 2 else 0.4):
+                obstacles.append((centre + rng.uniform(-1.0, 1.0, 2), float(rng.uniform(0.1, 0.4))))
+        for _ in range(cur.n_walls):
+            if rng.random() < (0.3 if cur.layer == 2 else 0.5):
+                w_a = rng.uniform(0, math.pi)
+                c = centre + rng.uniform(1.0, 2.2) * _unit(w_a + math.pi / 2)
+                half = rng.uniform(1.0, 3.0)
+                walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
+        spread = (0.8, 2.0) if cur.layer == 2 else (1.0, 2.6)
+        starts, goals = _place_robots(rng, n, centre, walls, obstacles, radius, spread)
+    headings = [0.0 if rng.random() < 0.5 else float(rng.uniform(-math.pi, math.pi)) for _ in starts]
+    return starts, goals, headings, walls, obstacles
+
+
+def write_episode(world, w: int, episode, rng: np.random.Generator, random_motion: bool) -> None:
+    """Write one sampled episode into world ``w`` (padding robots, walls, obstacles off)."""
+    starts, goals, headings, walls, obstacles = episode
+    n = len(starts)
+    world.active[w] = False
+    world.reached[w] = False
+    world.speed[w] = 0
+    world.time[w] = 0.0
+    world.active[w, :n] = True
+    for i in range(n):
+        world.pos[w, i] = starts[i]
+        world.goal[w, i] = goals[i]
+        world.heading[w, i] = headings[i]
+        d = goals[i] - starts[i]
+        if random_motion:
+            world.motion_dir[w, i] = int(rng.integers(0, enc.N_DIRECTIONS))
+            world.speed[w, i] = int(rng.integers(0, enc.N_SPEEDS))
+        else:
+            world.motion_dir[w, i] = enc.sector_of_angle(math.atan2(d[1], d[0]) - headings[i])
+    # park inactive robots far away so that nothing ever meets them
+    world.pos[w, n:] = 1e6 + np.arange(world.n_robots - n)[:, None] * 10.0
+    world.goal[w, n:] = world.pos[w, n:]
+    world.wall_mask[w] = False
+    for k, (a, b) in enumerate(walls):
+        world.walls[w, k, 0] = a
+        world.walls[w, k, 1] = b
+        world.wall_mask[w, k] = True
+    world.obstacle_mask[w] = False
+    for k, (c, r) in enumerate(obstacles):
+        world.obstacle_center[w, k] = c
+        world.obstacle_radius[w, k] = r
+        world.obstacle_mask[w, k] = True

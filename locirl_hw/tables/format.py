@@ -1,0 +1,157 @@
+"""The deployed table file (``.lcrt``): one byte per score, with metadata and a hash.
+
+Layout (all integers little-endian)::
+
+    offset  size  content
+    0       8     magic b"LOCIRLT\\x00"
+    8       4     header length H (uint32)
+    12      H     header: UTF-8 JSON (see below)
+    12+H    N*32  scores, uint8, row-major (N = 139,552 situations x 32 behaviours)
+    ...     N/8   visited flags, numpy.packbits (big bit order), ceil(N/8) bytes
+
+Header keys: ``format_version`` (1), ``encoding`` (behaviour = 4*offset + speed,
+the row order of :mod:`locirl_hw.tables.scores`), ``situations``,
+``behaviours``, ``physical`` and ``learning`` parameters, ``seed``,
+``steps_per_layer``, ``created`` (ISO 8601 UTC), ``trainer`` (free-form
+statistics) and ``sha256`` of everything after the header.
+
+:func:`load_tables` refuses, with one :class:`TableFileError` naming the file,
+a file that is missing, truncated, corrupted (hash), of another format version
+or shape, or learned for physical parameters the runtime does not have.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import encoding as enc
+from ..params import SPEED_LEVELS, PhysicalParams
+from .scores import N_SITUATIONS, ScoreTables
+
+MAGIC = b"LOCIRLT\x00"
+FORMAT_VERSION = 1
+ENCODING = "b=4*offset+speed; rows goal|single(8)|group(3)|final"
+#: physical parameters a table is only valid for (sensing and motion geometry)
+COMPATIBILITY_KEYS = ("cycle", "robot_radius", "comm_range", "obstacle_range")
+
+
+class TableFileError(ValueError):
+    """A table file that cannot be used; the message names the file and the reason."""
+
+
+@dataclass
+class TableMeta:
+    """The header of a table file."""
+
+    physical: dict[str, Any]
+    learning: dict[str, Any]
+    seed: int
+    steps_per_layer: list[int]
+    created: str = ""
+    trainer: dict[str, Any] = field(default_factory=dict)
+    sha256: str = ""
+    format_version: int = FORMAT_VERSION
+
+
+def _payload(tables: ScoreTables) -> bytes:
+    q = tables.quantised()
+    return q.scores.tobytes() + np.packbits(q.visited).tobytes()
+
+
+def save_tables(path: str | Path, tables: ScoreTables, meta: TableMeta) -> Path:
+    """Quantise and write ``tables`` with ``meta``; returns the path."""
+    payload = _payload(tables)
+    meta.sha256 = hashlib.sha256(payload).hexdigest()
+    meta.created = meta.created or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    header = {
+        "format_version": meta.format_version,
+        "encoding": ENCODING,
+        "situations": N_SITUATIONS,
+        "behaviours": enc.N_BEHAVIOURS,
+        "speed_levels": list(SPEED_LEVELS),
+        "physical": meta.physical,
+        "learning": meta.learning,
+        "seed": meta.seed,
+        "steps_per_layer": meta.steps_per_layer,
+        "created": meta.created,
+        "trainer": meta.trainer,
+        "sha256": meta.sha256,
+    }
+    raw = json.dumps(header, sort_keys=True).encode()
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(p.suffix + ".tmp")
+    with open(tmp, "wb") as f:  # write then rename: a crash never leaves half a table file
+        f.write(MAGIC + struct.pack("<I", len(raw)) + raw + payload)
+    tmp.replace(p)
+    return p
+
+
+def read_header(path: str | Path) -> tuple[dict[str, Any], bytes]:
+    """(header, payload) of a table file, with the framing checked."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise TableFileError(f"{p}: cannot read table file: {exc.strerror or exc}") from None
+    if len(data) < 12 or data[:8] != MAGIC:
+        raise TableFileError(f"{p}: not a locirl table file (bad magic)")
+    (hlen,) = struct.unpack_from("<I", data, 8)
+    if 12 + hlen > len(data):
+        raise TableFileError(f"{p}: truncated table file (header cut short)")
+    try:
+        header = json.loads(data[12:12 + hlen])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise TableFileError(f"{p}: corrupt header: {exc}") from None
+    if not isinstance(header, dict):
+        raise TableFileError(f"{p}: corrupt header: not an object")
+    return header, data[12 + hlen:]
+
+
+def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None) -> ScoreTables:
+    """Load a deployed table file, checking framing, hash, shapes and parameters."""
+    p = Path(path)
+    header, payload = read_header(p)
+    if header.get("format_version") != FORMAT_VERSION:
+        raise TableFileError(f"{p}: format version {header.get('format_version')!r}, "
+                             f"this runtime reads {FORMAT_VERSION}")
+    if header.get("encoding") != ENCODING or header.get("behaviours") != enc.N_BEHAVIOURS \
+            or header.get("situations") != N_SITUATIONS:
+        raise TableFileError(f"{p}: incompatible table shape or encoding "
+                             f"({header.get('situations')} x {header.get('behaviours')})")
+    if header.get("speed_levels") != list(SPEED_LEVELS):
+        raise TableFileError(f"{p}: learned for speed levels {header.get('speed_levels')}, "
+                             f"runtime has {list(SPEED_LEVELS)}")
+    n_scores = N_SITUATIONS * enc.N_BEHAVIOURS
+    n_visited = (N_SITUATIONS + 7) // 8
+    if len(payload) != n_scores + n_visited:
+        raise TableFileError(f"{p}: truncated or padded table file: {len(payload)} payload bytes, "
+                             f"expected {n_scores + n_visited}")
+    if hashlib.sha256(payload).hexdigest() != header.get("sha256"):
+        raise TableFileError(f"{p}: corrupt table file (sha256 mismatch)")
+    params = runtime_params or PhysicalParams()
+    physical = header.get("physical", {})
+    for key in COMPATIBILITY_KEYS:
+        want = getattr(params, key)
+        have = physical.get(key)
+        if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
+            raise TableFileError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
+    scores = np.frombuffer(payload, dtype=np.uint8, count=n_scores).reshape(N_SITUATIONS, enc.N_BEHAVIOURS)
+    visited = np.unpackbits(np.frombuffer(payload, dtype=np.uint8, offset=n_scores),
+                            count=N_SITUATIONS).astype(bool)
+    return ScoreTables(scores.copy(), visited)
+
+
+def table_info(path: str | Path) -> dict[str, Any]:
+    """Table 1 figures of a table file plus its metadata (``locirl tables info``)."""
+    header, _ = read_header(path)
+    tables = load_tables(path, PhysicalParams(**{k: v for k, v in header.get("physical", {}).items()
+                                                  if k in PhysicalParams.__dataclass_fields__}))
+    return {"header": header, "visited": int(tables.visited.sum()), "bytes_in_memory": tables.nbytes}

@@ -1,0 +1,119 @@
+"""The layered controller vectorised over many robots (the trainer's code path).
+
+Same composition rules as :class:`locirl_hw.controllers.layered.LayeredController`
+(a test checks both give the same behaviours), plus what learning needs: which
+rows each robot used, roulette selection in the layer being trained, and the
+pass-through standing in for layers that are not trained yet.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import encoding as enc
+from .scores import final_row, goal_row, group_row, single_row
+
+
+@dataclass
+class Forward:
+    """Per robot: the rows looked up in every layer (-1: not looked up) and the choices."""
+
+    behaviour: np.ndarray  # (N,) executed behaviour
+    b_goal: np.ndarray  # (N,)
+    goal_rows: np.ndarray  # (N,)
+    single_rows: np.ndarray  # (N, 8)
+    single_b: np.ndarray  # (N, 8)
+    group_rows: np.ndarray  # (N, 3)
+    group_b: np.ndarray  # (N, 3)
+    final_rows: np.ndarray  # (N,)
+
+    def rows_of_layer(self, layer: int) -> np.ndarray:
+        """(N, k) rows of one layer (k = 1, 8, 3, 1), -1 where not looked up."""
+        return (self.goal_rows[:, None], self.single_rows, self.group_rows,
+                self.final_rows[:, None])[layer]
+
+
+def roulette(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Roulette selection over rows of scores (M, 32): P(b) = S_b / sum S; all-zero rows stop."""
+    if scores.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    cs = np.cumsum(scores, axis=1, dtype=np.float64)
+    total = cs[:, -1]
+    u = rng.random(scores.shape[0]) * total
+    b = (cs <= u[:, None]).sum(axis=1)
+    b = np.minimum(b, enc.N_BEHAVIOURS - 1)
+    return np.where(total > 0, b, enc.STOP)
+
+
+def merge_slowest(inputs: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """Vectorised pass-through: the slowest active input (first on ties); (N, k) -> (N,)."""
+    k = inputs.shape[1]
+    key = np.where(active, enc.behaviour_speed(inputs) * k + np.arange(k), np.iinfo(np.int64).max)
+    return np.take_along_axis(inputs, np.argmin(key, axis=1)[:, None], axis=1)[:, 0]
+
+
+class BatchPolicy:
+    """Layered decisions for many robots at once.
+
+    ``usable_layers``: layers 0..usable_layers-1 are looked up (the rest pass
+    through); ``explore_layer``: that layer selects by roulette over the live
+    float scores (and ignores the visited flags, since it is being learned).
+    """
+
+    def __init__(self, scores: np.ndarray, visited: np.ndarray, usable_layers: int = 4,
+                 explore_layer: int | None = None) -> None:
+        self.scores = scores
+        self.visited = visited
+        self.usable_layers = usable_layers
+        self.explore_layer = explore_layer
+        self.choice = np.argmax(scores, axis=1)  # frozen layers: greedy, computed once
+
+    def _pick(self, layer: int, rows: np.ndarray, fallback: np.ndarray,
+              rng: np.random.Generator) -> np.ndarray:
+        if layer >= self.usable_layers:
+            return fallback
+        if layer == self.explore_layer:
+            return roulette(self.scores[rows], rng)
+        return np.where(self.visited[rows], self.choice[rows], fallback)
+
+    def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
+                rng: np.random.Generator) -> Forward:
+        """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8)."""
+        n_rob = goal_sector.shape[0]
+        head = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
+        g_rows = goal_row(goal_sector, speed)
+        b_goal = self._pick(0, g_rows, head, rng)
+
+        seen = objs >= 0
+        s_rows = np.where(seen, single_row(np.arange(enc.N_DIRECTIONS), np.maximum(objs, 0),
+                                           b_goal[:, None]), -1)
+        single_b = np.repeat(b_goal[:, None], enc.N_DIRECTIONS, axis=1)
+        if seen.any():
+            idx = np.nonzero(seen)
+            single_b[idx] = self._pick(1, s_rows[idx], b_goal[idx[0]], rng)
+
+        grp_rows = np.full((n_rob, 3), -1, dtype=np.int64)
+        grp_b = np.repeat(b_goal[:, None], 3, axis=1)
+        grp_active = np.zeros((n_rob, 3), dtype=bool)
+        for g, sensors in enumerate(enc.SENSOR_GROUPS):
+            sens = list(sensors)
+            act = seen[:, sens]
+            on = act.any(axis=1)
+            if not on.any():
+                continue
+            ins = single_b[on][:, sens]
+            rows = group_row(g, ins[:, 0], ins[:, 1], ins[:, 2])
+            grp_rows[on, g] = rows
+            grp_b[on, g] = self._pick(2, rows, merge_slowest(ins, act[on]), rng)
+            grp_active[:, g] = on
+
+        fin_rows = np.full(n_rob, -1, dtype=np.int64)
+        behaviour = b_goal.copy()
+        on = grp_active.any(axis=1)
+        if on.any():
+            ins = grp_b[on]
+            rows = final_row(ins[:, 0], ins[:, 1], ins[:, 2])
+            fin_rows[on] = rows
+            behaviour[on] = self._pick(3, rows, merge_slowest(ins, grp_active[on]), rng)
+        return Forward(behaviour, b_goal, g_rows, s_rows, single_b, grp_rows, grp_b, fin_rows)

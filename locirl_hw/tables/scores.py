@@ -1,0 +1,110 @@
+"""Score tables of the four layers (SPEC sections 3 and 4) in one flat array.
+
+All 139,552 situations of the four layers are rows of one ``(139552, 32)``
+array, layer after layer and controller after controller (paper Table 1
+order), so the runtime, the trainer and the file format index a situation the
+same way: :func:`goal_row`, :func:`single_row`, :func:`group_row`,
+:func:`final_row`.
+
+Initial scores (SPEC 3: equal over directions, increasing with speed, stop still
+selectable): ``S0(d, s) = INITIAL_SCORE * (s + 1)``, i.e. 10, 20, 30, 40 for
+speed levels 0..3, the same for all 8 direction offsets.
+
+Unvisited situations: a per-row ``visited`` flag is kept (and shipped). A
+controller that meets a row that training never reached does not trust its
+initial scores (they would pick a random direction at full speed); it passes
+its inputs through instead (see :mod:`locirl_hw.controllers.layered`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import encoding as enc
+
+INITIAL_SCORE = 10.0
+
+GOAL_OFFSET = 0
+SINGLE_OFFSET = GOAL_OFFSET + enc.GOAL_SITUATIONS  # 32
+GROUP_OFFSET = SINGLE_OFFSET + enc.N_DIRECTIONS * enc.SINGLE_OBJECT_SITUATIONS  # 8480
+FINAL_OFFSET = GROUP_OFFSET + len(enc.SENSOR_GROUPS) * enc.GROUP_SITUATIONS  # 106784
+N_SITUATIONS = FINAL_OFFSET + enc.FINAL_SITUATIONS  # 139552
+
+#: (name, first row, rows) of each layer
+LAYERS = (
+    ("goal", GOAL_OFFSET, enc.GOAL_SITUATIONS),
+    ("single", SINGLE_OFFSET, enc.N_DIRECTIONS * enc.SINGLE_OBJECT_SITUATIONS),
+    ("group", GROUP_OFFSET, len(enc.SENSOR_GROUPS) * enc.GROUP_SITUATIONS),
+    ("final", FINAL_OFFSET, enc.FINAL_SITUATIONS),
+)
+LAYER_INDEX = {name: i for i, (name, _, _) in enumerate(LAYERS)}
+
+
+def goal_row(goal_sector, own_speed):
+    """Row of layer 1's situation."""
+    return GOAL_OFFSET + enc.goal_situation(goal_sector, own_speed)
+
+
+def single_row(sensor, obj, b_goal):
+    """Row of layer 2's situation on sensor number ``sensor`` (controller C_0n)."""
+    return SINGLE_OFFSET + sensor * enc.SINGLE_OBJECT_SITUATIONS + enc.single_object_situation(obj, b_goal)
+
+
+def group_row(group, b1, b2, b3):
+    """Row of layer 3's situation of sensor group ``group`` (0=A, 1=B, 2=C)."""
+    return GROUP_OFFSET + group * enc.GROUP_SITUATIONS + enc.group_situation(b1, b2, b3)
+
+
+def final_row(b_a, b_b, b_c):
+    """Row of layer 4's situation."""
+    return FINAL_OFFSET + enc.final_situation(b_a, b_b, b_c)
+
+
+def initial_scores() -> np.ndarray:
+    """One row of initial scores (float32, 32 entries)."""
+    s = enc.behaviour_speed(np.arange(enc.N_BEHAVIOURS))
+    return (INITIAL_SCORE * (s + 1)).astype(np.float32)
+
+
+@dataclass
+class ScoreTables:
+    """All scores and visited flags; float32 while training, uint8 when deployed."""
+
+    scores: np.ndarray  # (N_SITUATIONS, 32)
+    visited: np.ndarray  # (N_SITUATIONS,) bool
+
+    @classmethod
+    def fresh(cls) -> "ScoreTables":
+        scores = np.empty((N_SITUATIONS, enc.N_BEHAVIOURS), dtype=np.float32)
+        scores[:] = initial_scores()
+        return cls(scores, np.zeros(N_SITUATIONS, dtype=bool))
+
+    def layer(self, name: str) -> np.ndarray:
+        """The rows of one layer (a view)."""
+        _, start, n = LAYERS[LAYER_INDEX[name]]
+        return self.scores[start:start + n]
+
+    def quantised(self) -> "ScoreTables":
+        """One unsigned byte per score, scaled per situation so that ratios survive.
+
+        Each row is scaled so that its largest score becomes 255; a positive
+        score never rounds to 0 (a selectable behaviour stays selectable), and an
+        all-zero row stays all zero (the "stop" fallback).
+        """
+        if self.scores.dtype == np.uint8:
+            return self
+        s = np.maximum(self.scores.astype(np.float64), 0.0)
+        top = s.max(axis=1, keepdims=True)
+        scale = np.divide(255.0, top, out=np.zeros_like(top), where=top > 0)
+        q = np.rint(s * scale)
+        q = np.where((s > 0) & (q < 1), 1, q)
+        return ScoreTables(q.astype(np.uint8), self.visited.copy())
+
+    def greedy_choices(self) -> np.ndarray:
+        """Argmax behaviour of every row (ties: the lowest index; all-zero rows: STOP)."""
+        return np.argmax(self.scores, axis=1).astype(np.uint8)
+
+    @property
+    def nbytes(self) -> int:
+        return self.scores.nbytes + self.visited.nbytes
