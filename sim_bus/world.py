@@ -1,0 +1,582 @@
+"""The batched world model (SPEC section 1): W independent worlds, R robots each.
+
+Everything is vectorised over the whole batch; the only Python loops run over
+the substeps of a cycle and over the passes of the collision resolution.  The
+sensor numbering, codes, sectors and behaviour encoding come from
+:mod:`locirl_hw.encoding`; nothing here re-derives them.
+
+State layout
+------------
+Internally every array keeps the world index on its *last* axis (robots
+``(R, W)``, pairs ``(R, R, W)``, ...), so that numpy's inner loops run over the
+whole batch and reductions over robots are slab-wise; positions are complex
+numbers ``x + 1j*y`` (see :mod:`sim_bus.geometry`).  The public arrays are
+*views* of that storage with the documented shapes and (W, ...) indexing:
+``world.pos[w, i] = (x, y)`` writes through, and ``world.pos = array`` copies
+into the storage.  They are non-contiguous views; public arrays are updated in
+place by :meth:`World.step`, never rebound.  Arrays returned in
+:class:`Sensing` and :class:`StepResult` are (W, ...) views too.
+
+Defaults: robots at the origin, ``robot_id`` 1..R, all active, heading 0,
+motion direction 0, speed 0; walls and obstacles zero-sized with their masks
+**True**: a caller that allocates slots and leaves some unused must clear their
+masks (the scenario loader and the curriculum do).
+
+Sensing (:meth:`World.sense`)
+-----------------------------
+* Robot j is received on robot i's channel ``sectors_of_angles(bearing_ij - heading_i)``
+  when ``|p_j - p_i| <= comm_range``, both are active, and the open segment
+  between the centres misses every wall segment (a proper crossing; a line of
+  sight that only grazes a wall's end point, or runs along the wall, is not
+  blocked), every disc obstacle and every third active robot's disc (blocked
+  when the segment passes strictly closer than the disc radius to the disc's
+  centre, with the foot of the perpendicular strictly between the two robots).
+  It reads ``code = sensor_number(k_j, m_j)`` (k_j: j's channel holding the
+  bearing j->i), j's speed level and id.  Of several robots on one channel the
+  nearest wins (exact ties: the lower robot index).
+* Reflections: channel k sees OBSTACLE when the nearest point of a wall segment
+  or disc obstacle inside its wedge is within ``obstacle_range`` (inclusive).
+  Both are computed exactly (segments clipped to the wedge by its two
+  half-planes; discs by the centre-direction / edge-ray argument of
+  :func:`sim_bus.geometry.wedge_disc_distance`), with the wedge taken as closed.
+  Reflections are not occluded (the nearest obstacle point is what answers).
+  A robot reception wins over a reflection on the same channel.
+* ``ir_loss``: every channel of every robot is dropped to NONE independently
+  with that probability (one ``rng.random((W, R, 8))`` draw per call when
+  ``ir_loss > 0``; no draw otherwise).
+
+Motion and contacts (:meth:`World.step`)
+----------------------------------------
+One cycle = ``params.substeps`` substeps of ``dt = cycle/substeps``.  A robot's
+position after n successful substeps is computed as ``p0 + n*disp`` (never by
+repeated addition), so the results do not depend on how the cycle was
+evaluated.  In each substep every moving robot proposes its move; a robot whose
+proposed position overlaps another robot (centre distance < 2r) or a static
+object (centre closer than r to a wall segment or a disc's edge), where that
+overlap is new or deeper than at the start of the substep, does not move in
+that substep; this is repeated until no such overlap remains (each pass blocks
+at least one more robot, so it ends).  When both robots of a pair move into
+each other, both are blocked.
+
+*Touching* at the end of a substep (and at the start of the cycle) is: a blocked
+(attempted) overlap in that substep, or a real overlap, or - hysteresis - a pair
+that was already in contact and is still closer than ``contact_release`` beyond
+touching distance (``2r + contact_release`` between centres; ``r +
+contact_release`` to a static object).  ``contact_release`` defaults to the
+largest closing distance of a substep, ``2 * max_speed * dt`` (3 cm at the
+defaults).  Without it a robot following a slower one would bump it, fall back
+to the gap a blocked move leaves, catch up and bump again: one physical contact
+counted as many.  A contact *event* is a pair (or a robot and "the static
+world") going from not-touching to touching; static contact is tracked per
+robot, not per wall.  ``in_contact`` is the touching state at the end of the cycle.
+
+Goals: at the end of every substep an active robot not yet arrived whose centre
+is within ``goal_tolerance`` (inclusive) of its goal is marked ``reached``; it
+does not move for the rest of the cycle, its speed is set to 0, it stays
+active (sensed, sensing, an obstacle to others).
+
+Fast path: a cycle of a world in which free motion of all robots creates no
+overlap at the start or at any substep end and no arrival is evaluated for all
+substeps at once; this is exact (same positions, same results) and falls back
+to the substep-by-substep resolution for the worlds that need it.  Set
+``world.fast_path = False`` to always use the latter (the tests compare both).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from locirl_hw import encoding as enc
+from locirl_hw.observation import ChannelReport, Observation, Reception, body_bearing
+from locirl_hw.params import N_CHANNELS, SPEED_LEVELS, PhysicalParams
+
+from . import geometry as geo
+
+__all__ = ["Sensing", "StepResult", "World"]
+
+_INF = np.inf
+
+
+@dataclass
+class Sensing:
+    """What every physical channel k of every robot received; arrays (W, R, 8)."""
+
+    kind: np.ndarray  # int8, Reception values (NONE/OBSTACLE/ROBOT)
+    sender: np.ndarray  # int64, robot index j within the world (-1 if not ROBOT)
+    sender_id: np.ndarray  # int64, robot_id of j (own id for OBSTACLE, 0 for NONE)
+    code: np.ndarray  # int64, sensor code c sent by j's transmitter facing i (0 unless ROBOT)
+    speed: np.ndarray  # int64, j's speed level (0 unless ROBOT)
+    distance: np.ndarray  # float64, centre distance to j, or to the nearest obstacle point (inf for NONE)
+
+
+@dataclass
+class StepResult:
+    """What happened in one control cycle."""
+
+    new_robot_contacts: np.ndarray  # (W, R, R) bool, symmetric: pair (i, j) started a contact
+    new_static_contacts: np.ndarray  # (W, R) bool: robot i started a contact with a wall/obstacle
+    collided: np.ndarray  # (W, R) bool: robot i had any new contact event this cycle
+    in_contact: np.ndarray  # (W, R) bool: robot i touches something at the end of the cycle
+    reached_now: np.ndarray  # (W, R) bool: robot i reached its goal during this cycle
+    min_robot_gap: np.ndarray  # (W,) least centre distance - 2r over robot pairs (inf if < 2 robots)
+    min_static_clearance: np.ndarray  # (W,) least centre-to-static distance - r (inf if none)
+
+
+class _View:
+    """A public array attribute: reads give the stored (W, ...) view, writes copy into it."""
+
+    def __set_name__(self, owner, name):
+        self.name = "_v_" + name
+
+    def __get__(self, obj, objtype=None):
+        if obj is None:
+            return self
+        return getattr(obj, self.name)
+
+    def __set__(self, obj, value):
+        getattr(obj, self.name)[...] = value
+
+
+def _complex_view(z: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """float64 (x, y) view of complex storage ``z``, axes permuted to the public order."""
+    return z.view(np.float64).reshape(z.shape + (2,)).transpose(axes)
+
+
+class World:
+    """A batch of W independent worlds, each with up to R robots, NW wall segments, NO disc obstacles."""
+
+    pos = _View()  # (W, R, 2) float64, world frame, m
+    goal = _View()  # (W, R, 2)
+    heading = _View()  # (W, R) float64, body orientation, rad (constant)
+    motion_dir = _View()  # (W, R) int64, body sector 0..7
+    speed = _View()  # (W, R) int64, speed level 0..3
+    robot_id = _View()  # (W, R) int64
+    active = _View()  # (W, R) bool
+    reached = _View()  # (W, R) bool
+    walls = _View()  # (W, NW, 2, 2): [w, n, 0] start, [w, n, 1] end
+    wall_mask = _View()  # (W, NW) bool
+    obstacle_center = _View()  # (W, NO, 2)
+    obstacle_radius = _View()  # (W, NO)
+    obstacle_mask = _View()  # (W, NO) bool
+
+    def __init__(self, params: PhysicalParams, n_worlds: int, n_robots: int,
+                 n_walls: int = 0, n_obstacles: int = 0, seed: int | None = None):
+        if n_worlds < 1 or n_robots < 1 or n_walls < 0 or n_obstacles < 0:
+            raise ValueError("World needs n_worlds >= 1, n_robots >= 1, n_walls >= 0, n_obstacles >= 0")
+        W, R, NW, NO = n_worlds, n_robots, n_walls, n_obstacles
+        self.params = params
+        self.n_worlds, self.n_robots, self.n_walls, self.n_obstacles = W, R, NW, NO
+        # storage, world index last
+        self._z = np.zeros((R, W), np.complex128)
+        self._goal_z = np.zeros((R, W), np.complex128)
+        self._heading = np.zeros((R, W))
+        self._motion_dir = np.zeros((R, W), np.int64)
+        self._speed = np.zeros((R, W), np.int64)
+        self._robot_id = np.repeat(np.arange(1, R + 1, dtype=np.int64)[:, None], W, axis=1)
+        self._active = np.ones((R, W), bool)
+        self._reached = np.zeros((R, W), bool)
+        self._walls_z = np.zeros((NW, 2, W), np.complex128)
+        self._wall_mask = np.ones((NW, W), bool)
+        self._obstacle_z = np.zeros((NO, W), np.complex128)
+        self._obstacle_radius = np.zeros((NO, W))
+        self._obstacle_mask = np.ones((NO, W), bool)
+        self._v_pos = _complex_view(self._z, (1, 0, 2))
+        self._v_goal = _complex_view(self._goal_z, (1, 0, 2))
+        self._v_walls = _complex_view(self._walls_z, (2, 0, 1, 3))
+        self._v_obstacle_center = _complex_view(self._obstacle_z, (1, 0, 2))
+        for name in ("heading", "motion_dir", "speed", "robot_id", "active", "reached",
+                     "wall_mask", "obstacle_radius", "obstacle_mask"):
+            setattr(self, "_v_" + name, getattr(self, "_" + name).T)
+        self.time = np.zeros(W)
+        self.rng = np.random.default_rng(seed)
+        #: beyond touching distance, how far a pair in contact must separate to end the contact (m)
+        self.contact_release = 2.0 * params.max_speed * params.cycle / params.substeps
+        #: evaluate interaction-free cycles for all substeps at once (exact; see module doc)
+        self.fast_path = True
+        self._contact_pair = np.zeros((R, R, W), bool)
+        self._contact_static = np.zeros((R, W), bool)
+        # constants
+        self._not_eye = ~np.eye(R, dtype=bool)[:, :, None]
+        # third bodies of a line of sight i-j: robots l != i, j, then all obstacles
+        third = np.ones((R, R, R + NO, 1))
+        ar = np.arange(R)
+        third[ar, :, ar] = 0.0
+        third[:, ar, ar] = 0.0
+        self._third = third
+        self._chan_col = np.arange(N_CHANNELS)[:, None, None]  # (8, 1, 1)
+        self._chan_row = np.arange(N_CHANNELS)[:, None]  # (8, 1)
+        self._j_col = np.arange(R)[:, None, None, None]  # (R, 1, 1, 1)
+        self._e9 = np.exp(-1j * geo.edge_angles())[:, None]  # (9, 1)
+        self._speed_mps = np.array(SPEED_LEVELS)
+        self._ii = np.arange(R)[:, None, None]  # (R, 1, 1)
+        self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
+        self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
+
+    # --- helpers ---------------------------------------------------------------
+
+    def _pair_add(self) -> np.ndarray:
+        """(R, R, W): 0 for pairs of distinct active robots, inf otherwise."""
+        act = self._active
+        ok = act[:, None, :] & act[None, :, :]
+        ok &= self._not_eye
+        return np.where(ok, 0.0, _INF)
+
+    def _statics(self):
+        """Static objects prepared for distance queries, or None when the world has none."""
+        if self.n_walls == 0 and self.n_obstacles == 0:
+            return None
+        a = self._walls_z[:, 0, :]  # (NW, W)
+        ab = self._walls_z[:, 1, :] - a
+        inv_l2 = geo.inverse_square_length(ab)
+        mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
+        add = np.where(self._active[:, None, :] & mask[None, :, :], 0.0, _INF)  # (R, NS, W)
+        return a, ab, inv_l2, self._obstacle_z, self._obstacle_radius, add
+
+    def _clearance(self, z: np.ndarray, st) -> np.ndarray:
+        """(..., R, NS, W): distance from each centre z (..., R, W) to each wall / disc edge."""
+        a, ab, inv_l2, oc, orad, add = st
+        zz = z[..., None, :]
+        if self.n_walls:
+            c = geo.segment_distance(a - zz, ab, inv_l2)
+            if self.n_obstacles:
+                c = np.concatenate([c, np.abs(oc - zz) - orad], axis=-2)
+        else:
+            c = np.abs(oc - zz)
+            c -= orad
+        c += add
+        return c
+
+    @staticmethod
+    def _pair_dist(z: np.ndarray, pair_add: np.ndarray) -> np.ndarray:
+        """(..., R, R, W) centre distances of z (..., R, W), inf for pairs that do not count."""
+        d = z[..., None, :, :] - z[..., :, None, :]
+        d = np.abs(d)
+        d += pair_add
+        return d
+
+    # --- sensing ---------------------------------------------------------------
+
+    def sense(self) -> Sensing:
+        """What every channel of every robot receives now (SPEC 1; module doc for the details)."""
+        p = self.params
+        W, R, NW, NO = self.n_worlds, self.n_robots, self.n_walls, self.n_obstacles
+        z = self._z
+        act = self._active
+        heading = self._heading
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            rad2 = np.where(act, p.robot_radius ** 2, 0.0)
+            if NO:
+                bodies = np.concatenate([z, self._obstacle_z], axis=0)  # (B, W)
+                rad2 = np.concatenate(
+                    [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)], axis=0)
+            else:
+                bodies = z
+            rel = bodies[None, :, :] - z[:, None, :]  # (R, B, W): body l relative to robot i
+            dz = rel[:, :R]  # (R, R, W): [i, j] = p_j - p_i
+            dist = np.abs(dz)
+            d2 = dist * dist
+            chan = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - heading[:, None, :])
+            ok = dist <= p.comm_range
+            ok &= act[:, None, :]
+            ok &= act[None, :, :]
+            ok &= self._not_eye
+            # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
+            # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
+            cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
+            q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
+            along = q.real
+            across = q.imag
+            d2e = d2[:, :, None, :]
+            blocked = across * across < (self._third * rad2) * d2e
+            blocked &= along > 0
+            blocked &= along < d2e
+            ok &= ~blocked.any(axis=2)
+            if NW:
+                a = self._walls_z[:, 0, :]  # (NW, W)
+                ab = self._walls_z[:, 1, :] - a
+                ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
+                rb = ra + ab
+                # side of each robot w.r.t. each wall line (0 for masked walls: never blocks)
+                side = (np.conj(ab) * ra).imag * self._wall_mask
+                blk = side[:, None] * side[None, :] < 0  # (R, R, NW, W): i, j on opposite sides
+                ca = (cdz * ra[:, None]).imag  # sides of the wall's ends w.r.t. the line i-j
+                cb = (cdz * rb[:, None]).imag
+                blk &= ca * cb < 0
+                ok &= ~blk.any(axis=2)
+            # the nearest robot on each channel: per_chan[j, i, k] = distance if j is on i's k
+            dm = np.where(ok, dist, _INF).transpose(1, 0, 2)[:, :, None, :]  # (R_j, R_i, 1, W)
+            per_chan = np.where(chan.transpose(1, 0, 2)[:, :, None, :] == self._chan_row, dm, _INF)
+            dbest = per_chan.min(axis=0)  # (R, 8, W)
+            jbest = np.where(per_chan == dbest, self._j_col, R).min(axis=0)
+            has_robot = dbest < _INF
+            np.minimum(jbest, R - 1, out=jbest)
+            # reflections
+            refl = None
+            if NW or NO:
+                ce = (np.exp(-1j * heading)[:, None, :] * self._e9)[:, :, None, :]  # (R, 9, 1, W)
+                rd = None
+                if NW:
+                    inv_l2 = geo.inverse_square_length(ab)
+                    t_proj = geo.projection_parameter(ra, ab, inv_l2)[:, None]
+                    dw = geo.wedge_segment_distance(ra[:, None], rb[:, None], ab, t_proj, ce)
+                    dw += np.where(self._wall_mask, 0.0, _INF)  # (R, 8, NW, W)
+                    rd = dw.min(axis=2)
+                if NO:
+                    rc = rel[:, None, R:]  # (R, 1, NO, W): obstacle centres relative to robot
+                    csec = enc.sectors_of_angles(np.arctan2(rc.imag, rc.real) - heading[:, None, None])
+                    do = geo.wedge_disc_distance(rc, self._obstacle_radius, csec, ce, self._chan_col)
+                    do += np.where(self._obstacle_mask, 0.0, _INF)
+                    do = do.min(axis=2)
+                    rd = do if rd is None else np.minimum(rd, do)
+                refl = rd <= p.obstacle_range
+                refl &= act[:, None, :]
+                refl &= ~has_robot
+        # assemble (R, 8, W) arrays, returned as (W, R, 8) views
+        ww = self._ww
+        chan_back = chan[jbest, self._ii, ww]  # the winner's channel that faces i
+        code = enc.sensor_number(chan_back, self._motion_dir[jbest, ww])
+        kind = has_robot.astype(np.int8)
+        kind *= np.int8(Reception.ROBOT)
+        code[~has_robot] = 0
+        sender = np.where(has_robot, jbest, -1)
+        sender_id = np.where(has_robot, self._robot_id[jbest, ww], 0)
+        speed = np.where(has_robot, self._speed[jbest, ww], 0)
+        distance = dbest
+        if refl is not None:
+            kind[refl] = Reception.OBSTACLE
+            sender_id = np.where(refl, self._robot_id[:, None, :], sender_id)
+            distance = np.where(refl, rd, distance)
+        if p.ir_loss > 0.0:
+            drop = self.rng.random((W, R, N_CHANNELS)) < p.ir_loss
+            drop = drop.transpose(1, 2, 0)
+            kind[drop] = Reception.NONE
+            sender[drop] = -1
+            sender_id[drop] = 0
+            code[drop] = 0
+            speed[drop] = 0
+            distance[drop] = _INF
+        t = (2, 0, 1)
+        return Sensing(kind.transpose(t), sender.transpose(t), sender_id.transpose(t),
+                       code.transpose(t), speed.transpose(t), distance.transpose(t))
+
+    # --- motion ----------------------------------------------------------------
+
+    def step(self, behaviour: np.ndarray) -> StepResult:
+        """Execute one behaviour (W, R) ints 0..31 per robot for one control cycle.
+
+        Sets ``motion_dir = new_motion_direction(motion_dir, b)`` and
+        ``speed = behaviour_speed(b)`` for active robots that have not reached
+        their goal (reached robots: speed 0; inactive robots: untouched, never
+        move), integrates the cycle in ``params.substeps`` substeps (module doc)
+        and advances ``time`` by ``params.cycle``.
+        """
+        p = self.params
+        W, R = self.n_worlds, self.n_robots
+        b = np.asarray(behaviour)
+        if b.shape != (W, R):
+            raise ValueError(f"behaviour must have shape {(W, R)}, got {b.shape}")
+        if b.dtype.kind not in "iu" or b.min() < 0 or b.max() >= enc.N_BEHAVIOURS:
+            raise ValueError("behaviour must hold integers 0..31")
+        b = b.T
+        live = self._active & ~self._reached
+        np.copyto(self._motion_dir, enc.new_motion_direction(self._motion_dir, b), where=live)
+        np.copyto(self._speed, enc.behaviour_speed(b), where=live)
+        self._speed[self._reached] = 0
+        dt = p.cycle / p.substeps
+        disp = np.exp(1j * (self._heading + self._motion_dir * enc.SECTOR))
+        disp *= self._speed_mps[self._speed] * dt
+        disp[~live] = 0.0
+        pair_add = self._pair_add()
+        st = self._statics()
+        if self.fast_path:
+            out = self._free(disp, live, pair_add, st)
+            need = out.pop()
+            if need.any():
+                idx = slice(None) if need.all() else np.flatnonzero(need)
+                sub = None if st is None else tuple(x[..., idx] for x in st)
+                slow = self._resolve(self._z[:, idx], disp[:, idx], live[:, idx], pair_add[..., idx],
+                                     sub, self._contact_pair[..., idx],
+                                     self._contact_static[:, idx], self._goal_z[:, idx])
+                for full, part in zip(out, slow):
+                    full[..., idx] = part
+        else:
+            out = self._resolve(self._z, disp, live, pair_add, st, self._contact_pair,
+                                self._contact_static, self._goal_z)
+        z, contact_p, contact_s, new_p, new_s, reached_now, gap, clearance = out
+        self._z[...] = z
+        self._contact_pair = contact_p
+        self._contact_static = contact_s
+        self._reached |= reached_now
+        self._speed[reached_now] = 0
+        self.time += p.cycle
+        collided = new_p.any(axis=1)
+        collided |= new_s
+        in_contact = contact_p.any(axis=1)
+        in_contact |= contact_s
+        return StepResult(
+            new_robot_contacts=new_p.transpose(2, 0, 1),
+            new_static_contacts=new_s.T,
+            collided=collided.T,
+            in_contact=in_contact.T,
+            reached_now=reached_now.T,
+            min_robot_gap=gap,
+            min_static_clearance=clearance,
+        )
+
+    def _free(self, disp, live, pair_add, st) -> list:
+        """All substeps at once, assuming free motion; the last item flags the worlds where
+        that assumption fails (an overlap or an arrival), which must be resolved."""
+        p = self.params
+        r = p.robot_radius
+        W, R = self.n_worlds, self.n_robots
+        zs = self._steps0 * disp  # (S+1, R, W); index 0 = start of the cycle
+        zs += self._z
+        d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
+        dmin = d.min(axis=0)
+        need = (dmin < 2 * r).any(axis=(0, 1))
+        gap = dmin.min(axis=(0, 1)) - 2 * r
+        contact_p = self._contact_pair & (d.max(axis=0) < 2 * r + self.contact_release)
+        if st is not None:
+            c = self._clearance(zs, st).min(axis=-2)  # (S+1, R, W)
+            cmin = c.min(axis=0)
+            need |= (cmin < r).any(axis=0)
+            clearance = cmin.min(axis=0) - r
+            contact_s = self._contact_static & (c.max(axis=0) < r + self.contact_release)
+        else:
+            clearance = np.full(W, _INF)
+            contact_s = np.zeros((R, W), bool)
+        arrive = np.abs(zs[1:] - self._goal_z).min(axis=0) <= p.goal_tolerance
+        arrive &= live
+        need |= arrive.any(axis=0)
+        new_p = np.zeros((R, R, W), bool)
+        new_s = np.zeros((R, W), bool)
+        reached_now = np.zeros((R, W), bool)
+        return [zs[-1], contact_p, contact_s, new_p, new_s, reached_now, gap, clearance, need]
+
+    def _resolve(self, z0, disp, live, pair_add, st, contact_p, contact_s, goal) -> list:
+        """Substep by substep with blocked moves (module doc), for a batch of worlds.
+
+        All arguments are per-world arrays of the worlds concerned (the caller
+        slices them); returns the same list as :meth:`_free` without the flag.
+        """
+        p = self.params
+        r = p.robot_radius
+        two_r = 2.0 * r
+        rel_p = two_r + self.contact_release
+        rel_s = r + self.contact_release
+        has_st = st is not None
+        # start of the cycle
+        d_prev = self._pair_dist(z0, pair_add)
+        touch_p = (d_prev < two_r) | (contact_p & (d_prev < rel_p))
+        new_p = touch_p & ~contact_p
+        contact_p = touch_p
+        gap = d_prev.min(axis=(0, 1))
+        if has_st:
+            c_prev = self._clearance(z0, st)
+            cm = c_prev.min(axis=1)
+            touch_s = (cm < r) | (contact_s & (cm < rel_s))
+            new_s = touch_s & ~contact_s
+            contact_s = touch_s
+            clearance = cm.min(axis=0)
+        else:
+            new_s = np.zeros(live.shape, bool)
+            contact_s = new_s.copy()
+            clearance = np.full(live.shape[-1], _INF)
+        reached_now = np.zeros(live.shape, bool)
+        waiting = live.copy()  # active, not arrived
+        going = live & (disp != 0)  # robots that try to move in each substep
+        cnt = np.zeros(live.shape)  # substeps moved
+        z = z0
+        for _ in range(p.substeps):
+            moving = going.copy()
+            tent = z0 + (cnt + moving) * disp
+            att_p = np.zeros_like(new_p)
+            att_s = np.zeros_like(new_s)
+            thr_p = np.minimum(d_prev, two_r)  # new or deeper overlaps block
+            if has_st:
+                thr_s = np.minimum(c_prev, r)
+            while True:
+                d = self._pair_dist(tent, pair_add)
+                hit_p = d < thr_p
+                att_p |= hit_p
+                hit = hit_p.any(axis=1)
+                if has_st:
+                    c = self._clearance(tent, st)
+                    hit_s = (c < thr_s).any(axis=1)
+                    att_s |= hit_s
+                    hit |= hit_s
+                hit &= moving
+                if not hit.any():
+                    break
+                moving &= ~hit
+                tent = np.where(hit, z, tent)
+            z = tent
+            cnt += moving
+            d_prev = d
+            touch_p = att_p | (d < two_r) | (contact_p & (d < rel_p))
+            new_p |= touch_p & ~contact_p
+            contact_p = touch_p
+            gap = np.minimum(gap, d.min(axis=(0, 1)))
+            if has_st:
+                c_prev = c
+                cm = c.min(axis=1)
+                touch_s = att_s | (cm < r) | (contact_s & (cm < rel_s))
+                new_s |= touch_s & ~contact_s
+                contact_s = touch_s
+                clearance = np.minimum(clearance, cm.min(axis=0))
+            arrive = waiting & (np.abs(z - goal) <= p.goal_tolerance)
+            if arrive.any():
+                reached_now |= arrive
+                waiting &= ~arrive
+                going &= ~arrive
+        return [z, contact_p, contact_s, new_p, new_s, reached_now, gap - two_r, clearance - r]
+
+    def reset_contacts(self, worlds_mask) -> None:
+        """Forget the contact state of the worlds selected by ``worlds_mask`` (bool (W,) or indices)."""
+        self._contact_pair[..., worlds_mask] = False
+        self._contact_static[..., worlds_mask] = False
+
+    # --- evaluation and the per-robot view ------------------------------------------
+
+    def distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(d_w, d_r, d_g), each (W, R): the SPEC 3 evaluation terms at the current state.
+
+        ``d_w``: sum over (unmasked) walls and obstacles of min(distance from the centre
+        to the object's nearest point, ``obstacle_range``); ``d_r``: sum over the other
+        active robots of min(centre distance, ``comm_range``) (occlusion does not
+        matter here); ``d_g``: distance to the goal.  All three are 0 for inactive robots.
+        """
+        p = self.params
+        z = self._z
+        pair_add = self._pair_add()
+        d = self._pair_dist(z, pair_add)
+        np.minimum(d, p.comm_range, out=d)
+        d[pair_add != 0] = 0.0
+        d_r = d.sum(axis=1)
+        st = self._statics()
+        if st is not None:
+            c = self._clearance(z, st)
+            np.clip(c, 0.0, p.obstacle_range, out=c)
+            c[st[-1] != 0] = 0.0
+            d_w = c.sum(axis=1)
+        else:
+            d_w = np.zeros(z.shape)
+        d_g = np.abs(self._goal_z - z)
+        d_g[~self._active] = 0.0
+        return d_w.T, d_r.T, d_g.T
+
+    def observation(self, w: int, i: int, sensing: Sensing) -> Observation:
+        """Robot i of world w as its controller sees it (goal bearing in the body frame, true pose)."""
+        kind = sensing.kind[w, i].tolist()
+        sid = sensing.sender_id[w, i].tolist()
+        code = sensing.code[w, i].tolist()
+        spd = sensing.speed[w, i].tolist()
+        channels = tuple(ChannelReport(Reception(kind[k]), sid[k], code[k], spd[k])
+                         for k in range(N_CHANNELS))
+        g = complex(self._goal_z[i, w] - self._z[i, w])
+        return Observation(channels=channels, motion_dir=int(self._motion_dir[i, w]),
+                           speed=int(self._speed[i, w]),
+                           goal_bearing=body_bearing(g.real, g.imag, float(self._heading[i, w])),
+                           goal_distance=abs(g))

@@ -1,0 +1,157 @@
+"""Benchmark of the batched world model: robot-cycles per second of one full cycle.
+
+One cycle is ``sense() + step() + distances()`` (what the trainer and the
+runners call every control cycle).  The behaviours are chosen outside the timed
+region by a cheap batched policy: head for the goal at full speed, with a
+random behaviour 20 % of the time, so robots meet each other and the walls; a
+robot that reaches its goal gets a new one (also outside the timed region).
+
+Cases (printed side by side, written to tools/results/bench_world.txt):
+
+* one world of 1, 4, 16, 64 robots in a 10 m square arena of 4 walls, random
+  non-overlapping starts and goals inside it;
+* 1024 worlds x 4 robots, one wall each (4 m x 4 m area, a 3 m wall across it).
+
+Usage: ``python tools/bench_world.py [--quick] [--out PATH]``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from locirl_hw import encoding as enc  # noqa: E402
+from locirl_hw.params import PhysicalParams  # noqa: E402
+from sim_bus.world import World  # noqa: E402
+
+TARGETS = {"1x4": 20_000.0, "1024x4": 500_000.0}
+
+
+def _random_points(rng, n, lo, hi, min_sep):
+    pts = []
+    while len(pts) < n:
+        p = rng.uniform(lo, hi, 2)
+        if all(np.hypot(*(p - q)) >= min_sep for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def make_arena(n_robots: int, rng) -> World:
+    """One world: a 10 m square of 4 walls, n robots."""
+    world = World(PhysicalParams(), 1, n_robots, n_walls=4, seed=1)
+    c = [(-5, -5), (5, -5), (5, 5), (-5, 5)]
+    for k in range(4):
+        world.walls[0, k] = (c[k], c[(k + 1) % 4])
+    world.pos[0] = _random_points(rng, n_robots, -4.5, 4.5, 0.6)
+    world.goal[0] = _random_points(rng, n_robots, -4.5, 4.5, 0.3)
+    return world
+
+
+def make_batch(n_worlds: int, n_robots: int, rng) -> World:
+    """Many worlds: a 4 m x 4 m area with one 3 m wall across it, n robots each."""
+    world = World(PhysicalParams(), n_worlds, n_robots, n_walls=1, seed=1)
+    for w in range(n_worlds):
+        y = rng.uniform(-1.5, 1.5)
+        world.walls[w, 0] = ((-1.5, y), (1.5, y + rng.uniform(-0.5, 0.5)))
+        pts = _random_points(rng, 2 * n_robots, -2.0, 2.0, 0.6)
+        world.pos[w] = pts[:n_robots]
+        world.goal[w] = pts[n_robots:]
+    # move starts that overlap the wall off it (the bench wants a legal start)
+    world.step(np.zeros((n_worlds, n_robots), np.int64))
+    world.reached[:] = False
+    world.time[:] = 0
+    return world
+
+
+def policy(world: World, rng, p_random: float = 0.2) -> np.ndarray:
+    delta = world.goal - world.pos
+    bearing = np.arctan2(delta[..., 1], delta[..., 0]) - world.heading
+    b = enc.behaviour_towards(world.motion_dir, enc.sectors_of_angles(bearing), 3)
+    rnd = rng.random(b.shape) < p_random
+    b[rnd] = rng.integers(0, enc.N_BEHAVIOURS, int(rnd.sum()))
+    return b
+
+
+def regoal(world: World, rng, lo: float, hi: float) -> None:
+    done = world.reached
+    if done.any():
+        world.goal[done] = rng.uniform(lo, hi, (int(done.sum()), 2))
+        world.reached[done] = False
+
+
+def bench(world: World, cycles: int, lo: float, hi: float, repeats: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    for _ in range(min(cycles, 20)):  # warm-up
+        world.sense(); world.step(policy(world, rng)); world.distances()
+        regoal(world, rng, lo, hi)
+    rates, slow = [], 0
+    for _ in range(repeats):
+        spent = 0.0
+        for _ in range(cycles):
+            b = policy(world, rng)
+            t0 = time.perf_counter()
+            world.sense()
+            res = world.step(b)
+            world.distances()
+            spent += time.perf_counter() - t0
+            regoal(world, rng, lo, hi)
+            slow += int(res.collided.any())
+        rates.append(world.n_worlds * world.n_robots * cycles / spent)
+    return statistics.median(rates), min(rates), max(rates)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer cycles (a smoke run)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "bench_world.txt"))
+    args = ap.parse_args(argv)
+    scale = 0.1 if args.quick else 1.0
+    rng = np.random.default_rng(12345)
+    cases = []
+    for n in (1, 4, 16, 64):
+        cycles = max(20, int(scale * {1: 3000, 4: 3000, 16: 1500, 64: 300}[n]))
+        cases.append((f"1x{n}", "10 m arena, 4 walls", make_arena(n, rng), cycles, -4.5, 4.5))
+    cases.append(("1024x4", "4 m area, 1 wall each", make_batch(1024, 4, rng),
+                  max(10, int(scale * 100)), -2.0, 2.0))
+    lines = [
+        "bench_world: robot-cycles/s of one full cycle (sense + step + distances)",
+        f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
+        f"{os.cpu_count()} cpu(s), {time.strftime('%Y-%m-%d')}",
+        "median of 3 repeats (min..max); policy and re-goaling outside the timed region",
+        "",
+        f"{'case':8s} {'scene':22s} {'cycles':>7s} {'robot-cycles/s':>15s} {'us/cycle':>9s} "
+        f"{'(min..max)':>22s}  target",
+    ]
+    print("\n".join(lines), flush=True)
+    ok_all = True
+    for name, scene, world, cycles, lo, hi in cases:
+        med, mn, mx = bench(world, cycles, lo, hi, repeats=3)
+        us = world.n_worlds * world.n_robots / med * 1e6
+        target = TARGETS.get(name)
+        if target is None:
+            verdict = "-"
+        else:
+            ok = med >= target
+            ok_all &= ok
+            verdict = f">= {target:,.0f}: {'PASS' if ok else 'FAIL'}"
+        line = (f"{name:8s} {scene:22s} {cycles:7d} {med:15,.0f} {us:9.1f} "
+                f"{f'({mn:,.0f}..{mx:,.0f})':>22s}  {verdict}")
+        print(line, flush=True)
+        lines.append(line)
+    if not args.quick:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(lines) + "\n")
+        print(f"written to {args.out}")
+    return 0 if ok_all else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
