@@ -99,6 +99,103 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 1 if (args.strict and not result.summary["success"]) else 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from .params import PhysicalParams
+    from .tables.format import TableMeta, save_tables
+    from .tables.learn import DEFAULT_STEPS, TrainConfig, tqdm_progress, train
+
+    steps = tuple(args.steps_per_layer) if args.steps_per_layer else DEFAULT_STEPS
+    if len(steps) == 1:
+        steps = steps * 4
+    if len(steps) != 4 or any(s <= 0 for s in steps):
+        raise UsageError("--steps-per-layer: give one positive number, or four (one per layer)")
+    if args.worlds <= 0:
+        raise UsageError("--worlds must be positive")
+    cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams())
+    tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
+    meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
+                     steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
+                                                          "n_worlds": cfg.n_worlds})
+    out = save_tables(args.out, tables, meta)
+    for st in stats:
+        print(json.dumps(st.as_dict()))
+    print(f"wrote {out} ({out.stat().st_size:,} bytes)")
+    return 0
+
+
+def _quiet_progress(total: int, desc: str):
+    from .tables.learn import _no_progress
+
+    return _no_progress(total, desc)
+
+
+def cmd_tables_info(args: argparse.Namespace) -> int:
+    from . import encoding as enc
+    from .tables.format import TableFileError, table_info
+
+    try:
+        info = table_info(args.path)
+    except TableFileError as exc:
+        raise UsageError(str(exc)) from None
+    print(format_table1(info))
+    return 0
+
+
+def format_table1(info: dict) -> str:
+    """The paper's Table 1 computed from the encoding, with a table file's metadata."""
+    from . import encoding as enc
+
+    rows = []
+    total_sit = 0
+    for name, ctrls, per in enc.layer_sizes():
+        sit = ctrls * per
+        total_sit += sit
+        rows.append(f"{name:<15} {ctrls:>11} {per:>16,} {sit:>12,} {sit * enc.N_BEHAVIOURS:>12,} {sit * enc.N_BEHAVIOURS:>12,}")
+    flat = enc.flat_situations()
+    h = info["header"]
+    lines = [f"{'layer':<15} {'controllers':>11} {'situations/ctrl':>16} {'situations':>12} {'scores':>12} {'bytes':>12}",
+             *rows,
+             f"{'total':<15} {'':>11} {'':>16} {total_sit:>12,} {total_sit * 32:>12,} {total_sit * 32:>12,}",
+             f"{'flat (1 table)':<15} {1:>11} {flat:>16.3e} {flat:>12.3e} {flat * 32:>12.3e} {flat * 32:>12.3e}",
+             f"layered / flat: {total_sit * 32 / (flat * 32):.2e} of the memory",
+             "",
+             f"format version {h.get('format_version')}, created {h.get('created')}, seed {h.get('seed')}, "
+             f"steps per layer {h.get('steps_per_layer')}",
+             f"visited situations: {info['visited']:,} of {total_sit:,}; in memory: {info['bytes_in_memory']:,} bytes",
+             f"sha256 {h.get('sha256')}"]
+    return "\n".join(lines)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from sim_bus.evaluate import evaluate, format_table
+    from sim_bus.families import families
+
+    factory, name = _controller_factory(args.controller, args.tables)
+    fams = families(random_count=args.random, circles=tuple(args.circles))
+    results = evaluate(factory, name, fams, seed=args.seed)
+    print(format_table(results, name))
+    if args.verbose:
+        for fr in results:
+            for r in fr.runs:
+                print(json.dumps(r))
+    if args.json:
+        print(json.dumps([fr.row for fr in results]))
+    return 0
+
+
+def cmd_fig10(args: argparse.Namespace) -> int:
+    from .tables.fig10 import format_top3, learn_fig10, write_fig10
+
+    if args.steps <= 0:
+        raise UsageError("--steps must be positive")
+    res = learn_fig10(steps=args.steps, seed=args.seed)
+    for p in write_fig10(res, Path(args.out)):
+        print(f"wrote {p}", file=sys.stderr)
+    print(f"top three after {args.steps} steps: {format_top3(res)}; on top from step {res.stable_from}; "
+          f"collisions during learning: {res.collisions}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="locirl", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -114,6 +211,37 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--strict", action="store_true", help="exit 1 when the run is not a success")
     s.set_defaults(func=cmd_sim)
+
+    t = sub.add_parser("train", help="build score tables with the four-layer curriculum")
+    t.add_argument("--out", default=str(_default_tables()), help="table file to write")
+    t.add_argument("--steps-per-layer", type=int, nargs="+", metavar="N",
+                   help="learning steps per layer: one number for all, or four (paper: 1000)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--worlds", type=int, default=512, help="worlds simulated side by side")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    tb = sub.add_parser("tables", help="inspect table files")
+    tsub = tb.add_subparsers(dest="tables_command", required=True)
+    ti = tsub.add_parser("info", help="Table 1 figures and metadata of a table file")
+    ti.add_argument("path", nargs="?", default=str(_default_tables()))
+    ti.set_defaults(func=cmd_tables_info)
+
+    e = sub.add_parser("eval", help="evaluate a controller on the paper scenarios and generated families")
+    e.add_argument("--controller", choices=("layered", "rules"), default="layered")
+    e.add_argument("--tables")
+    e.add_argument("--random", type=int, default=20, help="random 6-robot instances")
+    e.add_argument("--circles", type=int, nargs="*", default=[4, 8, 16], help="circle swap sizes")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", action="store_true")
+    e.add_argument("--verbose", action="store_true", help="print every run's summary")
+    e.set_defaults(func=cmd_eval)
+
+    f = sub.add_parser("fig10", help="the paper's Fig. 10 learning experiment (one table, head-on)")
+    f.add_argument("--steps", type=int, default=1000)
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--out", default="fig10")
+    f.set_defaults(func=cmd_fig10)
     return p
 
 

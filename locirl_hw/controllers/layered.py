@@ -29,6 +29,9 @@ from ..tables.scores import ScoreTables, final_row, goal_row, group_row, single_
 from .base import Decision, goal_behaviour
 
 
+UNVISITED = 255
+
+
 def merge_slowest(inputs: list[int]) -> int:
     """The pass-through of a layer: the slowest input behaviour, first one on ties."""
     best = inputs[0]
@@ -45,10 +48,13 @@ class LayeredController:
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0) -> None:
         self.greedy = greedy
-        # plain bytes: indexing them is the cheapest look-up Python has
-        self._choice = tables.greedy_choices().tobytes()
-        self._visited = tables.visited.astype(np.uint8).tobytes()
-        self._scores = tables.scores
+        # plain bytes, one per situation: indexing them is the cheapest look-up Python has;
+        # UNVISITED marks rows that training never reached
+        choice = tables.greedy_choices()
+        choice[~tables.visited] = UNVISITED
+        self._choice = choice.tobytes()
+        # greedy decisions need only the argmax bytes (139,552 of them); roulette needs the scores
+        self._scores = None if greedy else tables.scores
         self._rng = random.Random(seed)
         self._seed = seed
 
@@ -56,10 +62,11 @@ class LayeredController:
         self._rng = random.Random(self._seed)
 
     def _pick(self, row: int, fallback: int) -> int:
-        if not self._visited[row]:
+        b = self._choice[row]
+        if b == UNVISITED:
             return fallback
         if self.greedy:
-            return self._choice[row]
+            return b
         weights = self._scores[row].tolist()
         total = sum(weights)
         if total <= 0:

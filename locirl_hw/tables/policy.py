@@ -38,7 +38,7 @@ def roulette(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Roulette selection over rows of scores (M, 32): P(b) = S_b / sum S; all-zero rows stop."""
     if scores.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
-    cs = np.cumsum(scores, axis=1, dtype=np.float64)
+    cs = np.cumsum(scores, axis=1)  # float32 is precise enough to sample from
     total = cs[:, -1]
     u = rng.random(scores.shape[0]) * total
     b = (cs <= u[:, None]).sum(axis=1)
@@ -49,8 +49,8 @@ def roulette(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 def merge_slowest(inputs: np.ndarray, active: np.ndarray) -> np.ndarray:
     """Vectorised pass-through: the slowest active input (first on ties); (N, k) -> (N,)."""
     k = inputs.shape[1]
-    key = np.where(active, enc.behaviour_speed(inputs) * k + np.arange(k), np.iinfo(np.int64).max)
-    return np.take_along_axis(inputs, np.argmin(key, axis=1)[:, None], axis=1)[:, 0]
+    key = np.where(active, enc.behaviour_speed(inputs) * k + np.arange(k), k * enc.N_SPEEDS)
+    return inputs[np.arange(inputs.shape[0]), key.argmin(axis=1)]
 
 
 class BatchPolicy:

@@ -1,0 +1,132 @@
+"""The paper's Fig. 10: two robots face to face learn the head-on situation with one table.
+
+One score row of 32 behaviours is shared by both robots and used in every cycle
+in which a robot receives the other robot; otherwise the robot heads for its
+goal at full speed.  Each use is one learning step (``S_b += E(t)``, collision
+zeroes ``S_b``).  Episodes (trials) restart from the scenario's start when both robots
+arrived, when they collided, or after 30 s, as in the paper's repeated trials.
+"""
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import encoding as enc
+from ..observation import Reception
+from ..params import LearningParams
+from .policy import roulette
+from .scores import initial_scores
+
+
+@dataclass
+class Fig10Result:
+    steps: np.ndarray  # (T,)
+    ratios: np.ndarray  # (T, 32) selecting ratio after each step
+    top3: list[tuple[int, float]]
+    stable_from: int  # first step after which the top three stay the same
+    collisions: int
+    episodes: int
+
+
+def behaviour_label(b: int) -> str:
+    """e.g. 'straight @10 cm/s', '45 deg right @10 cm/s'."""
+    d, s = enc.behaviour_offset(b), enc.behaviour_speed(b)
+    names = {0: "straight", 1: "45 deg left", 2: "90 deg left", 3: "135 deg left", 4: "back",
+             5: "135 deg right", 6: "90 deg right", 7: "45 deg right"}
+    return f"{names[d]} @{int(round(100 * (0.0, 0.1, 0.2, 0.3)[s]))} cm/s"
+
+
+def learn_fig10(steps: int = 1000, seed: int = 0, episode_seconds: float = 30.0,
+                learning: LearningParams | None = None) -> Fig10Result:
+    """Run the Fig. 10 learning experiment on the shipped ``fig10`` scenario."""
+    from sim_bus.runner import load_scenario_into, world_from_scenario
+    from sim_bus.scenario import load_scenario, resolve_scenario
+
+    lp = learning or LearningParams()
+    scenario = load_scenario(resolve_scenario("fig10"))
+    rng = np.random.default_rng(seed)
+    world = world_from_scenario(scenario, seed=seed)
+    row = initial_scores().astype(np.float64)
+    ratios, collisions, episodes, done = [], 0, 1, 0
+    max_cycles = int(episode_seconds / scenario.params.cycle)
+    cycle = 0
+    behaviour = np.zeros((1, 2), dtype=np.int64)
+    while done < steps:
+        sensing = world.sense()
+        sees = (sensing.kind[0] == Reception.ROBOT).any(axis=1)
+        learners = []
+        for i in range(2):
+            if world.reached[0, i]:
+                behaviour[0, i] = enc.STOP
+                continue
+            if sees[i] and done + len(learners) < steps:
+                behaviour[0, i] = int(roulette(row[None, :], rng)[0])
+                learners.append(i)
+            else:
+                obs = world.observation(0, i, sensing)
+                behaviour[0, i] = enc.behaviour_index(obs.goal_sector, 3)
+        d0 = world.distances()
+        res = world.step(behaviour)
+        d1 = world.distances()
+        for i in learners:
+            e = (lp.alpha * (d1[0][0, i] - d0[0][0, i]) + lp.beta * (d1[1][0, i] - d0[1][0, i])
+                 - lp.gamma * (d1[2][0, i] - d0[2][0, i]))
+            b = behaviour[0, i]
+            row[b] = max(row[b] + e, 0.0)
+            if res.collided[0, i]:
+                row[b] = 0.0
+                collisions += 1
+            done += 1
+            total = row.sum()
+            ratios.append(row / total if total > 0 else np.zeros_like(row))
+        cycle += 1
+        # a trial ends when both arrived, when they collided, or when it times out
+        if world.reached[0].all() or res.collided[0].any() or cycle >= max_cycles:
+            load_scenario_into(world, 0, scenario)
+            episodes += 1
+            cycle = 0
+    r = np.array(ratios)
+    final = r[-1]
+    order = np.argsort(-final, kind="stable")[:3]
+    top_set = set(order.tolist())
+    stable_from = 0
+    for t in range(len(r) - 1, -1, -1):
+        if set(np.argsort(-r[t], kind="stable")[:3].tolist()) != top_set:
+            stable_from = t + 2  # 1-based step after which they stay on top
+            break
+    return Fig10Result(np.arange(1, len(r) + 1), r, [(int(b), float(final[b])) for b in order],
+                       stable_from, collisions, episodes)
+
+
+def write_fig10(result: Fig10Result, out: Path) -> list[Path]:
+    """CSV of all ratios, PNG like Fig. 10(b), and a short text report."""
+    from ..plots import plot_selecting_ratios
+
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "fig10_ratios.csv"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step"] + [f"b{b}_d{enc.behaviour_offset(b)}_s{enc.behaviour_speed(b)}" for b in range(32)])
+        for s, row in zip(result.steps, result.ratios):
+            w.writerow([int(s)] + [f"{x:.5f}" for x in row])
+    labels = [behaviour_label(b) for b in range(32)]
+    png = plot_selecting_ratios(out / "fig10_ratios.png", result.steps, result.ratios, labels,
+                                [b for b, _ in result.top3],
+                                "Fig. 10(b) reproduction: selecting ratio of each behaviour")
+    txt = out / "fig10_report.txt"
+    lines = [f"steps: {len(result.steps)}, episodes: {result.episodes}, collisions: {result.collisions}",
+             "top three behaviours at the end:"]
+    lines += [f"  {labels[b]} (b={b}): ratio {r:.3f}" for b, r in result.top3]
+    lines.append(f"these three stay on top from step {result.stable_from}")
+    txt.write_text("\n".join(lines) + "\n")
+    return [csv_path, png, txt]
+
+
+def format_top3(result: Fig10Result) -> str:
+    return ", ".join(f"{behaviour_label(b)} ({r:.2f})" for b, r in result.top3)
+
+
+__all__ = ["learn_fig10", "write_fig10", "Fig10Result", "behaviour_label", "format_top3"]

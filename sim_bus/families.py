@@ -1,0 +1,56 @@
+"""Generated scenario families for evaluation (none of them is used in training).
+
+* circle swaps: N robots evenly on a circle, each goal the antipodal point;
+* random: seeded instances of 6 robots in a 5 m x 5 m square, starts and goals
+  pairwise >= 0.8 m apart, each goal >= 1 m from its start.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from locirl_hw.params import PhysicalParams
+
+from .scenario import RobotSpec, Scenario, load_scenario, resolve_scenario, shipped_scenarios
+
+
+def circle_swap(n: int, radius: float | None = None, duration: float | None = None) -> Scenario:
+    """``n`` robots on a circle swap to the antipodal points."""
+    radius = radius if radius is not None else max(2.0, 0.9 * n / math.pi)
+    robots = []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        s = (round(radius * math.cos(a), 6), round(radius * math.sin(a), 6))
+        robots.append(RobotSpec(i + 1, s, (-s[0], -s[1])))
+    return Scenario(f"circle{n}", duration or 60.0 + 6.0 * n, PhysicalParams(), tuple(robots),
+                    source=f"<circle swap {n}>")
+
+
+def random_instance(seed: int, n: int = 6, side: float = 5.0, min_gap: float = 0.8,
+                    min_travel: float = 1.0, duration: float = 90.0) -> Scenario:
+    """One seeded random instance (rejection sampling; deterministic for ``seed``)."""
+    rng = np.random.default_rng(seed)
+    while True:
+        starts = rng.uniform(0, side, (n, 2))
+        goals = rng.uniform(0, side, (n, 2))
+
+        def spread(p):
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(n) * 1e9
+            return d.min()
+
+        if spread(starts) >= min_gap and spread(goals) >= min_gap and \
+                np.linalg.norm(goals - starts, axis=1).min() >= min_travel:
+            break
+    robots = tuple(RobotSpec(i + 1, (float(starts[i, 0]), float(starts[i, 1])),
+                             (float(goals[i, 0]), float(goals[i, 1]))) for i in range(n))
+    return Scenario(f"random6-{seed}", duration, PhysicalParams(), robots, source=f"<random seed {seed}>")
+
+
+def families(random_count: int = 20, circles: tuple[int, ...] = (4, 8, 16)) -> dict[str, list[Scenario]]:
+    """The evaluation families: the paper scenarios, circle swaps, random instances."""
+    out = {"paper": [load_scenario(resolve_scenario(n)) for n in shipped_scenarios()]}
+    for n in circles:
+        out[f"circle{n}"] = [circle_swap(n)]
+    out["random6"] = [random_instance(s) for s in range(random_count)]
+    return out

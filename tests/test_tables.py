@@ -1,0 +1,149 @@
+"""Score tables: quantisation, the file format's checks, and one controller semantics in two code paths."""
+import math
+
+import numpy as np
+import pytest
+
+from locirl_hw import encoding as enc
+from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.observation import ChannelReport, Observation, Reception, sensor_objects
+from locirl_hw.params import PhysicalParams
+from locirl_hw.tables.format import TableFileError, TableMeta, load_tables, save_tables
+from locirl_hw.tables.policy import BatchPolicy, roulette
+from locirl_hw.tables.scores import N_SITUATIONS, ScoreTables, initial_scores
+
+
+def random_tables(seed=0, visited_fraction=0.7):
+    rng = np.random.default_rng(seed)
+    t = ScoreTables.fresh()
+    t.scores[:] = rng.gamma(0.3, 30.0, t.scores.shape).astype(np.float32)
+    t.scores[rng.random(N_SITUATIONS) < 0.02] = 0.0  # some all-zero rows
+    t.visited[:] = rng.random(N_SITUATIONS) < visited_fraction
+    return t
+
+
+def meta():
+    return TableMeta(physical=PhysicalParams().to_dict(), learning={}, seed=1, steps_per_layer=[1, 2, 3, 4])
+
+
+def test_initial_scores_formula():
+    s = initial_scores()
+    for b in range(32):
+        assert s[b] == 10.0 * (enc.behaviour_speed(b) + 1)
+    assert s[enc.STOP] > 0  # stop is selectable
+
+
+def test_quantisation_keeps_ratios_and_selectability():
+    t = random_tables()
+    q = t.quantised()
+    assert q.scores.dtype == np.uint8
+    assert ((t.scores > 0) == (q.scores > 0)).all()
+    row = int(np.argmax(t.scores.max(axis=1)))
+    ratio_f = t.scores[row] / t.scores[row].sum()
+    ratio_q = q.scores[row] / q.scores[row].sum()
+    assert np.abs(ratio_f - ratio_q).max() < 0.02
+    assert (q.greedy_choices() == t.greedy_choices())[t.scores.max(axis=1) > 0].mean() > 0.98
+
+
+def test_file_round_trip_and_size(tmp_path):
+    t = random_tables()
+    p = save_tables(tmp_path / "t.lcrt", t, meta())
+    assert p.stat().st_size <= 4_500_000
+    back = load_tables(p)
+    assert (back.scores == t.quantised().scores).all()
+    assert (back.visited == t.visited).all()
+    assert back.scores.nbytes + (N_SITUATIONS + 7) // 8 <= 4_500_000  # one byte per score + one bit per row
+
+
+def test_truncated_file_is_refused(tmp_path):
+    p = save_tables(tmp_path / "t.lcrt", random_tables(), meta())
+    data = p.read_bytes()
+    for cut in (5, 20, len(data) // 2, len(data) - 1):
+        bad = tmp_path / f"cut{cut}.lcrt"
+        bad.write_bytes(data[:cut])
+        with pytest.raises(TableFileError, match=str(bad)):
+            load_tables(bad)
+
+
+def test_corrupt_file_is_refused(tmp_path):
+    p = save_tables(tmp_path / "t.lcrt", random_tables(), meta())
+    data = bytearray(p.read_bytes())
+    data[-5000] ^= 0x01
+    p.write_bytes(bytes(data))
+    with pytest.raises(TableFileError, match="sha256"):
+        load_tables(p)
+
+
+def test_incompatible_parameters_are_refused(tmp_path):
+    p = save_tables(tmp_path / "t.lcrt", random_tables(), meta())
+    with pytest.raises(TableFileError, match="comm_range"):
+        load_tables(p, PhysicalParams(comm_range=2.0))
+    with pytest.raises(TableFileError, match="cannot read"):
+        load_tables(tmp_path / "missing.lcrt")
+    (tmp_path / "x.lcrt").write_bytes(b"hello world, not a table")
+    with pytest.raises(TableFileError, match="magic"):
+        load_tables(tmp_path / "x.lcrt")
+
+
+def random_observation(rng):
+    ch = []
+    for _ in range(8):
+        r = rng.random()
+        if r < 0.6:
+            ch.append(ChannelReport())
+        elif r < 0.75:
+            ch.append(ChannelReport(Reception.OBSTACLE, 1))
+        else:
+            ch.append(ChannelReport(Reception.ROBOT, int(rng.integers(2, 9)), int(rng.integers(0, 8)),
+                                    int(rng.integers(0, 4))))
+    return Observation(tuple(ch), int(rng.integers(0, 8)), int(rng.integers(0, 4)),
+                       float(rng.uniform(-math.pi, math.pi)), 2.0)
+
+
+def test_runtime_and_batched_controllers_agree():
+    t = random_tables(3).quantised()
+    ctl = LayeredController(t, greedy=True)
+    pol = BatchPolicy(t.scores, t.visited, usable_layers=4, explore_layer=None)
+    rng = np.random.default_rng(7)
+    obs = [random_observation(rng) for _ in range(3000)]
+    gs = np.array([o.goal_sector for o in obs])
+    sp = np.array([o.speed for o in obs])
+    objs = np.array([sensor_objects(o) for o in obs])
+    fwd = pol.forward(gs, sp, objs, rng)
+    for i, o in enumerate(obs):
+        d = ctl.decide(o)
+        assert d.behaviour == fwd.behaviour[i], i
+        assert d.trace["goal"] == fwd.b_goal[i]
+        assert d.trace["groups"] == list(fwd.group_b[i])
+
+
+def test_unvisited_rows_pass_the_slowest_input_through():
+    t = ScoreTables.fresh()
+    t.visited[:] = False
+    ctl = LayeredController(t.quantised())
+    ch = [ChannelReport()] * 8
+    ch[0] = ChannelReport(Reception.ROBOT, 2, 0, 3)
+    o = Observation(tuple(ch), 0, 3, 0.0, 3.0)
+    d = ctl.decide(o)
+    # nothing visited: every layer passes through, so the robot heads for the goal at full speed
+    assert d.behaviour == enc.behaviour_index(0, 3)
+
+
+def test_all_zero_row_stops():
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    ctl = LayeredController(t, greedy=False)
+    o = Observation((ChannelReport(),) * 8, 0, 3, 0.0, 3.0)
+    assert ctl.decide(o).behaviour == enc.STOP
+    assert roulette(np.zeros((3, 32), np.float32), np.random.default_rng(0)).tolist() == [enc.STOP] * 3
+
+
+def test_roulette_follows_the_ratios():
+    rng = np.random.default_rng(0)
+    row = np.zeros(32, np.float32)
+    row[[3, 7, 20]] = [1.0, 2.0, 7.0]
+    picks = roulette(np.repeat(row[None], 20000, axis=0), rng)
+    freq = np.bincount(picks, minlength=32) / picks.size
+    assert set(np.flatnonzero(freq)) == {3, 7, 20}
+    assert abs(freq[20] - 0.7) < 0.02 and abs(freq[3] - 0.1) < 0.02
