@@ -37,10 +37,10 @@ def edge_angles() -> np.ndarray:
 
 def inverse_square_length(ab: np.ndarray) -> np.ndarray:
     """``1/|ab|^2`` with 0 for degenerate (zero-length) segments, which then act as points."""
-    l2 = ab.real * ab.real + ab.imag * ab.imag
-    out = np.zeros_like(l2)
-    np.divide(1.0, l2, out=out, where=l2 > 0)
-    return out
+    l2 = np.abs(ab)
+    l2 *= l2
+    np.maximum(l2, 1e-300, out=l2)  # a zero-length segment: ab = 0 makes t irrelevant
+    return np.divide(1.0, l2, out=l2)
 
 
 def projection_parameter(rel_a: np.ndarray, ab: np.ndarray, inv_l2: np.ndarray) -> np.ndarray:
@@ -48,14 +48,18 @@ def projection_parameter(rel_a: np.ndarray, ab: np.ndarray, inv_l2: np.ndarray) 
 
     ``rel_a`` is the segment start relative to the point (``a - p``).
     """
-    return (rel_a * np.conj(ab)).real * -inv_l2
+    t = (rel_a * np.conj(ab)).real
+    t *= -inv_l2
+    return t
 
 
 def segment_distance(rel_a: np.ndarray, ab: np.ndarray, inv_l2: np.ndarray) -> np.ndarray:
     """Distance from a point to the segments ``a + t*ab``, t in [0, 1] (``rel_a = a - p``)."""
     t = projection_parameter(rel_a, ab, inv_l2)
-    np.clip(t, 0.0, 1.0, out=t)
-    t = rel_a + t * ab
+    np.maximum(t, 0.0, out=t)
+    np.minimum(t, 1.0, out=t)
+    t = t * ab
+    t += rel_a
     return np.abs(t)
 
 

@@ -282,28 +282,33 @@ class World:
             ok &= act[:, None, :]
             ok &= act[None, :, :]
             ok &= self._not_eye
-            # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
-            # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
-            cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
-            q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
-            along = q.real
-            across = q.imag
-            d2e = d2[:, :, None, :]
-            blocked = across * across < (self._third * rad2) * d2e
-            blocked &= along > 0
-            blocked &= along < d2e
-            ok &= ~blocked.any(axis=2)
+            in_range = ok.any()
             if NW:
                 a = self._walls_z[:, 0, :]  # (NW, W)
                 ab = self._walls_z[:, 1, :] - a
                 ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
-                rb = ra + ab
-                # side of each robot w.r.t. each wall line (0 for masked walls: never blocks)
-                side = (np.conj(ab) * ra).imag * self._wall_mask
+                # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
+                side = (np.conj(ab) * ra).imag
+                side *= self._wall_mask
+            if in_range:
+                cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
+            if in_range and (R > 2 or NO):
+                # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
+                # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
+                q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
+                along = q.real
+                across = q.imag
+                across *= across
+                d2e = d2[:, :, None, :]
+                blocked = across < (self._third * rad2) * d2e
+                along *= d2e - along  # > 0 iff the foot is strictly between i and j
+                blocked &= along > 0
+                ok &= ~blocked.any(axis=2)
+            if in_range and NW:
                 blk = side[:, None] * side[None, :] < 0  # (R, R, NW, W): i, j on opposite sides
                 ca = (cdz * ra[:, None]).imag  # sides of the wall's ends w.r.t. the line i-j
-                cb = (cdz * rb[:, None]).imag
-                blk &= ca * cb < 0
+                ca *= (cdz * (ra + ab)[:, None]).imag
+                blk &= ca < 0
                 ok &= ~blk.any(axis=2)
             # the nearest robot on each channel: per_chan[j, i, k] = distance if j is on i's k
             dm = np.where(ok, dist, _INF).transpose(1, 0, 2)[:, :, None, :]  # (R_j, R_i, 1, W)
@@ -314,14 +319,22 @@ class World:
             np.minimum(jbest, R - 1, out=jbest)
             # reflections
             refl = None
-            if NW or NO:
+            near_wall = False
+            if NW:
+                # broad phase: a wall can only reflect if its line is within range
+                inv_l2 = geo.inverse_square_length(ab)
+                wall_add = np.where(self._wall_mask, 0.0, _INF)  # (NW, W)
+                line2 = side * side
+                line2 *= inv_l2
+                line2 += wall_add
+                near_wall = (line2 <= p.obstacle_range ** 2).any()
+            if near_wall or NO:
                 ce = (np.exp(-1j * heading)[:, None, :] * self._e9)[:, :, None, :]  # (R, 9, 1, W)
                 rd = None
-                if NW:
-                    inv_l2 = geo.inverse_square_length(ab)
+                if NW and near_wall:
                     t_proj = geo.projection_parameter(ra, ab, inv_l2)[:, None]
-                    dw = geo.wedge_segment_distance(ra[:, None], rb[:, None], ab, t_proj, ce)
-                    dw += np.where(self._wall_mask, 0.0, _INF)  # (R, 8, NW, W)
+                    dw = geo.wedge_segment_distance(ra[:, None], (ra + ab)[:, None], ab, t_proj, ce)
+                    dw += wall_add  # (R, 8, NW, W)
                     rd = dw.min(axis=2)
                 if NO:
                     rc = rel[:, None, R:]  # (R, 1, NO, W): obstacle centres relative to robot
@@ -373,6 +386,9 @@ class World:
         and advances ``time`` by ``params.cycle``.
         """
         p = self.params
+        S = p.substeps
+        r = p.robot_radius
+        two_r = 2.0 * r
         W, R = self.n_worlds, self.n_robots
         b = np.asarray(behaviour)
         if b.shape != (W, R):
@@ -384,37 +400,87 @@ class World:
         np.copyto(self._motion_dir, enc.new_motion_direction(self._motion_dir, b), where=live)
         np.copyto(self._speed, enc.behaviour_speed(b), where=live)
         self._speed[self._reached] = 0
-        dt = p.cycle / p.substeps
         disp = np.exp(1j * (self._heading + self._motion_dir * enc.SECTOR))
-        disp *= self._speed_mps[self._speed] * dt
+        disp *= self._speed_mps[self._speed] * (p.cycle / S)
         disp[~live] = 0.0
-        pair_add = self._pair_add()
+        steps = self._steps0  # (S+1, 1, 1): the free trajectory p0 + n*disp, n = 0..S
+        z0 = self._z
+        zs = steps * disp
+        zs += z0
+        # arrivals: a robot stops at the first trajectory point within tolerance
+        near = np.abs(zs - self._goal_z) <= p.goal_tolerance  # (S+1, R, W)
+        near &= live
+        arrives = near.any(axis=0)
+        cap = np.full((R, W), S, np.int64)  # moves a robot can make in this cycle
+        if arrives.any():
+            cap[arrives] = near.argmax(axis=0)[arrives]
+            zs = np.minimum(steps, cap) * disp
+            zs += z0
+        acap = cap
+        # static objects: they do not move, so a robot blocked by one at trajectory point n
+        # stays blocked there for the rest of the cycle: a cap on its moves, exactly
         st = self._statics()
-        if self.fast_path:
-            out = self._free(disp, live, pair_add, st)
-            need = out.pop()
-            if need.any():
-                idx = slice(None) if need.all() else np.flatnonzero(need)
-                sub = None if st is None else tuple(x[..., idx] for x in st)
-                slow = self._resolve(self._z[:, idx], disp[:, idx], live[:, idx], pair_add[..., idx],
-                                     sub, self._contact_pair[..., idx],
-                                     self._contact_static[:, idx], self._goal_z[:, idx])
-                for full, part in zip(out, slow):
-                    full[..., idx] = part
+        sblock = None
+        if st is not None:
+            c = self._clearance(zs, st)  # (S+1, R, NS, W)
+            bs = (c[1:] < np.minimum(c[:-1], r)).any(axis=2)  # move n -> n+1 blocked (S, R, W)
+            if bs.any():
+                first = np.where(bs.any(axis=0), bs.argmax(axis=0), S)
+                sblock = first < acap  # robots stopped by a wall/obstacle before any arrival
+                cap = np.minimum(acap, first)
+                zs = np.minimum(steps, cap) * disp
+                zs += z0
+                c = self._clearance(zs, st)
+            cm = c.min(axis=2)  # (S+1, R, W)
+        pair_add = self._pair_add()
+        d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
+        # robot pairs: free motion (with the caps) is exact unless some move creates a new
+        # or deeper overlap; only the worlds where one does are resolved substep by substep
+        need = (d[1:] < np.minimum(d[:-1], two_r)).any(axis=(0, 1, 2))
+        cnt = np.minimum(cap, S)
+        att_p = np.zeros((R, R, W), bool)
+        att_s = np.zeros((R, W), bool) if sblock is None else sblock.copy()
+        dmin = d.min(axis=0)
+        d_end = d[S]
+        if self.fast_path and not need.any():
+            pass
         else:
-            out = self._resolve(self._z, disp, live, pair_add, st, self._contact_pair,
-                                self._contact_static, self._goal_z)
-        z, contact_p, contact_s, new_p, new_s, reached_now, gap, clearance = out
+            idx = slice(None) if (not self.fast_path or need.all()) else np.flatnonzero(need)
+            part = self._resolve(zs[..., idx], d[0][..., idx], cap[:, idx],
+                                 (live & (disp != 0))[:, idx], pair_add[..., idx],
+                                 None if sblock is None else sblock[:, idx],
+                                 None if sblock is None else first[:, idx])
+            for full, sub in zip((cnt, att_p, att_s, dmin, d_end), part):
+                full[..., idx] = sub
+        z = zs[cnt, self._ii[:, :, 0], self._ww[0]] if sblock is not None or need.any() else zs[S]
         self._z[...] = z
-        self._contact_pair = contact_p
-        self._contact_static = contact_s
+        # contacts (module doc): touching at some point of the cycle, released beyond the margin
+        touched = att_p | (dmin < two_r)
+        new_p = touched & ~self._contact_pair
+        touched |= self._contact_pair
+        touched &= d_end < two_r + self.contact_release
+        self._contact_pair = touched
+        gap = dmin.min(axis=(0, 1)) - two_r
+        if st is not None:
+            visited = np.where(steps <= cnt, cm, _INF).min(axis=0)  # (R, W)
+            ts = att_s | (visited < r)
+            new_s = ts & ~self._contact_static
+            ts |= self._contact_static
+            ts &= cm[cnt, self._ii[:, :, 0], self._ww[0]] < r + self.contact_release
+            self._contact_static = ts
+            clearance = visited.min(axis=0) - r
+        else:
+            new_s = np.zeros((R, W), bool)
+            self._contact_static[...] = False
+            clearance = np.full(W, _INF)
+        reached_now = arrives & (cnt >= acap)
         self._reached |= reached_now
         self._speed[reached_now] = 0
         self.time += p.cycle
         collided = new_p.any(axis=1)
         collided |= new_s
-        in_contact = contact_p.any(axis=1)
-        in_contact |= contact_s
+        in_contact = self._contact_pair.any(axis=1)
+        in_contact |= self._contact_static
         return StepResult(
             new_robot_contacts=new_p.transpose(2, 0, 1),
             new_static_contacts=new_s.T,
@@ -425,113 +491,44 @@ class World:
             min_static_clearance=clearance,
         )
 
-    def _free(self, disp, live, pair_add, st) -> list:
-        """All substeps at once, assuming free motion; the last item flags the worlds where
-        that assumption fails (an overlap or an arrival), which must be resolved."""
-        p = self.params
-        r = p.robot_radius
-        W, R = self.n_worlds, self.n_robots
-        zs = self._steps0 * disp  # (S+1, R, W); index 0 = start of the cycle
-        zs += self._z
-        d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
-        dmin = d.min(axis=0)
-        need = (dmin < 2 * r).any(axis=(0, 1))
-        gap = dmin.min(axis=(0, 1)) - 2 * r
-        contact_p = self._contact_pair & (d.max(axis=0) < 2 * r + self.contact_release)
-        if st is not None:
-            c = self._clearance(zs, st).min(axis=-2)  # (S+1, R, W)
-            cmin = c.min(axis=0)
-            need |= (cmin < r).any(axis=0)
-            clearance = cmin.min(axis=0) - r
-            contact_s = self._contact_static & (c.max(axis=0) < r + self.contact_release)
-        else:
-            clearance = np.full(W, _INF)
-            contact_s = np.zeros((R, W), bool)
-        arrive = np.abs(zs[1:] - self._goal_z).min(axis=0) <= p.goal_tolerance
-        arrive &= live
-        need |= arrive.any(axis=0)
-        new_p = np.zeros((R, R, W), bool)
-        new_s = np.zeros((R, W), bool)
-        reached_now = np.zeros((R, W), bool)
-        return [zs[-1], contact_p, contact_s, new_p, new_s, reached_now, gap, clearance, need]
+    def _resolve(self, zs, d0, cap, mover, pair_add, sblock, first):
+        """Robot-robot blocking substep by substep (module doc), for a batch of worlds.
 
-    def _resolve(self, z0, disp, live, pair_add, st, contact_p, contact_s, goal) -> list:
-        """Substep by substep with blocked moves (module doc), for a batch of worlds.
-
-        All arguments are per-world arrays of the worlds concerned (the caller
-        slices them); returns the same list as :meth:`_free` without the flag.
+        ``zs`` (S+1, R, W') the capped trajectory points, ``d0`` the pair distances at
+        the start, ``cap`` the moves each robot may make at most, ``mover`` robots with
+        a move to make, ``sblock``/``first`` the robots stopped by a static object and
+        where (or None).  Returns the moves made, the attempted robot-robot overlaps,
+        the attempted static overlaps, the least pair distances over the substep ends
+        and the pair distances at the end.
         """
-        p = self.params
-        r = p.robot_radius
-        two_r = 2.0 * r
-        rel_p = two_r + self.contact_release
-        rel_s = r + self.contact_release
-        has_st = st is not None
-        # start of the cycle
-        d_prev = self._pair_dist(z0, pair_add)
-        touch_p = (d_prev < two_r) | (contact_p & (d_prev < rel_p))
-        new_p = touch_p & ~contact_p
-        contact_p = touch_p
-        gap = d_prev.min(axis=(0, 1))
-        if has_st:
-            c_prev = self._clearance(z0, st)
-            cm = c_prev.min(axis=1)
-            touch_s = (cm < r) | (contact_s & (cm < rel_s))
-            new_s = touch_s & ~contact_s
-            contact_s = touch_s
-            clearance = cm.min(axis=0)
-        else:
-            new_s = np.zeros(live.shape, bool)
-            contact_s = new_s.copy()
-            clearance = np.full(live.shape[-1], _INF)
-        reached_now = np.zeros(live.shape, bool)
-        waiting = live.copy()  # active, not arrived
-        going = live & (disp != 0)  # robots that try to move in each substep
-        cnt = np.zeros(live.shape)  # substeps moved
-        z = z0
-        for _ in range(p.substeps):
-            moving = going.copy()
-            tent = z0 + (cnt + moving) * disp
-            att_p = np.zeros_like(new_p)
-            att_s = np.zeros_like(new_s)
-            thr_p = np.minimum(d_prev, two_r)  # new or deeper overlaps block
-            if has_st:
-                thr_s = np.minimum(c_prev, r)
+        two_r = 2.0 * self.params.robot_radius
+        R, Wp = cap.shape
+        ii = self._ii[:, :, 0]  # (R, 1)
+        ww = np.arange(Wp)[None, :]
+        cnt = np.zeros((R, Wp), np.int64)
+        att_p = np.zeros((R, R, Wp), bool)
+        att_s = np.zeros((R, Wp), bool)
+        d_prev = d0
+        dmin = d0.copy()
+        for _ in range(self.params.substeps):
+            if sblock is not None:
+                att_s |= sblock & (cnt == first)
+            moving = mover & (cnt < cap)
+            thr = np.minimum(d_prev, two_r)  # a move into a new or deeper overlap is blocked
             while True:
-                d = self._pair_dist(tent, pair_add)
-                hit_p = d < thr_p
-                att_p |= hit_p
+                tc = cnt + moving
+                d = self._pair_dist(zs[tc, ii, ww], pair_add)
+                hit_p = d < thr
                 hit = hit_p.any(axis=1)
-                if has_st:
-                    c = self._clearance(tent, st)
-                    hit_s = (c < thr_s).any(axis=1)
-                    att_s |= hit_s
-                    hit |= hit_s
                 hit &= moving
                 if not hit.any():
                     break
+                att_p |= hit_p
                 moving &= ~hit
-                tent = np.where(hit, z, tent)
-            z = tent
-            cnt += moving
+            cnt = tc
             d_prev = d
-            touch_p = att_p | (d < two_r) | (contact_p & (d < rel_p))
-            new_p |= touch_p & ~contact_p
-            contact_p = touch_p
-            gap = np.minimum(gap, d.min(axis=(0, 1)))
-            if has_st:
-                c_prev = c
-                cm = c.min(axis=1)
-                touch_s = att_s | (cm < r) | (contact_s & (cm < rel_s))
-                new_s |= touch_s & ~contact_s
-                contact_s = touch_s
-                clearance = np.minimum(clearance, cm.min(axis=0))
-            arrive = waiting & (np.abs(z - goal) <= p.goal_tolerance)
-            if arrive.any():
-                reached_now |= arrive
-                waiting &= ~arrive
-                going &= ~arrive
-        return [z, contact_p, contact_s, new_p, new_s, reached_now, gap - two_r, clearance - r]
+            np.minimum(dmin, d, out=dmin)
+        return cnt, att_p, att_s, dmin, d_prev
 
     def reset_contacts(self, worlds_mask) -> None:
         """Forget the contact state of the worlds selected by ``worlds_mask`` (bool (W,) or indices)."""
