@@ -1,0 +1,336 @@
+"""Host-side driver of the omnidirectional base: wheel commands, encoders -> pose, status.
+
+Frames are *handed in* (:meth:`BaseDriver.handle`), never read by the driver
+itself, so the runtime loop decides when I/O happens and the driver never
+blocks; :meth:`BaseDriver.poll` does the time-driven work (deadlines, resending
+the command before the base's 500 ms watchdog bites, giving up a stale
+command).  Time comes from the injected ``clock`` (or the ``now`` arguments),
+so simulated lock-step time and real time behave the same.  One thread.
+
+Odometry integrates only encoder samples that passed E2E with OK:
+
+* REPEATED / ERROR samples are ignored;
+* WRONG_SEQUENCE, an encoder fault bit, or a gap longer than the reception
+  timeout drop the baseline (the next good sample starts a new one) and count
+  an odometry resync: with 12-bit counters a long gap could hide a wrap;
+* lost samples inside the E2E tolerance cost nothing, because the counters are
+  cumulative.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from .codec import Codec
+from .endpoint import FrameReceiver, FrameSender, FrameSink, Received
+from .e2e import E2ECounters, E2EResult
+from .errors import ConfigError, EncodeError, LifecycleError
+from .kinematics import (
+    OmniGeometry, Pose2D, body_displacement, body_velocity, integrate_pose, saturate,
+    ticks_to_angles, wheel_speeds, wrap_delta,
+)
+from .lifecycle import LifecycleComponent
+from .messages import (
+    ENCODER_MODULUS, MAX_WHEELS, BaseStatus, Emergency, EncoderSample, WheelCommand, WheelMode,
+)
+
+#: the largest set-point the wheel command frame can carry (rad/s)
+WHEEL_SPEED_FIELD_LIMIT = 20.47
+
+
+@dataclass(frozen=True)
+class BaseConfig:
+    """Parameters of the base as the host sees it."""
+
+    geometry: OmniGeometry = field(default_factory=OmniGeometry.regular)
+    ticks_per_rev: int = 4096  # encoder ticks per wheel revolution (quadrature counts)
+    wheel_speed_limit: float = 15.0  # rad/s; commands are scaled down to it
+    command_period: float = 0.1  # s, resend interval of the current command
+    command_timeout: float = 0.5  # s, a set-point older than this is replaced by BRAKE
+
+    def __post_init__(self) -> None:
+        if self.geometry.n_wheels > MAX_WHEELS:
+            raise ConfigError(f"the wheel frames carry at most {MAX_WHEELS} wheels")
+        if not (isinstance(self.ticks_per_rev, int) and self.ticks_per_rev > 0):
+            raise ConfigError(f"ticks_per_rev must be a positive int, got {self.ticks_per_rev!r}")
+        if not 0 < self.wheel_speed_limit <= WHEEL_SPEED_FIELD_LIMIT:
+            raise ConfigError(f"wheel_speed_limit must be in (0, {WHEEL_SPEED_FIELD_LIMIT}] rad/s")
+        if not 0 < self.command_period < self.command_timeout:
+            raise ConfigError("need 0 < command_period < command_timeout")
+
+
+@dataclass(frozen=True, slots=True)
+class EncoderReading:
+    """The latest accepted encoder sample and when it arrived."""
+
+    sample: EncoderSample
+    time: float
+
+    def age(self, now: float) -> float:
+        """Seconds since the sample arrived."""
+        return now - self.time
+
+
+@dataclass(frozen=True, slots=True)
+class StatusReading:
+    """The latest accepted base status, when it arrived, and whether it is still valid."""
+
+    status: BaseStatus
+    time: float
+    valid: bool
+
+
+@dataclass
+class OdometryCounters:
+    """What happened to encoder samples (telemetry)."""
+
+    integrated: int = 0
+    resyncs: int = 0  # baseline dropped (gap, wrong sequence, encoder fault)
+    encoder_faults: int = 0
+
+
+class BaseDriver(LifecycleComponent):
+    """The runtime's view of the base: commands out, encoders and status in, pose integrated.
+
+    ``sink`` receives the wheel command frames (a bus, a BusSupervisor...).
+    """
+
+    RX_MESSAGES = ("BASE_Encoders", "BASE_Status", "EMCY_BASE")
+
+    def __init__(self, sink: FrameSink, config: BaseConfig | None = None, *,
+                 codec: Codec | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self.config = config or BaseConfig()
+        self.codec = codec or Codec()
+        self.clock = clock
+        self._sender = FrameSender(self.codec, sink)
+        self._receiver: FrameReceiver | None = None
+        self.odometry = OdometryCounters()
+        self._pose = Pose2D()
+        self._baseline: tuple[int, ...] | None = None
+        self._encoder: EncoderReading | None = None
+        self._status: tuple[BaseStatus, float] | None = None
+        self._velocity = (0.0, 0.0, 0.0)
+        self._command: WheelCommand | None = None
+        self._command_set_time = -math.inf
+        self._command_sent_time = -math.inf
+        self.stale_commands = 0
+        self.emergencies: list[Emergency] = []
+        self.wheel_count_mismatch = False
+
+    # -- lifecycle hooks --------------------------------------------------------------
+
+    def _on_configure(self) -> None:
+        self._receiver = FrameReceiver(self.codec, self.RX_MESSAGES, now=self.clock())
+        self._baseline = None
+        self._encoder = None
+        self._status = None
+
+    def _on_activate(self) -> None:
+        if self.wheel_count_mismatch:
+            raise LifecycleError(f"the base reports {self._status[0].wheel_count} wheels, "  # type: ignore[index]
+                                 f"configured are {self.config.geometry.n_wheels}")
+        assert self._receiver is not None
+        self._receiver.reset(self.clock())
+        self._command = None
+
+    def _on_deactivate(self) -> None:
+        self._send(self._brake_command(), self.clock())
+        self._command = None
+
+    def _on_cleanup(self) -> None:
+        self._receiver = None
+
+    def _on_error(self, reason: str) -> None:
+        if self.is_active:
+            self._send(self._brake_command(), self.clock())
+        self._command = None
+        self._receiver = None
+
+    # -- frames in -------------------------------------------------------------------
+
+    @property
+    def frame_ids(self) -> frozenset[int]:
+        """Identifiers this driver consumes (for a router or bus filters)."""
+        return frozenset(self.codec.protocol.spec(n).frame_id for n in self.RX_MESSAGES)
+
+    def handle(self, msg: can.Message, now: float | None = None) -> Received | None:
+        """Consume one frame; returns its verdict, or None if it is not for this driver."""
+        if self._receiver is None or not self.is_configured:
+            return None
+        now = self.clock() if now is None else now
+        rx = self._receiver.receive(msg, now)
+        if rx is None or not rx.fresh:
+            if rx is not None and rx.name == "BASE_Encoders" \
+                    and rx.result is E2EResult.WRONG_SEQUENCE:
+                self._drop_baseline()
+            return rx
+        record = rx.record
+        if isinstance(record, EncoderSample):
+            self._on_encoder(record, now)
+        elif isinstance(record, BaseStatus):
+            self._status = (record, now)
+            self.wheel_count_mismatch = record.wheel_count != self.config.geometry.n_wheels
+        elif isinstance(record, Emergency):
+            self.emergencies.append(record)
+            del self.emergencies[:-32]  # the latest few are what matters
+        return rx
+
+    def _drop_baseline(self) -> None:
+        if self._baseline is not None:
+            self.odometry.resyncs += 1
+        self._baseline = None
+
+    def _on_encoder(self, sample: EncoderSample, now: float) -> None:
+        n = self.config.geometry.n_wheels
+        previous = self._encoder
+        self._encoder = EncoderReading(sample, now)
+        if sample.fault_mask & ((1 << n) - 1):
+            self.odometry.encoder_faults += 1
+            self._drop_baseline()
+            return
+        ticks = sample.ticks[:n]
+        assert self._receiver is not None
+        timeout = self._receiver.checkers["BASE_Encoders"].timeout
+        if self._baseline is None or previous is None or now - previous.time > timeout:  # type: ignore[operator]
+            if self._baseline is not None:
+                self.odometry.resyncs += 1
+            self._baseline = ticks
+            return
+        deltas = [wrap_delta(new, old, ENCODER_MODULUS) for new, old in zip(ticks, self._baseline)]
+        self._baseline = ticks
+        angles = ticks_to_angles(deltas, self.config.ticks_per_rev)
+        dx, dy, dtheta = body_displacement(self.config.geometry, angles)
+        self._pose = integrate_pose(self._pose, dx, dy, dtheta)
+        dt = now - previous.time
+        if dt > 0:
+            self._velocity = (dx / dt, dy / dt, dtheta / dt)
+        self.odometry.integrated += 1
+
+    def poll(self, now: float | None = None) -> None:
+        """Time-driven work: E2E deadlines, command refresh, stale-command braking."""
+        if self._receiver is None:
+            return
+        now = self.clock() if now is None else now
+        self._receiver.poll(now)
+        if not self.is_active or self._command is None:
+            return
+        if (self._command.mode == WheelMode.VELOCITY
+                and now - self._command_set_time > self.config.command_timeout):
+            # nobody refreshed the set-point: brake rather than drive on a stale one
+            self.stale_commands += 1
+            self._command = self._brake_command()
+            self._command_set_time = now
+        if now - self._command_sent_time >= self.config.command_period:
+            self._send(self._command, now)
+
+    # -- commands out -------------------------------------------------------------------
+
+    def send_wheel_command(self, speeds: Sequence[float], mode: WheelMode = WheelMode.VELOCITY,
+                           now: float | None = None) -> WheelCommand:
+        """Send wheel set-points (rad/s, one per wheel) now and keep refreshing them in poll().
+
+        Speeds are scaled down together if one exceeds the configured limit.
+
+        :raises LifecycleError: the driver is not ACTIVE.
+        :raises EncodeError: wrong number of wheels or a non-finite speed.
+        """
+        self.require_active("send_wheel_command")
+        n = self.config.geometry.n_wheels
+        if len(speeds) != n:
+            raise EncodeError(f"expected {n} wheel speeds, got {len(speeds)}")
+        values = np.asarray(speeds, dtype=float)
+        if not np.all(np.isfinite(values)):
+            raise EncodeError(f"wheel speeds must be finite, got {list(speeds)}")
+        limited, _ = saturate(values, self.config.wheel_speed_limit)
+        # round to the frame's 0.01 rad/s grid so the recorded command is what the base gets
+        command = WheelCommand(tuple(round(float(v), 2) for v in limited), WheelMode(mode))
+        now = self.clock() if now is None else now
+        self._command = command
+        self._command_set_time = now
+        self._send(command, now)
+        return command
+
+    def command_body_velocity(self, vx: float, vy: float, omega: float = 0.0,
+                              now: float | None = None) -> WheelCommand:
+        """Drive with a body twist (m/s, m/s, rad/s): inverse kinematics plus saturation."""
+        if not all(math.isfinite(v) for v in (vx, vy, omega)):
+            raise EncodeError(f"body velocity must be finite, got {(vx, vy, omega)}")
+        return self.send_wheel_command(wheel_speeds(self.config.geometry, vx, vy, omega), now=now)
+
+    def stop(self, now: float | None = None) -> WheelCommand:
+        """Brake to zero (and keep sending BRAKE)."""
+        self.require_active("stop")
+        now = self.clock() if now is None else now
+        self._command = self._brake_command()
+        self._command_set_time = now
+        self._send(self._command, now)
+        return self._command
+
+    def _brake_command(self) -> WheelCommand:
+        return WheelCommand((0.0,) * self.config.geometry.n_wheels, WheelMode.BRAKE)
+
+    def _send(self, command: WheelCommand, now: float) -> None:
+        self._sender.send(command)
+        self._command_sent_time = now
+
+    # -- state out -----------------------------------------------------------------------
+
+    @property
+    def pose(self) -> Pose2D:
+        """Dead-reckoned pose from the integrated encoder samples."""
+        return self._pose
+
+    def reset_pose(self, pose: Pose2D = Pose2D()) -> None:
+        """Set the dead-reckoned pose (e.g. the start pose); the baseline is kept."""
+        self._pose = pose
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        """Body twist (vx, vy, omega) over the last integrated sample interval."""
+        return self._velocity
+
+    @property
+    def encoder(self) -> EncoderReading | None:
+        """The latest accepted encoder sample."""
+        return self._encoder
+
+    def status(self, now: float | None = None) -> StatusReading | None:
+        """The latest accepted status, with its E2E validity at ``now``."""
+        if self._status is None or self._receiver is None:
+            return None
+        now = self.clock() if now is None else now
+        return StatusReading(self._status[0], self._status[1],
+                             self._receiver.usable("BASE_Status", now))
+
+    def encoders_usable(self, now: float | None = None) -> bool:
+        """True while the encoder stream is E2E-valid (the pose is being kept up to date)."""
+        if self._receiver is None:
+            return False
+        return self._receiver.usable("BASE_Encoders", self.clock() if now is None else now)
+
+    @property
+    def last_command(self) -> WheelCommand | None:
+        """The command currently being (re)sent."""
+        return self._command
+
+    def commanded_body_velocity(self) -> tuple[float, float, float] | None:
+        """Body twist implied by the current command (after saturation), or None."""
+        if self._command is None:
+            return None
+        return body_velocity(self.config.geometry,
+                             self._command.speeds[:self.config.geometry.n_wheels])
+
+    def e2e_counters(self) -> dict[str, E2ECounters]:
+        """E2E result counters per received message."""
+        return {} if self._receiver is None else self._receiver.counters()
+
+    @property
+    def send_failures(self) -> int:
+        """Commands the sink failed to send."""
+        return self._sender.send_failures
