@@ -47,39 +47,47 @@ Sensing (:meth:`World.sense`)
 
 Motion and contacts (:meth:`World.step`)
 ----------------------------------------
-One cycle = ``params.substeps`` substeps of ``dt = cycle/substeps``.  A robot's
-position after n successful substeps is computed as ``p0 + n*disp`` (never by
-repeated addition), so the results do not depend on how the cycle was
-evaluated.  In each substep every moving robot proposes its move; a robot whose
-proposed position overlaps another robot (centre distance < 2r) or a static
-object (centre closer than r to a wall segment or a disc's edge), where that
-overlap is new or deeper than at the start of the substep, does not move in
-that substep; this is repeated until no such overlap remains (each pass blocks
-at least one more robot, so it ends).  When both robots of a pair move into
-each other, both are blocked.
+One cycle = ``params.substeps`` substeps of ``dt = cycle/substeps``.  A robot
+only ever stands on its *free trajectory* ``p0 + n*disp`` (n = moves made so
+far, 0..substeps; computed as that product, never by repeated addition, so the
+result does not depend on how the cycle was evaluated).  In each substep every
+moving robot proposes its next move.  A move is blocked (the robot stays where
+it is for that substep and tries again in the next) if it would create a new or
+deeper overlap: centre distance < 2r to another active robot, or centre closer
+than r to a wall segment or to a disc obstacle's edge.
 
-*Touching* at the end of a substep (and at the start of the cycle) is: a blocked
-(attempted) overlap in that substep, or a real overlap, or - hysteresis - a pair
-that was already in contact and is still closer than ``contact_release`` beyond
-touching distance (``2r + contact_release`` between centres; ``r +
-contact_release`` to a static object).  ``contact_release`` defaults to the
-largest closing distance of a substep, ``2 * max_speed * dt`` (3 cm at the
-defaults).  Without it a robot following a slower one would bump it, fall back
-to the gap a blocked move leaves, catch up and bump again: one physical contact
-counted as many.  A contact *event* is a pair (or a robot and "the static
-world") going from not-touching to touching; static contact is tracked per
-robot, not per wall.  ``in_contact`` is the touching state at the end of the cycle.
+* Static objects do not move, so a robot blocked by one at trajectory point n
+  stays blocked there for the rest of the cycle: this is evaluated exactly as a
+  cap on the robot's moves, for all robots and worlds at once.
+* Robot pairs: a robot is blocked if its own move brings it closer to the
+  other's proposed place; if neither move alone does but both together would
+  overlap, both are blocked.  This is repeated until no blocked overlap remains
+  (each pass blocks at least one more robot, so it ends).  It is evaluated
+  substep by substep, only for the worlds where free motion (with the caps)
+  would create such an overlap; in all others free motion is the exact answer
+  (``world.fast_path = False`` evaluates every world substep by substep; the
+  tests check that both agree).
 
-Goals: at the end of every substep an active robot not yet arrived whose centre
-is within ``goal_tolerance`` (inclusive) of its goal is marked ``reached``; it
-does not move for the rest of the cycle, its speed is set to 0, it stays
-active (sensed, sensing, an obstacle to others).
+Contacts are judged per control cycle.  A pair (or a robot and "the static
+world": static contact is tracked per robot, not per wall) *touches* in a cycle
+if a move was blocked by it at some substep (the attempted overlap) or it
+actually overlaps at the start or at some substep end (only possible when it
+started overlapping).  A contact *event* is a cycle in which a pair touches
+that was not in contact before.  The contact then lasts while the pair keeps
+touching or stays within ``contact_release`` of touching distance at the cycle
+ends (``2r + contact_release`` between centres, ``r + contact_release`` to a
+static object); ``contact_release`` defaults to the largest closing distance of
+one substep, ``2 * max_speed * dt`` (3 cm at the defaults).  Without it, a robot
+following a slower one would bump it, fall back to the gap a blocked move
+leaves, catch up and bump again: one physical contact counted as many.
+``in_contact`` is the contact state at the end of the cycle.  Separating and
+touching again within one control cycle is the same contact.
 
-Fast path: a cycle of a world in which free motion of all robots creates no
-overlap at the start or at any substep end and no arrival is evaluated for all
-substeps at once; this is exact (same positions, same results) and falls back
-to the substep-by-substep resolution for the worlds that need it.  Set
-``world.fast_path = False`` to always use the latter (the tests compare both).
+Goals: a robot not yet arrived whose centre is within ``goal_tolerance``
+(inclusive) of its goal at the start or after any of its moves in the cycle
+arrives there: it is marked ``reached``, makes no further move, its speed is
+set to 0, and it stays active (sensed, sensing, an obstacle to others).  A robot
+that is blocked before the point of arrival does not arrive.
 """
 from __future__ import annotations
 
@@ -515,11 +523,23 @@ class World:
                 att_s |= sblock & (cnt == first)
             moving = mover & (cnt < cap)
             thr = np.minimum(d_prev, two_r)  # a move into a new or deeper overlap is blocked
+            zc = zs[cnt, ii, ww]  # where the robots are
             while True:
                 tc = cnt + moving
-                d = self._pair_dist(zs[tc, ii, ww], pair_add)
+                zt = zs[tc, ii, ww]  # where they would be
+                d = self._pair_dist(zt, pair_add)
                 hit_p = d < thr
-                hit = hit_p.any(axis=1)
+                if not hit_p.any():
+                    break
+                # a robot is blocked if its own move brings it closer to the other's new place;
+                # a pair where neither move alone does (but both together do) blocks both
+                blame = np.abs(zt[None, :, :] - zc[:, None, :])  # [i, j]: i stays, j moves
+                blame += pair_add
+                blame = d < blame
+                blame &= hit_p
+                hit = blame.any(axis=1)
+                neither = hit_p & ~(blame | blame.transpose(1, 0, 2))
+                hit |= neither.any(axis=1)
                 hit &= moving
                 if not hit.any():
                     break
