@@ -221,6 +221,7 @@ class World:
         self._ii = np.arange(R)[:, None, None]  # (R, 1, 1)
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
+        self._all_moves = np.full((R, W), params.substeps, np.int64)
 
     # --- helpers ---------------------------------------------------------------
 
@@ -238,7 +239,10 @@ class World:
         a = self._walls_z[:, 0, :]  # (NW, W)
         ab = self._walls_z[:, 1, :] - a
         inv_l2 = geo.inverse_square_length(ab)
-        mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
+        if self.n_walls and self.n_obstacles:
+            mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
+        else:
+            mask = self._wall_mask if self.n_walls else self._obstacle_mask
         add = np.where(self._active[:, None, :] & mask[None, :, :], 0.0, _INF)  # (R, NS, W)
         return a, ab, inv_l2, self._obstacle_z, self._obstacle_radius, add
 
@@ -273,36 +277,36 @@ class World:
         z = self._z
         act = self._active
         heading = self._heading
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            rad2 = np.where(act, p.robot_radius ** 2, 0.0)
-            if NO:
-                bodies = np.concatenate([z, self._obstacle_z], axis=0)  # (B, W)
-                rad2 = np.concatenate(
-                    [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)], axis=0)
-            else:
-                bodies = z
-            rel = bodies[None, :, :] - z[:, None, :]  # (R, B, W): body l relative to robot i
-            dz = rel[:, :R]  # (R, R, W): [i, j] = p_j - p_i
-            dist = np.abs(dz)
+        if NO:
+            bodies = np.concatenate([z, self._obstacle_z], axis=0)  # (B, W)
+        else:
+            bodies = z
+        rel = bodies[None, :, :] - z[:, None, :]  # (R, B, W): body l relative to robot i
+        dz = rel[:, :R]  # (R, R, W): [i, j] = p_j - p_i
+        dist = np.abs(dz)
+        ok = dist <= p.comm_range
+        ok &= act[:, None, :]
+        ok &= act[None, :, :]
+        ok &= self._not_eye
+        in_range = ok.any()
+        if NW:
+            a = self._walls_z[:, 0, :]  # (NW, W)
+            ab = self._walls_z[:, 1, :] - a
+            ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
+            # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
+            side = (np.conj(ab) * ra).imag
+            side *= self._wall_mask
+        if in_range:
             d2 = dist * dist
             chan = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - heading[:, None, :])
-            ok = dist <= p.comm_range
-            ok &= act[:, None, :]
-            ok &= act[None, :, :]
-            ok &= self._not_eye
-            in_range = ok.any()
-            if NW:
-                a = self._walls_z[:, 0, :]  # (NW, W)
-                ab = self._walls_z[:, 1, :] - a
-                ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
-                # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
-                side = (np.conj(ab) * ra).imag
-                side *= self._wall_mask
-            if in_range:
-                cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
-            if in_range and (R > 2 or NO):
+            cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
+            if R > 2 or NO:
                 # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
                 # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
+                rad2 = np.where(act, p.robot_radius ** 2, 0.0)
+                if NO:
+                    rad2 = np.concatenate(
+                        [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
                 q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
                 along = q.real
                 across = q.imag
@@ -312,7 +316,7 @@ class World:
                 along *= d2e - along  # > 0 iff the foot is strictly between i and j
                 blocked &= along > 0
                 ok &= ~blocked.any(axis=2)
-            if in_range and NW:
+            if NW:
                 blk = side[:, None] * side[None, :] < 0  # (R, R, NW, W): i, j on opposite sides
                 ca = (cdz * ra[:, None]).imag  # sides of the wall's ends w.r.t. the line i-j
                 ca *= (cdz * (ra + ab)[:, None]).imag
@@ -321,29 +325,48 @@ class World:
             # the nearest robot on each channel: per_chan[j, i, k] = distance if j is on i's k
             dm = np.where(ok, dist, _INF).transpose(1, 0, 2)[:, :, None, :]  # (R_j, R_i, 1, W)
             per_chan = np.where(chan.transpose(1, 0, 2)[:, :, None, :] == self._chan_row, dm, _INF)
-            dbest = per_chan.min(axis=0)  # (R, 8, W)
-            jbest = np.where(per_chan == dbest, self._j_col, R).min(axis=0)
-            has_robot = dbest < _INF
-            np.minimum(jbest, R - 1, out=jbest)
-            # reflections
-            refl = None
-            near_wall = False
-            if NW:
-                # broad phase: a wall can only reflect if its line is within range
-                inv_l2 = geo.inverse_square_length(ab)
-                wall_add = np.where(self._wall_mask, 0.0, _INF)  # (NW, W)
-                line2 = side * side
-                line2 *= inv_l2
-                line2 += wall_add
-                near_wall = (line2 <= p.obstacle_range ** 2).any()
-            if near_wall or NO:
-                ce = (np.exp(-1j * heading)[:, None, :] * self._e9)[:, :, None, :]  # (R, 9, 1, W)
-                rd = None
-                if NW and near_wall:
+            distance = per_chan.min(axis=0)  # (R, 8, W)
+            has_robot = distance < _INF
+            jbest = np.where(per_chan == distance, self._j_col, R - 1).min(axis=0)
+            ww = self._ww
+            code = enc.sensor_number(chan[jbest, self._ii, ww], self._motion_dir[jbest, ww])
+            no_robot = ~has_robot
+            code[no_robot] = 0
+            sender = jbest
+            sender[no_robot] = -1
+            sender_id = self._robot_id[jbest, ww]
+            sender_id[no_robot] = 0
+            speed = self._speed[jbest, ww]
+            speed[no_robot] = 0
+            kind = has_robot.view(np.int8) * np.int8(Reception.ROBOT)
+        else:
+            has_robot = None
+            shape = (R, N_CHANNELS, W)
+            kind = np.zeros(shape, np.int8)
+            sender = np.full(shape, -1, np.int64)
+            sender_id = np.zeros(shape, np.int64)
+            code = np.zeros(shape, np.int64)
+            speed = np.zeros(shape, np.int64)
+            distance = np.full(shape, _INF)
+        # reflections
+        near_wall = False
+        if NW:
+            # broad phase: a wall can only reflect if its line is within range
+            inv_l2 = geo.inverse_square_length(ab)
+            wall_add = np.where(self._wall_mask, 0.0, _INF)  # (NW, W)
+            line2 = side * side
+            line2 *= inv_l2
+            line2 += wall_add
+            near_wall = (line2 <= p.obstacle_range ** 2).any()
+        if near_wall or NO:
+            ce = (np.exp(-1j * heading)[:, None, :] * self._e9)[:, :, None, :]  # (R, 9, 1, W)
+            rd = None
+            with np.errstate(invalid="ignore", divide="ignore"):
+                if near_wall:
                     t_proj = geo.projection_parameter(ra, ab, inv_l2)[:, None]
-                    dw = geo.wedge_segment_distance(ra[:, None], (ra + ab)[:, None], ab, t_proj, ce)
-                    dw += wall_add  # (R, 8, NW, W)
-                    rd = dw.min(axis=2)
+                    rd = geo.wedge_segment_distance(ra[:, None], (ra + ab)[:, None], ab, t_proj, ce)
+                    rd += wall_add  # (R, 8, NW, W)
+                    rd = rd.min(axis=2)
                 if NO:
                     rc = rel[:, None, R:]  # (R, 1, NO, W): obstacle centres relative to robot
                     csec = enc.sectors_of_angles(np.arctan2(rc.imag, rc.real) - heading[:, None, None])
@@ -351,21 +374,10 @@ class World:
                     do += np.where(self._obstacle_mask, 0.0, _INF)
                     do = do.min(axis=2)
                     rd = do if rd is None else np.minimum(rd, do)
-                refl = rd <= p.obstacle_range
-                refl &= act[:, None, :]
+            refl = rd <= p.obstacle_range
+            refl &= act[:, None, :]
+            if has_robot is not None:
                 refl &= ~has_robot
-        # assemble (R, 8, W) arrays, returned as (W, R, 8) views
-        ww = self._ww
-        chan_back = chan[jbest, self._ii, ww]  # the winner's channel that faces i
-        code = enc.sensor_number(chan_back, self._motion_dir[jbest, ww])
-        kind = has_robot.astype(np.int8)
-        kind *= np.int8(Reception.ROBOT)
-        code[~has_robot] = 0
-        sender = np.where(has_robot, jbest, -1)
-        sender_id = np.where(has_robot, self._robot_id[jbest, ww], 0)
-        speed = np.where(has_robot, self._speed[jbest, ww], 0)
-        distance = dbest
-        if refl is not None:
             kind[refl] = Reception.OBSTACLE
             sender_id = np.where(refl, self._robot_id[:, None, :], sender_id)
             distance = np.where(refl, rd, distance)
@@ -399,9 +411,11 @@ class World:
         two_r = 2.0 * r
         W, R = self.n_worlds, self.n_robots
         b = np.asarray(behaviour)
-        if b.shape != (W, R):
-            raise ValueError(f"behaviour must have shape {(W, R)}, got {b.shape}")
-        if b.dtype.kind not in "iu" or b.min() < 0 or b.max() >= enc.N_BEHAVIOURS:
+        if b.shape != (W, R) or b.dtype.kind not in "iu":
+            raise ValueError(f"behaviour must be integers of shape {(W, R)}, got {b.dtype} {b.shape}")
+        if b.dtype != np.int64:
+            b = b.astype(np.int64)
+        if (b.view(np.uint64) >= enc.N_BEHAVIOURS).any():  # negative values wrap to huge ones
             raise ValueError("behaviour must hold integers 0..31")
         b = b.T
         live = self._active & ~self._reached
@@ -410,7 +424,7 @@ class World:
         self._speed[self._reached] = 0
         disp = np.exp(1j * (self._heading + self._motion_dir * enc.SECTOR))
         disp *= self._speed_mps[self._speed] * (p.cycle / S)
-        disp[~live] = 0.0
+        disp *= live
         steps = self._steps0  # (S+1, 1, 1): the free trajectory p0 + n*disp, n = 0..S
         z0 = self._z
         zs = steps * disp
@@ -419,7 +433,7 @@ class World:
         near = np.abs(zs - self._goal_z) <= p.goal_tolerance  # (S+1, R, W)
         near &= live
         arrives = near.any(axis=0)
-        cap = np.full((R, W), S, np.int64)  # moves a robot can make in this cycle
+        cap = self._all_moves.copy()  # (R, W): moves a robot can make in this cycle
         if arrives.any():
             cap[arrives] = near.argmax(axis=0)[arrives]
             zs = np.minimum(steps, cap) * disp
@@ -445,36 +459,51 @@ class World:
         # robot pairs: free motion (with the caps) is exact unless some move creates a new
         # or deeper overlap; only the worlds where one does are resolved substep by substep
         need = (d[1:] < np.minimum(d[:-1], two_r)).any(axis=(0, 1, 2))
-        cnt = np.minimum(cap, S)
-        att_p = np.zeros((R, R, W), bool)
-        att_s = np.zeros((R, W), bool) if sblock is None else sblock.copy()
         dmin = d.min(axis=0)
-        d_end = d[S]
         if self.fast_path and not need.any():
-            pass
+            # free motion with the caps: every robot made all its moves; beyond its cap a
+            # trajectory repeats its last point, so the last point is where it ends
+            cnt = cap
+            d_end = d[S]
+            z = zs[S]
+            touched = dmin < two_r
+            if st is not None:
+                visited = cm.min(axis=0)  # (R, W) least clearance over the points visited
+                cm_end = cm[S]
+                att_s = sblock
         else:
             idx = slice(None) if (not self.fast_path or need.all()) else np.flatnonzero(need)
+            cnt = cap.copy()
+            att_p = np.zeros((R, R, W), bool)
+            att_s = np.zeros((R, W), bool) if sblock is None else sblock.copy()
+            d_end = d[S].copy()
             part = self._resolve(zs[..., idx], d[0][..., idx], cap[:, idx],
                                  (live & (disp != 0))[:, idx], pair_add[..., idx],
                                  None if sblock is None else sblock[:, idx],
                                  None if sblock is None else first[:, idx])
             for full, sub in zip((cnt, att_p, att_s, dmin, d_end), part):
                 full[..., idx] = sub
-        z = zs[cnt, self._ii[:, :, 0], self._ww[0]] if sblock is not None or need.any() else zs[S]
+            ii, ww = self._ii[:, :, 0], self._ww[0]
+            z = zs[cnt, ii, ww]
+            touched = att_p
+            touched |= dmin < two_r
+            if st is not None:
+                visited = np.where(steps <= cnt, cm, _INF).min(axis=0)
+                cm_end = cm[cnt, ii, ww]
         self._z[...] = z
         # contacts (module doc): touching at some point of the cycle, released beyond the margin
-        touched = att_p | (dmin < two_r)
         new_p = touched & ~self._contact_pair
         touched |= self._contact_pair
         touched &= d_end < two_r + self.contact_release
         self._contact_pair = touched
         gap = dmin.min(axis=(0, 1)) - two_r
         if st is not None:
-            visited = np.where(steps <= cnt, cm, _INF).min(axis=0)  # (R, W)
-            ts = att_s | (visited < r)
+            ts = visited < r
+            if att_s is not None:
+                ts |= att_s
             new_s = ts & ~self._contact_static
             ts |= self._contact_static
-            ts &= cm[cnt, self._ii[:, :, 0], self._ww[0]] < r + self.contact_release
+            ts &= cm_end < r + self.contact_release
             self._contact_static = ts
             clearance = visited.min(axis=0) - r
         else:
@@ -567,21 +596,31 @@ class World:
         """
         p = self.params
         z = self._z
-        pair_add = self._pair_add()
-        d = self._pair_dist(z, pair_add)
+        act = self._active.astype(np.float64)  # (R, W) 1.0 / 0.0
+        d = np.abs(z[None, :, :] - z[:, None, :])  # (R, R, W)
         np.minimum(d, p.comm_range, out=d)
-        d[pair_add != 0] = 0.0
+        valid = act[:, None, :] * act[None, :, :]
+        valid *= self._not_eye
+        d *= valid
         d_r = d.sum(axis=1)
-        st = self._statics()
-        if st is not None:
-            c = self._clearance(z, st)
-            np.clip(c, 0.0, p.obstacle_range, out=c)
-            c[st[-1] != 0] = 0.0
-            d_w = c.sum(axis=1)
-        else:
-            d_w = np.zeros(z.shape)
+        d_w = np.zeros(z.shape)
+        if self.n_walls:
+            a = self._walls_z[:, 0, :]
+            ab = self._walls_z[:, 1, :] - a
+            c = geo.segment_distance(a - z[:, None, :], ab, geo.inverse_square_length(ab))
+            np.minimum(c, p.obstacle_range, out=c)
+            c *= self._wall_mask
+            d_w += c.sum(axis=1)
+        if self.n_obstacles:
+            c = np.abs(self._obstacle_z - z[:, None, :])
+            c -= self._obstacle_radius
+            np.maximum(c, 0.0, out=c)
+            np.minimum(c, p.obstacle_range, out=c)
+            c *= self._obstacle_mask
+            d_w += c.sum(axis=1)
+        d_w *= act
         d_g = np.abs(self._goal_z - z)
-        d_g[~self._active] = 0.0
+        d_g *= act
         return d_w.T, d_r.T, d_g.T
 
     def observation(self, w: int, i: int, sensing: Sensing) -> Observation:
