@@ -327,7 +327,10 @@ class World:
             per_chan = np.where(chan.transpose(1, 0, 2)[:, :, None, :] == self._chan_row, dm, _INF)
             distance = per_chan.min(axis=0)  # (R, 8, W)
             has_robot = distance < _INF
-            jbest = np.where(per_chan == distance, self._j_col, R - 1).min(axis=0)
+            if per_chan.size <= 8192:  # same result (lowest j among the nearest); faster when small
+                jbest = per_chan.argmin(axis=0)
+            else:
+                jbest = np.where(per_chan == distance, self._j_col, R - 1).min(axis=0)
             ww = self._ww
             code = enc.sensor_number(chan[jbest, self._ii, ww], self._motion_dir[jbest, ww])
             no_robot = ~has_robot

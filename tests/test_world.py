@@ -283,15 +283,16 @@ FIELDS_R = ("new_robot_contacts", "new_static_contacts", "collided", "in_contact
             "min_robot_gap", "min_static_clearance")
 
 
-def test_batch_equals_each_world_alone_and_fast_path_is_exact():
+@pytest.mark.parametrize("W, cycles", [(6, 120), (45, 40)])  # 45 worlds: the large-batch code paths
+def test_batch_equals_each_world_alone_and_fast_path_is_exact(W, cycles):
     rng = np.random.default_rng(2)
-    W, R = 6, 5
+    R = 5
     batch = _random_scene(rng, W, R, 2, 1)
     alone = [_copy_world(batch, k) for k in range(W)]
     slow = _random_scene(np.random.default_rng(2), W, R, 2, 1)
     slow.fast_path = False
     events = resolved = 0
-    for t in range(120):
+    for t in range(cycles):
         b = rng.integers(0, 32, (W, R))
         b[rng.random((W, R)) < 0.5] = FULL
         sb, ss = batch.sense(), slow.sense()
