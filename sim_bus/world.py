@@ -41,12 +41,15 @@ Sensing (:meth:`World.sense`)
   :func:`sim_bus.geometry.wedge_disc_distance`), with the wedge taken as closed.
   Reflections are not occluded (the nearest obstacle point is what answers).
   A robot reception wins over a reflection on the same channel.
+* ``transmitting`` (default all True) switches a robot's IR transmitters: a
+  robot that does not transmit is not received by others (it still occludes
+  and is still an obstacle to move into) and gets no reflection of its own ID.
 * ``ir_loss``: every channel of every robot is dropped to NONE independently
   with that probability (one ``rng.random((W, R, 8))`` draw per call when
   ``ir_loss > 0``; no draw otherwise).
 
-Motion and contacts (:meth:`World.step`)
-----------------------------------------
+Motion and contacts (:meth:`World.step`, :meth:`World.step_velocity`)
+---------------------------------------------------------------------
 One cycle = ``params.substeps`` substeps of ``dt = cycle/substeps``.  A robot
 only ever stands on its *free trajectory* ``p0 + n*disp`` (n = moves made so
 far, 0..substeps; computed as that product, never by repeated addition, so the
@@ -163,6 +166,7 @@ class World:
     robot_id = _View()  # (W, R) int64
     active = _View()  # (W, R) bool
     reached = _View()  # (W, R) bool
+    transmitting = _View()  # (W, R) bool: the robot's IR transmitters are on (default True)
     walls = _View()  # (W, NW, 2, 2): [w, n, 0] start, [w, n, 1] end
     wall_mask = _View()  # (W, NW) bool
     obstacle_center = _View()  # (W, NO, 2)
@@ -185,6 +189,7 @@ class World:
         self._robot_id = np.repeat(np.arange(1, R + 1, dtype=np.int64)[:, None], W, axis=1)
         self._active = np.ones((R, W), bool)
         self._reached = np.zeros((R, W), bool)
+        self._transmitting = np.ones((R, W), bool)
         self._walls_z = np.zeros((NW, 2, W), np.complex128)
         self._wall_mask = np.ones((NW, W), bool)
         self._obstacle_z = np.zeros((NO, W), np.complex128)
@@ -195,7 +200,7 @@ class World:
         self._v_walls = _complex_view(self._walls_z, (2, 0, 1, 3))
         self._v_obstacle_center = _complex_view(self._obstacle_z, (1, 0, 2))
         for name in ("heading", "motion_dir", "speed", "robot_id", "active", "reached",
-                     "wall_mask", "obstacle_radius", "obstacle_mask"):
+                     "transmitting", "wall_mask", "obstacle_radius", "obstacle_mask"):
             setattr(self, "_v_" + name, getattr(self, "_" + name).T)
         self.time = np.zeros(W)
         self.rng = np.random.default_rng(seed)
@@ -287,6 +292,7 @@ class World:
         ok = dist <= p.comm_range
         ok &= act[:, None, :]
         ok &= act[None, :, :]
+        ok &= self._transmitting[None, :, :]
         ok &= self._not_eye
         in_range = ok.any()
         if NW:
@@ -379,6 +385,7 @@ class World:
                     rd = do if rd is None else np.minimum(rd, do)
             refl = rd <= p.obstacle_range
             refl &= act[:, None, :]
+            refl &= self._transmitting[:, None, :]
             if has_robot is not None:
                 refl &= ~has_robot
             kind[refl] = Reception.OBSTACLE
@@ -410,8 +417,6 @@ class World:
         """
         p = self.params
         S = p.substeps
-        r = p.robot_radius
-        two_r = 2.0 * r
         W, R = self.n_worlds, self.n_robots
         b = np.asarray(behaviour)
         if b.shape != (W, R) or b.dtype.kind not in "iu":
@@ -428,10 +433,70 @@ class World:
         disp = np.exp(1j * (self._heading + self._motion_dir * enc.SECTOR))
         disp *= self._speed_mps[self._speed] * (p.cycle / S)
         disp *= live
+        return self._integrate(disp, None, live)
+
+    def step_velocity(self, velocity: np.ndarray) -> StepResult:
+        """Move every robot with given world-frame velocities (m/s) for one control cycle.
+
+        ``velocity`` is (W, R, 2), constant over the cycle, or (S, W, R, 2), one per
+        substep (S = ``params.substeps``).  The hardware-in-the-loop simulator drives
+        the world this way (its emulated bases turn wheel speeds into velocities).
+        Blocking, contacts and arrivals are those of :meth:`step` (module doc): a robot
+        makes the substep moves of its velocity in order, a blocked move is tried again
+        in the next substep; with a constant velocity equal to a behaviour's, the result
+        is exactly that of :meth:`step`.  ``motion_dir`` and ``speed`` (what sensing
+        reports) are left to the caller; inactive and reached robots do not move, and
+        robots that reach their goal get speed 0.  Advances ``time`` by ``params.cycle``.
+        """
+        p = self.params
+        S = p.substeps
+        W, R = self.n_worlds, self.n_robots
+        v = np.asarray(velocity, dtype=np.float64)
+        if v.shape not in ((W, R, 2), (S, W, R, 2)) or not np.isfinite(v).all():
+            raise ValueError(f"velocity must be finite, of shape {(W, R, 2)} or {(S, W, R, 2)}, "
+                             f"got {v.shape}")
+        live = self._active & ~self._reached
+        dz = v[..., 0] + 1j * v[..., 1]
+        if dz.ndim == 2:
+            disp = dz.T * (p.cycle / S)
+            disp *= live
+            return self._integrate(disp, None, live)
+        moves = dz.transpose(0, 2, 1) * (p.cycle / S)  # (S, R, W)
+        moves *= live
+        path = np.zeros((S + 1, R, W), np.complex128)
+        np.cumsum(moves, axis=0, out=path[1:])
+        return self._integrate(None, path, live)
+
+    def _integrate(self, disp, path, live) -> StepResult:
+        """One cycle of motion along the free trajectories (module doc).
+
+        Either ``disp`` (R, W), the same move in every substep (trajectory point n is
+        ``p0 + n*disp``), or ``path`` (S+1, R, W), the trajectory points relative to
+        ``p0``; ``live`` (R, W) the robots that may move and arrive.
+        """
+        p = self.params
+        S = p.substeps
+        r = p.robot_radius
+        two_r = 2.0 * r
+        W, R = self.n_worlds, self.n_robots
         steps = self._steps0  # (S+1, 1, 1): the free trajectory p0 + n*disp, n = 0..S
         z0 = self._z
-        zs = steps * disp
-        zs += z0
+        if path is None:
+            def capped(cap):
+                zs = np.minimum(steps, cap) * disp
+                zs += z0
+                return zs
+            zs = steps * disp
+            zs += z0
+            mover = live & (disp != 0)
+        else:
+            steps_i = self._steps0.astype(np.int64)
+            ii, ww = self._ii[:, :, 0], self._ww[0]
+
+            def capped(cap):
+                return path[np.minimum(steps_i, cap), ii, ww] + z0
+            zs = path + z0
+            mover = live & (path[1:] != path[:-1]).any(axis=0)
         # arrivals: a robot stops at the first trajectory point within tolerance
         near = np.abs(zs - self._goal_z) <= p.goal_tolerance  # (S+1, R, W)
         near &= live
@@ -439,8 +504,7 @@ class World:
         cap = self._all_moves.copy()  # (R, W): moves a robot can make in this cycle
         if arrives.any():
             cap[arrives] = near.argmax(axis=0)[arrives]
-            zs = np.minimum(steps, cap) * disp
-            zs += z0
+            zs = capped(cap)
         acap = cap
         # static objects: they do not move, so a robot blocked by one at trajectory point n
         # stays blocked there for the rest of the cycle: a cap on its moves, exactly
@@ -453,8 +517,7 @@ class World:
                 first = np.where(bs.any(axis=0), bs.argmax(axis=0), S)
                 sblock = first < acap  # robots stopped by a wall/obstacle before any arrival
                 cap = np.minimum(acap, first)
-                zs = np.minimum(steps, cap) * disp
-                zs += z0
+                zs = capped(cap)
                 c = self._clearance(zs, st)
             cm = c.min(axis=2)  # (S+1, R, W)
         pair_add = self._pair_add()
@@ -481,7 +544,7 @@ class World:
             att_s = np.zeros((R, W), bool) if sblock is None else sblock.copy()
             d_end = d[S].copy()
             part = self._resolve(zs[..., idx], d[0][..., idx], cap[:, idx],
-                                 (live & (disp != 0))[:, idx], pair_add[..., idx],
+                                 mover[:, idx], pair_add[..., idx],
                                  None if sblock is None else sblock[:, idx],
                                  None if sblock is None else first[:, idx])
             for full, sub in zip((cnt, att_p, att_s, dmin, d_end), part):
