@@ -30,7 +30,9 @@ Sensing (:meth:`World.sense`)
   sight that only grazes a wall's end point, or runs along the wall, is not
   blocked), every disc obstacle and every third active robot's disc (blocked
   when the segment passes strictly closer than the disc radius to the disc's
-  centre, with the foot of the perpendicular strictly between the two robots).
+  centre, with the foot of the perpendicular strictly between the two robots;
+  a body whose foot falls outside could only touch the segment by overlapping
+  one of the two robots).
   It reads ``code = sensor_number(k_j, m_j)`` (k_j: j's channel holding the
   bearing j->i), j's speed level and id.  Of several robots on one channel the
   nearest wins (exact ties: the lower robot index).
