@@ -111,7 +111,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--steps-per-layer: give one positive number, or four (one per layer)")
     if args.worlds <= 0:
         raise UsageError("--worlds must be positive")
-    cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams())
+    if args.window < 1 or not 0.0 <= args.baseline_rate <= 1.0:
+        raise UsageError("--window must be >= 1 and --baseline-rate in [0, 1]")
+    cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams(),
+                      baseline_rate=args.baseline_rate, window=args.window,
+                      robot_credit=args.robot_credit)
     tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -170,7 +174,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.evaluate import evaluate, format_table
     from sim_bus.families import families
 
-    factory, name = _controller_factory(args.controller, args.tables)
+    factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed)
     fams = families(random_count=args.random, circles=tuple(args.circles))
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
@@ -197,6 +201,9 @@ def cmd_fig10(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .tables.learn import TrainConfig
+
+    train_defaults = TrainConfig()
     p = argparse.ArgumentParser(prog="locirl", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -219,6 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--worlds", type=int, default=512, help="worlds simulated side by side")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--baseline-rate", type=float, default=train_defaults.baseline_rate,
+                   help="reinforcement comparison: rate of the per-situation running mean of E (0: the paper's rule)")
+    t.add_argument("--window", type=int, default=train_defaults.window,
+                   help="evaluation interval in cycles: E over this many cycles, a collision within it "
+                        "disables the behaviour (1: one cycle, the SPEC's literal reading)")
+    t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,
+                   help="dd_r from the robot's own move only, or the whole change (SPEC 3 literally)")
     t.set_defaults(func=cmd_train)
 
     tb = sub.add_parser("tables", help="inspect table files")
@@ -233,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--random", type=int, default=20, help="random 6-robot instances")
     e.add_argument("--circles", type=int, nargs="*", default=[4, 8, 16], help="circle swap sizes")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--roulette", action="store_true", help="roulette selection instead of greedy")
     e.add_argument("--json", action="store_true")
     e.add_argument("--verbose", action="store_true", help="print every run's summary")
     e.set_defaults(func=cmd_eval)

@@ -48,13 +48,19 @@ class LayeredController:
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0) -> None:
         self.greedy = greedy
-        # plain bytes, one per situation: indexing them is the cheapest look-up Python has;
-        # UNVISITED marks rows that training never reached
-        choice = tables.greedy_choices()
-        choice[~tables.visited] = UNVISITED
-        self._choice = choice.tobytes()
-        # greedy decisions need only the argmax bytes (139,552 of them); roulette needs the scores
-        self._scores = None if greedy else tables.scores
+        if greedy:
+            # one argmax byte per situation (139,552 bytes): indexing bytes is the cheapest
+            # look-up Python has; UNVISITED marks rows that training never reached
+            choice = tables.greedy_choices()
+            choice[~tables.visited] = UNVISITED
+            self._choice = choice.tobytes()
+            self._scores = None
+            self._visited_bits = b""
+        else:
+            # roulette needs the scores themselves (one byte each) and one bit per row
+            self._choice = b""
+            self._scores = tables.scores
+            self._visited_bits = np.packbits(tables.visited).tobytes()
         self._rng = random.Random(seed)
         self._seed = seed
 
@@ -62,11 +68,11 @@ class LayeredController:
         self._rng = random.Random(self._seed)
 
     def _pick(self, row: int, fallback: int) -> int:
-        b = self._choice[row]
-        if b == UNVISITED:
-            return fallback
         if self.greedy:
-            return b
+            b = self._choice[row]
+            return fallback if b == UNVISITED else b
+        if not (self._visited_bits[row >> 3] >> (7 - (row & 7))) & 1:
+            return fallback
         weights = self._scores[row].tolist()
         total = sum(weights)
         if total <= 0:

@@ -32,7 +32,7 @@ class LayerCurriculum:
 
 
 CURRICULA = (
-    LayerCurriculum(0, 1, 0, 0, 60),
+    LayerCurriculum(0, 1, 0, 0, 100),
     LayerCurriculum(1, 2, 1, 1, 120),
     LayerCurriculum(2, 4, 1, 1, 160),
     LayerCurriculum(3, 8, 2, 2, 220),

@@ -55,9 +55,27 @@ class TrainConfig:
     physical: PhysicalParams = field(default_factory=PhysicalParams)
     learning: LearningParams = field(default_factory=LearningParams)
     layers: tuple[int, ...] = (0, 1, 2, 3)
+    #: reinforcement comparison: add E minus the situation's running mean of E (0 = the paper's rule)
+    baseline_rate: float = 0.05
+    #: evaluation interval dt in cycles: E(t) is the change of the distances over `window` cycles,
+    #: and a collision within that interval disables the behaviour (1 = one cycle, SPEC 3 literally)
+    window: int = 5
+    #: "total": dd_r is the whole change over the cycle (SPEC 3 literally); "own": only the part
+    #: the robot's own move caused (the others' move is measured against the robot standing still)
+    robot_credit: str = "own"
 
 
 ProgressFactory = Callable[[int, str], object]
+
+
+def robot_distance_sum(p_self: np.ndarray, p_other: np.ndarray, active: np.ndarray,
+                       comm_range: float) -> np.ndarray:
+    """(W, R): sum over the other active robots j of min(|p_self_i - p_other_j|, comm_range)."""
+    d = np.linalg.norm(p_self[:, :, None, :] - p_other[:, None, :, :], axis=-1)
+    np.minimum(d, comm_range, out=d)
+    mask = active[:, None, :] & active[:, :, None]
+    mask &= ~np.eye(active.shape[1], dtype=bool)[None]
+    return np.where(mask, d, 0.0).sum(axis=2)
 
 
 def _no_progress(total: int, desc: str):
@@ -69,8 +87,13 @@ def _no_progress(total: int, desc: str):
 
 
 def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: TrainConfig,
-                rng: np.random.Generator, progress: ProgressFactory = _no_progress) -> LayerStats:
-    """Train one layer in place on ``tables`` (float scores) until ``steps`` learning steps."""
+                rng: np.random.Generator, progress: ProgressFactory = _no_progress,
+                baseline: np.ndarray | None = None) -> LayerStats:
+    """Train one layer in place on ``tables`` (float scores) until ``steps`` learning steps.
+
+    ``baseline`` (per situation, float) is the running mean of E used for
+    reinforcement comparison; it is training state only and not shipped.
+    """
     from sim_bus.world import World  # the trainer drives the simulator's world model
 
     phys, lp = cfg.physical, cfg.learning
@@ -87,6 +110,20 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     cycles = np.zeros(cfg.n_worlds, dtype=np.int64)
     behaviour = np.zeros((cfg.n_worlds, cur.n_robots), dtype=np.int64)
     scores = tables.scores
+    if baseline is None:
+        baseline = np.zeros(scores.shape[0], dtype=np.float32)
+    k_rows = (1, enc.N_DIRECTIONS, len(enc.SENSOR_GROUPS), 1)[cur.layer]
+    window = max(1, cfg.window)
+    # pending evaluations, one slot per cycle of the window: what each robot looked up and did,
+    # and where it stood then; a slot is evaluated `window` cycles later
+    shape = (window, cfg.n_worlds, cur.n_robots)
+    p_rows = np.full(shape + (k_rows,), -1, dtype=np.int64)
+    p_b = np.zeros(shape, dtype=np.int64)
+    p_pos = np.zeros(shape + (2,), dtype=np.float64)
+    p_dw = np.zeros(shape)
+    p_dr = np.zeros(shape)
+    p_dg = np.zeros(shape)
+    tick = 0
     while stats.steps < steps:
         sensing = world.sense()
         deciding = world.active & ~world.reached
@@ -98,23 +135,50 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         fwd = policy.forward(gs, world.speed[idx], objs, rng)
         behaviour[:] = enc.STOP
         behaviour[idx] = fwd.behaviour
-        dw0, dr0, dg0 = world.distances()
-        result = world.step(behaviour)
-        dw1, dr1, dg1 = world.distances()
-        e = (lp.alpha * (dw1 - dw0) + lp.beta * (dr1 - dr0) - lp.gamma * (dg1 - dg0))[idx]
-        collided = result.collided[idx]
 
+        # evaluate the slot recorded `window` cycles ago against the state now
+        slot = tick % window
+        dw, dr, dg = world.distances()
+        if cfg.robot_credit == "own":
+            # d_r had the robot stood where it was while the others moved
+            dr_then = robot_distance_sum(p_pos[slot], world.pos, world.active, phys.comm_range)
+        else:
+            dr_then = p_dr[slot]
+        e = lp.alpha * (dw - p_dw[slot]) + lp.beta * (dr - dr_then) - lp.gamma * (dg - p_dg[slot])
+        rows_then = p_rows[slot]
+        w_i, r_i, c_i = np.nonzero(rows_then >= 0)
+        if w_i.size:
+            rr = rows_then[w_i, r_i, c_i]
+            bb = p_b[slot][w_i, r_i]
+            ee = e[w_i, r_i].astype(np.float32)
+            if cfg.baseline_rate > 0:
+                adv = ee - baseline[rr]
+                # mean advantage per row: many robots share a row in one cycle
+                uniq, inv, cnt = np.unique(rr, return_inverse=True, return_counts=True)
+                baseline[uniq] += cfg.baseline_rate * (np.bincount(inv, weights=adv) / cnt).astype(np.float32)
+                ee = adv
+            np.add.at(scores, (rr, bb), ee)
+            np.maximum.at(scores, (rr, bb), 0.0)
+        # record this cycle's decisions in the slot just freed
         rows = fwd.rows_of_layer(cur.layer)  # (N, k)
         used = rows >= 0
-        r_i, c_i = np.nonzero(used)
-        if r_i.size:
-            rr = rows[r_i, c_i]
-            bb = fwd.behaviour[r_i]
-            np.add.at(scores, (rr, bb), e[r_i].astype(np.float32))
-            np.maximum.at(scores, (rr, bb), 0.0)
-            hit = collided[r_i]
-            scores[rr[hit], bb[hit]] = 0.0
-            tables.visited[rr] = True
+        p_rows[slot] = -1
+        p_rows[slot][idx] = rows
+        p_b[slot][idx] = fwd.behaviour
+        p_pos[slot] = world.pos
+        p_dw[slot], p_dr[slot], p_dg[slot] = dw, dr, dg
+        tables.visited[rows[used]] = True
+        tick += 1
+
+        result = world.step(behaviour)
+        # a collision disables every behaviour of the robot still waiting for its evaluation
+        hit_w, hit_i = np.nonzero(result.collided & world.active)
+        if hit_w.size:
+            hr = p_rows[:, hit_w, hit_i, :]  # (window, M, k)
+            hb = np.broadcast_to(p_b[:, hit_w, hit_i][..., None], hr.shape)
+            ok = hr >= 0
+            scores[hr[ok], hb[ok]] = 0.0
+            p_rows[:, hit_w, hit_i, :] = -1
         n_steps = int(used.any(axis=1).sum())
         stats.steps += n_steps
         stats.robot_cycles += int(deciding.sum())
@@ -129,6 +193,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
                 write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
             world.reset_contacts(done)
             cycles[done] = 0
+            p_rows[:, done] = -1
             stats.episodes += int(done.sum())
         if stats.robot_cycles and (stats.robot_cycles // cfg.n_worlds) % 20 == 0:
             el = time.perf_counter() - t0
@@ -145,9 +210,10 @@ def train(cfg: TrainConfig, progress: ProgressFactory = _no_progress,
     rng = np.random.default_rng(cfg.seed)
     tables = tables or ScoreTables.fresh()
     all_stats = []
+    baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
     for layer in cfg.layers:
         all_stats.append(train_layer(tables, CURRICULA[layer], cfg.steps_per_layer[layer], cfg, rng,
-                                     progress))
+                                     progress, baseline))
     return tables, all_stats
 
 

@@ -1,0 +1,112 @@
+"""The daemon's lifecycle (the states its heartbeat carries) and its watchdog faults.
+
+::
+
+    UNCONFIGURED --configure--> INACTIVE --activate--> ACTIVE <--> SAFE_STOP
+                                   ^                     |            |
+                                   +---- deactivate -----+------------+
+    ACTIVE / SAFE_STOP / INACTIVE --fault--> FAULT      (stays until restart)
+    any --shutdown--> FINALIZED
+
+* ACTIVE: data verified, the controller drives (no goal or goal reached: a
+  zero command, still ACTIVE - standing still is not an error);
+* SAFE_STOP: a watchdog tripped (LOCISS silent, encoders stale, E2E not
+  valid, link down, base fault); zero command, supervising, back to ACTIVE by
+  itself when every fault has cleared;
+* FAULT: something no waiting can fix (the base's wheel count differs from the
+  config, a bug in the cycle); zero command, until the daemon is restarted.
+
+The states are :class:`drivers.messages.RuntimeState`, i.e. the DBC's
+``HEARTBEAT_RUNTIME.RuntimeState`` values.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from enum import Enum
+
+from drivers.messages import EmcyCode, RuntimeState
+
+__all__ = ["RuntimeState", "Lifecycle", "Fault", "FAULT_EMCY", "TransitionError"]
+
+
+class TransitionError(RuntimeError):
+    """A lifecycle transition that is not allowed from the current state."""
+
+
+class Fault(str, Enum):
+    """Why the daemon does not drive (SAFE_STOP or FAULT reasons)."""
+
+    LOCISS_SILENT = "locis_silent"  # no verified LOCISS window for locis_silent_cycles cycles
+    LOCISS_E2E = "locis_e2e"  # LOCISS frames arrive but their E2E stream is not VALID
+    ENCODERS_STALE = "encoders_stale"  # no accepted encoder sample for encoder_stale_s
+    ENCODERS_E2E = "encoders_e2e"  # encoder frames arrive but their E2E stream is not VALID
+    LINK_DOWN = "link_down"  # the bus is disconnected or bus-off
+    BASE_FAULT = "base_fault"  # the base reports FAULT or ESTOP
+    CONFIG_MISMATCH = "config_mismatch"  # the base drives another number of wheels (FAULT)
+    INTERNAL = "internal"  # an exception in the cycle (FAULT)
+
+    @property
+    def fatal(self) -> bool:
+        """True for the faults that put the daemon in FAULT instead of SAFE_STOP."""
+        return self in (Fault.CONFIG_MISMATCH, Fault.INTERNAL)
+
+
+#: the EMCY error code the daemon sends when a fault appears
+FAULT_EMCY: dict[Fault, EmcyCode] = {
+    Fault.LOCISS_SILENT: EmcyCode.RPDO_TIMEOUT,
+    Fault.LOCISS_E2E: EmcyCode.E2E_ERROR,
+    Fault.ENCODERS_STALE: EmcyCode.RPDO_TIMEOUT,
+    Fault.ENCODERS_E2E: EmcyCode.E2E_ERROR,
+    Fault.LINK_DOWN: EmcyCode.CAN_ERROR_PASSIVE,
+    Fault.BASE_FAULT: EmcyCode.HARDWARE,
+    Fault.CONFIG_MISMATCH: EmcyCode.CONFIG_MISMATCH,
+    Fault.INTERNAL: EmcyCode.SOFTWARE,
+}
+
+_ALLOWED: dict[str, tuple[tuple[RuntimeState, ...], RuntimeState]] = {
+    "configure": ((RuntimeState.UNCONFIGURED,), RuntimeState.INACTIVE),
+    "activate": ((RuntimeState.INACTIVE,), RuntimeState.ACTIVE),
+    "safe_stop": ((RuntimeState.ACTIVE,), RuntimeState.SAFE_STOP),
+    "resume": ((RuntimeState.SAFE_STOP,), RuntimeState.ACTIVE),
+    "deactivate": ((RuntimeState.ACTIVE, RuntimeState.SAFE_STOP), RuntimeState.INACTIVE),
+    "fault": ((RuntimeState.INACTIVE, RuntimeState.ACTIVE, RuntimeState.SAFE_STOP),
+              RuntimeState.FAULT),
+}
+
+
+class Lifecycle:
+    """The daemon's state with checked transitions; ``on_change(old, new, reason)`` is
+    called after every change (logs, heartbeat, telemetry)."""
+
+    def __init__(self, on_change: Callable[[RuntimeState, RuntimeState, str], None] | None = None
+                 ) -> None:
+        self.state = RuntimeState.UNCONFIGURED
+        self.on_change = on_change
+        self.transitions = 0
+
+    @property
+    def driving_allowed(self) -> bool:
+        """True only while ACTIVE."""
+        return self.state is RuntimeState.ACTIVE
+
+    @property
+    def supervising(self) -> bool:
+        """True while the cycle runs (ACTIVE or SAFE_STOP)."""
+        return self.state in (RuntimeState.ACTIVE, RuntimeState.SAFE_STOP)
+
+    def transition(self, name: str, reason: str = "") -> RuntimeState:
+        """Apply transition ``name`` (a key of the table above); raises TransitionError."""
+        if name == "shutdown":
+            return self._set(RuntimeState.FINALIZED, reason)
+        allowed, target = _ALLOWED[name]
+        if self.state not in allowed:
+            raise TransitionError(f"{name} is not allowed in state {self.state.name}")
+        return self._set(target, reason)
+
+    def _set(self, new: RuntimeState, reason: str) -> RuntimeState:
+        old, self.state = self.state, new
+        if old is not new:
+            self.transitions += 1
+            if self.on_change is not None:
+                self.on_change(old, new, reason)
+        return new
