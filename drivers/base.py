@@ -10,9 +10,10 @@ so simulated lock-step time and real time behave the same.  One thread.
 Odometry integrates only encoder samples that passed E2E with OK:
 
 * REPEATED / ERROR samples are ignored;
-* WRONG_SEQUENCE, an encoder fault bit, or a gap longer than the reception
-  timeout drop the baseline (the next good sample starts a new one) and count
-  an odometry resync: with 12-bit counters a long gap could hide a wrap;
+* WRONG_SEQUENCE, an encoder fault bit, or a gap longer than
+  :attr:`BaseConfig.max_sample_gap` drop the baseline (the next good sample
+  starts a new one) and count an odometry resync: with 12-bit counters a
+  longer gap could hide a wrap;
 * lost samples inside the E2E tolerance cost nothing, because the counters are
   cumulative.
 """
@@ -39,6 +40,8 @@ from .messages import (
     ENCODER_MODULUS, MAX_WHEELS, BaseStatus, Emergency, EncoderSample, WheelCommand, WheelMode,
 )
 
+#: slack (s) when comparing clock differences with periods
+TIME_EPSILON = 1e-6
 #: the largest set-point the wheel command frame can carry (rad/s)
 WHEEL_SPEED_FIELD_LIMIT = 20.47
 
@@ -62,6 +65,18 @@ class BaseConfig:
             raise ConfigError(f"wheel_speed_limit must be in (0, {WHEEL_SPEED_FIELD_LIMIT}] rad/s")
         if not 0 < self.command_period < self.command_timeout:
             raise ConfigError("need 0 < command_period < command_timeout")
+
+    @property
+    def max_sample_gap(self) -> float:
+        """Longest time (s) between two integrated samples that cannot hide a counter wrap.
+
+        A wheel turning at 1.25 x the speed limit (overshoot, being pushed)
+        must move less than half the counter range in between; with the
+        defaults (15 rad/s, 4096 ticks/rev) that is 0.17 s, i.e. two lost
+        samples at 50 ms.
+        """
+        ticks_per_second = 1.25 * self.wheel_speed_limit * self.ticks_per_rev / (2.0 * math.pi)
+        return (ENCODER_MODULUS / 2) / ticks_per_second
 
 
 @dataclass(frozen=True, slots=True)
@@ -195,9 +210,8 @@ class BaseDriver(LifecycleComponent):
             self._drop_baseline()
             return
         ticks = sample.ticks[:n]
-        assert self._receiver is not None
-        timeout = self._receiver.checkers["BASE_Encoders"].timeout
-        if self._baseline is None or previous is None or now - previous.time > timeout:  # type: ignore[operator]
+        if (self._baseline is None or previous is None
+                or now - previous.time > self.config.max_sample_gap):
             if self._baseline is not None:
                 self.odometry.resyncs += 1
             self._baseline = ticks
@@ -226,7 +240,8 @@ class BaseDriver(LifecycleComponent):
             self.stale_commands += 1
             self._command = self._brake_command()
             self._command_set_time = now
-        if now - self._command_sent_time >= self.config.command_period:
+        # a loop running at exactly the command period must not skip a beat on float noise
+        if now - self._command_sent_time >= self.config.command_period - TIME_EPSILON:
             self._send(self._command, now)
 
     # -- commands out -------------------------------------------------------------------

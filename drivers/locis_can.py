@@ -94,6 +94,8 @@ class LocissDriver(LifecycleComponent):
         self._halves: tuple[deque[tuple[LocissReport, float]], ...] = (deque(maxlen=2),
                                                                        deque(maxlen=2))
         self._report_period = self.codec.protocol.spec("LOCISS_ReportA").period or 0.2
+        # a window older than the E2E reception timeout is not used
+        self._max_age = 1.5 * self._report_period
         self._config: LocissConfig | None = None
         self._config_sent_time = -math.inf
         self.diagnostics = LocissDiagnostics()
@@ -158,7 +160,7 @@ class LocissDriver(LifecycleComponent):
         now = self.clock() if now is None else now
         self._receiver.poll(now)
         if (self.is_active and self._config is not None
-                and now - self._config_sent_time >= self.config_period):
+                and now - self._config_sent_time >= self.config_period - 1e-6):
             self._send_config(self._config, now)
 
     def read(self, now: float | None = None) -> LocissReading:
@@ -189,11 +191,15 @@ class LocissDriver(LifecycleComponent):
                 self.diagnostics.torn_windows += 1
             return LocissReading(tuple(channels), False, None)
         channels = []
+        valid = True
         for group, (report, rx_time) in enumerate(pair):
-            channels.extend(ChannelReading(c, now - rx_time, usable[group])
-                            for c in report.channels)
+            # the stream may be fine while the newest *complete* window is old
+            # (a half lost): such a window is as stale as a silent stream
+            fresh = usable[group] and now - rx_time <= self._max_age
+            valid = valid and fresh
+            channels.extend(ChannelReading(c, now - rx_time, fresh) for c in report.channels)
         assert len(channels) == N_CHANNELS
-        return LocissReading(tuple(channels), usable[0] and usable[1], pair[0][0].cycle)
+        return LocissReading(tuple(channels), valid, pair[0][0].cycle)
 
     def _newest_complete_window(self) -> tuple[tuple[LocissReport, float], ...] | None:
         a_history, b_history = self._halves

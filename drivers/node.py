@@ -121,9 +121,10 @@ class Goal:
 class GoalReceiver:
     """Runtime side of goal set/clear: keeps the active goal.
 
-    Frames judged REPEATED are dropped (the operator may repeat a frame for
-    robustness, and repetition is then idempotent); only OK frames act.  A
-    clear whose ``goal_id`` is not the active goal's is ignored (counted), so
+    Only frames judged OK act; REPEATED ones are dropped.  Applying a goal is
+    idempotent (the same ID and position again changes nothing, not even a
+    REACHED status), which is what lets the operator send every command twice.
+    A clear whose ``goal_id`` is not the active goal's is ignored (counted), so
     a late clear cannot cancel a newer goal.
     """
 
@@ -134,7 +135,7 @@ class GoalReceiver:
         self.goal: Goal | None = None
         self.reached = False
         self.ignored_clears = 0
-        self.changes = 0  # how often the goal was set or cleared
+        self.changes = 0  # how often the goal was set, replaced or cleared
 
     @property
     def frame_ids(self) -> frozenset[int]:
@@ -149,15 +150,18 @@ class GoalReceiver:
             return rx
         record = rx.record
         if isinstance(record, GoalSet):
-            self.goal = Goal(record.goal_id, record.x, record.y, now)
-            self.reached = False
-            self.changes += 1
+            goal = self.goal
+            if goal is None or (goal.goal_id, goal.x, goal.y) != (record.goal_id, record.x,
+                                                                   record.y):
+                self.goal = Goal(record.goal_id, record.x, record.y, now)
+                self.reached = False
+                self.changes += 1
         elif isinstance(record, GoalClear):
             if self.goal is not None and self.goal.goal_id == record.goal_id:
                 self.goal = None
                 self.reached = False
                 self.changes += 1
-            else:
+            elif self.goal is not None:
                 self.ignored_clears += 1
         return rx
 
@@ -181,39 +185,43 @@ class GoalReceiver:
 class GoalSender:
     """Operator side: set and clear a robot's goal.
 
-    ``repeats`` sends the identical frame (same alive counter) that many
-    times; the runtime acts once and drops the rest as REPEATED.
+    Every command goes out ``copies`` times (default 2) with *consecutive*
+    alive counters.  Why: a runtime that last saw counter value c from an
+    earlier operator session drops a new frame that happens to carry c as
+    REPEATED; of two consecutive values at most one can be c, and applying the
+    same command twice changes nothing.
     """
 
-    def __init__(self, sink: FrameSink, *, codec: Codec | None = None) -> None:
+    def __init__(self, sink: FrameSink, *, codec: Codec | None = None, copies: int = 2) -> None:
+        if copies < 1:
+            raise ConfigError("copies must be >= 1")
         self._sender = FrameSender(codec or Codec(), sink)
-        self.sink = sink
+        self.copies = copies
         self._next_id = 1
 
-    def set_goal(self, x: float, y: float, *, goal_id: int | None = None,
-                 repeats: int = 1) -> GoalSet:
-        """Send a goal; returns the record (with the goal ID chosen if none was given)."""
+    def set_goal(self, x: float, y: float, *, goal_id: int | None = None) -> GoalSet:
+        """Send a goal; returns the record (with the goal ID chosen if none was given).
+
+        :raises EncodeError: goal id not 0..15 or a coordinate out of range.
+        """
         if goal_id is None:
             goal_id = self._next_id
         if not (isinstance(goal_id, int) and 0 <= goal_id < GOAL_ID_MODULUS):
             raise EncodeError(f"goal id must be 0..15, got {goal_id!r}")
-        self._next_id = (goal_id + 1) % GOAL_ID_MODULUS
         record = GoalSet(goal_id, float(x), float(y))
-        self._send_repeated(record, repeats)
+        self._send(record)
+        self._next_id = (goal_id + 1) % GOAL_ID_MODULUS
         return record
 
-    def clear_goal(self, goal_id: int, *, repeats: int = 1) -> GoalClear:
+    def clear_goal(self, goal_id: int) -> GoalClear:
         """Clear the goal tagged ``goal_id``."""
         record = GoalClear(goal_id)
-        self._send_repeated(record, repeats)
+        self._send(record)
         return record
 
-    def _send_repeated(self, record: GoalSet | GoalClear, repeats: int) -> None:
-        if repeats < 1:
-            raise ConfigError("repeats must be >= 1")
-        msg = self._sender.frame(record)
-        for _ in range(repeats):
-            self.sink.send(msg)
+    def _send(self, record: GoalSet | GoalClear) -> None:
+        for _ in range(self.copies):
+            self._sender.send(record)
 
 
 class SyncProducer:

@@ -282,7 +282,9 @@ class BusSupervisor:
             self._disconnect(f"open: {exc}", self.clock())
             return False
         self._consecutive_send_failures = 0
-        self._polled_bus_state = None
+        # most backends always report ACTIVE; only a *change* of bus.state is
+        # news, so that it does not override what error frames said
+        self._polled_bus_state = self._read_bus_state()
         self._backoff = self.backoff_initial
         self._set_state(LinkState.ACTIVE)
         return True
@@ -315,10 +317,7 @@ class BusSupervisor:
                 self.reconnects += 1
                 self.open()
             return
-        try:
-            bus_state = self._bus.state
-        except (can.CanError, NotImplementedError, OSError):
-            bus_state = None
+        bus_state = self._read_bus_state()
         if bus_state is not None and bus_state != self._polled_bus_state:
             self._polled_bus_state = bus_state
             mapped = _BUS_STATE_MAP.get(bus_state)
@@ -328,6 +327,12 @@ class BusSupervisor:
         if self._state is LinkState.BUS_OFF and now >= self._retry_at:
             # the controller did not announce a restart in time: reopen it ourselves
             self._disconnect("bus-off without recovery", now)
+
+    def _read_bus_state(self) -> can.BusState | None:
+        try:
+            return self._bus.state if self._bus is not None else None
+        except (can.CanError, NotImplementedError, OSError):
+            return None
 
     def _apply_link_state(self, state: LinkState, now: float) -> None:
         if state is LinkState.BUS_OFF and self._state is not LinkState.BUS_OFF:
