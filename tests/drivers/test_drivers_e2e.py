@@ -150,15 +150,20 @@ def test_wrong_length_is_an_error():
 
 
 @settings(max_examples=2000, deadline=None)
-@given(st.integers(0, 14), st.binary(min_size=6, max_size=6), st.integers(8, 63),
+@given(st.integers(0, 14), st.binary(min_size=6, max_size=6), st.integers(0, 55),
        st.integers(1, 8), st.integers(0, 255))
 def test_every_burst_up_to_8_bits_is_detected(counter: int, payload: bytes, start: int,
                                               width: int, middle: int):
-    """CRC-8 catches every error burst of length <= 8 in the protected bytes."""
+    """CRC-8 catches every error burst of length <= 8 in the protected bytes.
+
+    Bursts are contiguous in the order the CRC consumes bits (bytes 1..7, most
+    significant bit first), i.e. in the big-endian reading of the payload.
+    """
     good = frame(counter, payload)
-    start = min(start, 64 - width)
+    start = min(start, 56 - width)
     burst = 1 | (1 << (width - 1)) | ((middle << 1) & ((1 << (width - 1)) - 1))
-    corrupted = (int.from_bytes(good, "little") ^ (burst << start)).to_bytes(8, "little")
+    corrupted = (int.from_bytes(good, "big") ^ (burst << start)).to_bytes(8, "big")
+    assert corrupted[0] == good[0]
     assert not LAYOUT.crc_ok(corrupted)
 
 

@@ -114,11 +114,13 @@ def test_sync_steps_and_gaps(codec, sink, clock):
         monitor.handle(frame)
     assert monitor.step == 10 and monitor.missed_steps == 7 and monitor.out_of_order == 1
     assert monitor.counter_mismatches == 0 and monitor.latest.step_period == pytest.approx(0.05)
-    producer.send(2**32 - 1)
+    wrap = SyncMonitor(codec=codec, clock=clock)
+    producer.send(2**32 - 2)
+    producer.send()
     producer.send()  # wraps to 0
     for frame in sink.take():
-        monitor.handle(frame)
-    assert monitor.step == 0
+        wrap.handle(frame)
+    assert wrap.step == 0 and wrap.missed_steps == 0 and wrap.out_of_order == 0
 
 
 def test_sync_counter_is_canopen(codec):
