@@ -277,7 +277,7 @@ def test_cli_hub_connects_two_clients():
             can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="other")
     finally:
         proc.terminate()
-        proc.wait(timeout=5.0)
+        proc.communicate(timeout=5.0)
     assert proc.returncode == 0
 
 
