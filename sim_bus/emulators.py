@@ -1,0 +1,358 @@
+"""Device emulators: the LOCISS board and the omnidirectional base, speaking robot.dbc from the device side.
+
+Each robot has its own CAN bus; on it, :class:`LocissEmulator` and
+:class:`BaseEmulator` are the two device nodes the runtime (the daemon) talks
+to.  They use the very codec and E2E code the runtime uses
+(:mod:`drivers.codec`, :mod:`drivers.endpoint`) with the roles swapped, so a
+frame the emulators accept is a frame the real devices would accept.
+
+The emulators own no thread and no bus: the coordinator (:mod:`sim_bus.hil`)
+hands them the frames of their robot's bus (:meth:`RobotDevices.handle`) and
+drives their clocks (``now`` arguments, simulated or wall time), so both time
+modes and every transport (in-process ``virtual``, SocketCAN ``vcanN``, the
+socketcand gateway) use the same device code.
+
+LOCISS board (:class:`LocissEmulator`)
+--------------------------------------
+* Consumes ``LOCISS_Config`` (E2E checked).  Only frames with result OK are
+  used; every other frame of that identifier (bad CRC, bad length, repeated or
+  out-of-sequence counter, values outside the DBC) is rejected and counted in
+  :attr:`LocissEmulator.rejected`.
+* What the ring broadcasts comes from the *last valid* config: own ID, codes
+  ``(k - MotionDir) mod 8``, speed level; ``TxEnable`` off or ``OwnId`` 0 (and
+  the power-on state before any config) means the transmitters are off: the
+  robot is not received by others and sees no reflection of its own ID.  If no
+  valid config arrives for ``config_timeout`` (1 s, from the DBC) the board
+  keeps broadcasting with speed level 0.
+* :meth:`LocissEmulator.send_window` sends one reception window (what the world
+  model sensed for this robot, :meth:`sim_bus.world.World.sense`, already with
+  the world's ``ir_loss``) as ``LOCISS_ReportA`` and ``LOCISS_ReportB``.
+
+Omnidirectional base (:class:`BaseEmulator`)
+--------------------------------------------
+* Consumes ``BASE_WheelCmd`` (E2E checked; rejected frames counted and reported
+  modulo 256 in ``BASE_Status.RejectedCmds``).  Every OK frame feeds the
+  watchdog.  ``VELOCITY`` sets the wheel targets (clipped to the wheel speed
+  limit ``params.max_wheel_speed / wheel_radius``), ``BRAKE`` and
+  ``FAULT_RESET`` hold zero (the latter clears latched faults), ``DISABLE``
+  lets the wheels run down.
+* Wheel speeds follow their targets (all wheels together, so the body twist ramps
+  along a straight line) with the acceleration limit
+  :attr:`BaseModel.max_wheel_accel` (``None``: they follow at once, an ideal
+  drive); the body twist is the forward kinematics of the wheel speeds
+  (:func:`drivers.kinematics.body_velocity`), reduced by ``params.wheel_slip``
+  (the wheels turn, the body moves that fraction less; encoders count the
+  wheels).  The rotation part is ignored: bodies keep their heading (SPEC 1).
+* Encoders: cumulative wheel angles as 12-bit tick counters (wrapping modulo
+  4096), sampled every ``encoder_period`` (50 ms); ``params.odom_noise`` is the
+  relative standard deviation of the counted increment per sample (seeded).
+* Watchdog: when no valid command arrived for ``watchdog_timeout`` (500 ms), the
+  base brakes with ``quick_stop_decel``, goes ``WATCHDOG_STOP`` with
+  ``Fault_Watchdog`` set and sends ``EMCY_BASE`` (``RPDO_TIMEOUT``, detail =
+  the command's COB-ID); the next valid ``VELOCITY`` command resumes it
+  (``ENABLED``, ``EMCY`` error reset).  Counted in the coordinator's time, so in
+  lock-step the 500 ms are simulated time.
+* ``BASE_Status`` every ``status_period`` (100 ms).
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from drivers.codec import Codec
+from drivers.e2e import E2EState
+from drivers.endpoint import FrameReceiver, FrameSender, FrameSink
+from drivers.kinematics import OmniGeometry
+from drivers.messages import (
+    MAX_WHEELS, BaseFault, BaseState, BaseStatus, EmcyCode, EncoderSample, ErrorRegister,
+    LocissConfig, LocissReport, WheelCommand, WheelMode,
+)
+from drivers.node import EmergencyProducer
+from drivers.messages import NodeId
+from locirl_hw.observation import ChannelReport
+from locirl_hw.params import PhysicalParams
+
+__all__ = ["BaseModel", "LocissEmulator", "BaseEmulator", "RobotDevices", "DeviceCounters"]
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class BaseModel:
+    """Parameters of the emulated base (the physical ones come from :class:`PhysicalParams`)."""
+
+    geometry: OmniGeometry = field(default_factory=OmniGeometry.regular)
+    ticks_per_rev: int = 4096
+    #: rad/s^2 a wheel speed may change by; None = ideal drive (wheels follow commands at once)
+    max_wheel_accel: float | None = 50.0
+    #: rad/s^2 of the watchdog's quick stop (CiA 402 quick-stop deceleration)
+    quick_stop_decel: float = 400.0
+    watchdog_timeout: float = 0.5
+    encoder_period: float = 0.05
+    status_period: float = 0.1
+    supply_voltage: float = 24.0
+    temperature: int = 30
+
+    def wheel_limit(self, params: PhysicalParams) -> float:
+        """Largest wheel angular speed (rad/s) the base drives."""
+        return params.max_wheel_speed / self.geometry.wheel_radius
+
+
+@dataclass
+class DeviceCounters:
+    """What the emulators of one robot saw (tests and the summary read these)."""
+
+    configs_ok: int = 0
+    configs_rejected: int = 0
+    commands_ok: int = 0
+    commands_rejected: int = 0
+    watchdog_trips: int = 0
+    emcy_sent: int = 0
+    frames_unhandled: Counter = field(default_factory=Counter)  # by COB-ID, frames no device took
+
+
+class LocissEmulator:
+    """Device side of one robot's LOCISS board (see the module doc)."""
+
+    def __init__(self, sender: FrameSender, codec: Codec, counters: DeviceCounters, *,
+                 now: float = 0.0, config_timeout: float = 1.0,
+                 initial: LocissConfig | None = None) -> None:
+        self._sender = sender
+        self._receiver = FrameReceiver(codec, ("LOCISS_Config",), now=now)
+        self.counters = counters
+        self.config_timeout = config_timeout
+        self.config: LocissConfig | None = initial
+        self.config_time = now if initial is not None else -math.inf
+        self.window = 0
+
+    @property
+    def frame_ids(self) -> frozenset[int]:
+        return self._receiver.frame_ids
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        """Consume a frame; True if it was a valid config (applied)."""
+        rx = self._receiver.receive(msg, now)
+        if rx is None:
+            return False
+        if rx.fresh:
+            self.config = rx.record  # type: ignore[assignment]
+            self.config_time = now
+            self.counters.configs_ok += 1
+            return True
+        self.counters.configs_rejected += 1
+        return False
+
+    def broadcast(self, now: float) -> tuple[bool, int, int, int]:
+        """(transmitting, own id, motion direction, speed level) the ring sends at ``now``."""
+        cfg = self.config
+        if cfg is None or not cfg.transmit or cfg.own_id == 0:
+            return False, 0, 0 if cfg is None else cfg.motion_dir, 0
+        speed = cfg.speed if now - self.config_time <= self.config_timeout else 0
+        return True, cfg.own_id, cfg.motion_dir, speed
+
+    def send_window(self, channels: tuple[ChannelReport, ...]) -> None:
+        """Send one reception window (8 channel reports by physical channel) as two frames."""
+        a, b = LocissReport.split(self.window % 16, channels)
+        self._sender.send(a)
+        self._sender.send(b)
+        self.window += 1
+
+
+class BaseEmulator:
+    """Device side of one robot's omnidirectional base (see the module doc)."""
+
+    def __init__(self, sender: FrameSender, codec: Codec, counters: DeviceCounters,
+                 model: BaseModel, params: PhysicalParams, rng: np.random.Generator, *,
+                 now: float = 0.0) -> None:
+        self.model = model
+        self.params = params
+        self.counters = counters
+        self._sender = sender
+        self._emcy = EmergencyProducer(sender.sink, NodeId.BASE, codec=codec)
+        self._receiver = FrameReceiver(codec, ("BASE_WheelCmd",), now=now)
+        self._cmd_id = codec.protocol.spec("BASE_WheelCmd").frame_id
+        self.rng = rng
+        n = model.geometry.n_wheels
+        self.n_wheels = n
+        self.limit = model.wheel_limit(params)
+        self.state = BaseState.DISABLED
+        self.faults = BaseFault.NONE
+        self.target = np.zeros(n)
+        self.speed = np.zeros(n)  # actual wheel speeds, rad/s
+        self.angle = np.zeros(n)  # true cumulative wheel angles, rad
+        self.counted = np.zeros(n)  # what the encoders counted (with noise), rad
+        self._counted_at_sample = np.zeros(n)
+        self._angle_at_sample = np.zeros(n)
+        self.last_command: WheelCommand | None = None
+        self.last_command_time = -math.inf  # time of the last valid command
+        self.quick_stop = False
+        #: (time, event) of state changes, for tests and the report
+        self.events: list[tuple[float, str]] = []
+
+    @property
+    def frame_ids(self) -> frozenset[int]:
+        return self._receiver.frame_ids
+
+    # --- commands -----------------------------------------------------------------
+
+    def handle(self, msg: can.Message, now: float) -> bool:
+        """Consume a frame; True if it was a valid wheel command (applied)."""
+        rx = self._receiver.receive(msg, now)
+        if rx is None:
+            return False
+        if not rx.fresh:
+            self.counters.commands_rejected += 1
+            if self._receiver.state("BASE_WheelCmd") is E2EState.INVALID:
+                self.faults |= BaseFault.COMMAND_E2E
+            return False
+        self.counters.commands_ok += 1
+        if self._receiver.state("BASE_WheelCmd") is E2EState.VALID:
+            self.faults &= ~BaseFault.COMMAND_E2E
+        cmd: WheelCommand = rx.record  # type: ignore[assignment]
+        self.apply(cmd, now)
+        return True
+
+    def apply(self, cmd: WheelCommand, now: float) -> None:
+        """Act on one valid command (feeds the watchdog)."""
+        self.last_command = cmd
+        self.last_command_time = now
+        mode = cmd.mode
+        if mode == WheelMode.VELOCITY:
+            if self.state == BaseState.WATCHDOG_STOP:
+                self.faults &= ~BaseFault.WATCHDOG_EXPIRED
+                self._send_emcy(EmcyCode.ERROR_RESET, 0)
+                self.events.append((now, "watchdog_resume"))
+            self.state = BaseState.ENABLED
+            self.quick_stop = False
+            self.target = np.clip(np.asarray(cmd.speeds[:self.n_wheels], float),
+                                  -self.limit, self.limit)
+        elif mode == WheelMode.DISABLE:
+            self.state = BaseState.DISABLED
+            self.target = np.zeros(self.n_wheels)
+        else:  # BRAKE, FAULT_RESET: hold zero
+            if mode == WheelMode.FAULT_RESET:
+                self.faults = BaseFault.NONE
+            if self.state != BaseState.WATCHDOG_STOP:
+                self.state = BaseState.ENABLED
+            self.target = np.zeros(self.n_wheels)
+
+    def check_watchdog(self, now: float) -> bool:
+        """Trip the watchdog if no valid command arrived for ``watchdog_timeout``; True on a trip."""
+        if self.state != BaseState.ENABLED or now - self.last_command_time <= self.model.watchdog_timeout:
+            return False
+        self.state = BaseState.WATCHDOG_STOP
+        self.faults |= BaseFault.WATCHDOG_EXPIRED
+        self.target = np.zeros(self.n_wheels)
+        self.quick_stop = True
+        self.counters.watchdog_trips += 1
+        self.events.append((now, "watchdog_stop"))
+        self._send_emcy(EmcyCode.RPDO_TIMEOUT, ErrorRegister.COMMUNICATION, self._cmd_id)
+        return True
+
+    def _send_emcy(self, code: int, register: int, detail: int = 0) -> None:
+        self._emcy.send(code, register, detail)
+        self.counters.emcy_sent += 1
+
+    # --- dynamics ---------------------------------------------------------------------
+
+    def advance(self, dt: float) -> np.ndarray:
+        """Run the wheels for ``dt`` seconds; returns their mean speeds over the interval (rad/s).
+
+        Speeds ramp towards the targets at the acceleration limit (exactly: a
+        ramp that reaches its target inside the interval holds it there).
+        """
+        s0, target = self.speed, self.target
+        accel = self.model.quick_stop_decel if self.quick_stop else self.model.max_wheel_accel
+        if accel is None:
+            s1 = target.copy()
+            mean = s1
+        else:
+            # coordinated ramp: the wheel with the largest gap ramps at the limit, the others
+            # proportionally, so the body twist moves on a straight line from the old to the
+            # new one (independent per-wheel ramps would make the body turn and curve)
+            gap = target - s0
+            peak = float(np.max(np.abs(gap))) if gap.size else 0.0
+            reach = peak / accel  # time to reach the target
+            if reach <= dt:
+                s1 = target.copy()
+                mean = (s0 + s1) * 0.5 * (reach / dt) + s1 * (1.0 - reach / dt)
+            else:
+                s1 = s0 + gap * (dt / reach)
+                mean = (s0 + s1) * 0.5
+        self.speed = s1
+        travel = mean * dt
+        self.angle = self.angle + travel
+        noise = self.params.odom_noise
+        if noise > 0:
+            travel = travel * (1.0 + noise * self.rng.standard_normal(self.n_wheels))
+        self.counted = self.counted + travel
+        return mean
+
+    def body_velocity(self, wheel_mean: np.ndarray) -> tuple[float, float]:
+        """Body-frame translation (m/s) for mean wheel speeds, after slip."""
+        vx, vy, _omega = self.model.geometry.pseudo_inverse @ wheel_mean
+        keep = 1.0 - self.params.wheel_slip
+        return float(vx) * keep, float(vy) * keep
+
+    @property
+    def standing(self) -> bool:
+        """True when every wheel is at rest."""
+        return not np.any(self.speed)
+
+    # --- frames out ---------------------------------------------------------------------
+
+    def encoder_sample(self) -> EncoderSample:
+        ticks = np.floor(self.counted * (self.model.ticks_per_rev / TWO_PI)).astype(np.int64) % 4096
+        return EncoderSample(tuple(int(t) for t in ticks), 0)
+
+    def send_encoders(self) -> None:
+        self._sender.send(self.encoder_sample())
+
+    def status(self) -> BaseStatus:
+        return BaseStatus(self.state, self.faults, self.n_wheels, self.model.supply_voltage,
+                          self.model.temperature, self.counters.commands_rejected % 256)
+
+    def send_status(self) -> None:
+        self._sender.send(self.status())
+
+
+class RobotDevices:
+    """The two device nodes on one robot's bus, sharing one bus connection (``sink``).
+
+    :meth:`handle` routes a frame from the bus to the emulator that consumes it;
+    anything else seen on the bus (the runtime's heartbeat, frames of unknown
+    identifiers) is counted per COB-ID in ``counters.frames_unhandled``.
+    """
+
+    #: the runtime's frames the devices see but have no use for
+    _IGNORED_NAMES = ("HEARTBEAT_RUNTIME", "EMCY_RUNTIME", "SYNC", "GOAL_Set", "GOAL_Clear")
+
+    def __init__(self, sink: FrameSink, params: PhysicalParams, model: BaseModel, *,
+                 codec: Codec | None = None, rng: np.random.Generator | None = None,
+                 now: float = 0.0, initial_config: LocissConfig | None = None) -> None:
+        self.codec = codec or Codec()
+        self.counters = DeviceCounters()
+        self.sender = FrameSender(self.codec, sink)
+        self.locis = LocissEmulator(self.sender, self.codec, self.counters, now=now,
+                                    initial=initial_config)
+        self.base = BaseEmulator(self.sender, self.codec, self.counters, model, params,
+                                 rng if rng is not None else np.random.default_rng(0), now=now)
+        self._routes = {fid: self.locis.handle for fid in self.locis.frame_ids}
+        self._routes.update({fid: self.base.handle for fid in self.base.frame_ids})
+        self._known = frozenset(self.codec.protocol.spec(n).frame_id for n in self._IGNORED_NAMES)
+
+    def handle(self, msg: can.Message, now: float) -> str | None:
+        """Give one frame to its device: "config"/"command" if one was applied, else None."""
+        route = None if (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame) \
+            else self._routes.get(msg.arbitration_id)
+        if route is None:
+            if msg.is_extended_id or msg.arbitration_id not in self._known:
+                self.counters.frames_unhandled[msg.arbitration_id] += 1
+            return None
+        if route(msg, now):
+            return "config" if route == self.locis.handle else "command"
+        return None

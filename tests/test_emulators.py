@@ -1,0 +1,251 @@
+"""Device emulators (sim_bus.emulators): the LOCISS board and the base, from the device side of robot.dbc."""
+from __future__ import annotations
+
+import itertools
+import math
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from drivers.base import BaseDriver
+from drivers.codec import Codec, default_dbc_path
+from drivers.endpoint import FrameSender
+from drivers.messages import (
+    BaseFault, BaseState, EmcyCode, Emergency, LocissConfig, WheelCommand, WheelMode,
+)
+from locirl_hw.observation import ChannelReport, Reception
+from locirl_hw.params import PhysicalParams
+from sim_bus.emulators import BaseModel, RobotDevices
+
+pytestmark = pytest.mark.timeout(30)
+_names = itertools.count()
+
+
+class Wire:
+    """Two virtual buses on one channel: the devices' and a host's."""
+
+    def __init__(self, **model):
+        chan = f"emu-test-{next(_names)}"
+        self.dev_bus = can.Bus(interface="virtual", channel=chan)
+        self.host_bus = can.Bus(interface="virtual", channel=chan)
+        self.codec = Codec()
+        self.devices = RobotDevices(self.dev_bus, PhysicalParams(), BaseModel(**model),
+                                    rng=np.random.default_rng(1))
+        self.host = FrameSender(Codec(self.codec.protocol), self.host_bus)
+
+    def deliver(self, now: float) -> list[str | None]:
+        """Hand every frame the host sent to the devices."""
+        out = []
+        while (msg := self.dev_bus.recv(timeout=0)) is not None:
+            out.append(self.devices.handle(msg, now))
+        return out
+
+    def host_frames(self) -> list:
+        out = []
+        while (msg := self.host_bus.recv(timeout=0)) is not None:
+            out.append((msg, self.codec.decode(msg)))
+        return out
+
+    def close(self):
+        self.dev_bus.shutdown()
+        self.host_bus.shutdown()
+
+
+@pytest.fixture
+def wire():
+    w = Wire()
+    yield w
+    w.close()
+
+
+def test_config_is_obeyed_and_bad_configs_are_rejected_and_counted(wire):
+    loc = wire.devices.locis
+    assert loc.broadcast(0.0) == (False, 0, 0, 0)  # power-on: transmitters off until configured
+    wire.host.send(LocissConfig(5, 3, 2, True))
+    assert wire.deliver(0.0) == ["config"]
+    assert loc.broadcast(0.1) == (True, 5, 3, 2)
+    # corrupted CRC
+    bad = wire.host.frame(LocissConfig(5, 4, 1, True))
+    bad.data[0] ^= 0xFF
+    wire.host_bus.send(bad)
+    # repetition of the last good frame (same alive counter)
+    good = wire.host.frame(LocissConfig(5, 6, 3, True))
+    wire.host_bus.send(good)
+    wire.host_bus.send(good)
+    # wrong length
+    short = wire.host.frame(LocissConfig(5, 1, 1, True))
+    short.data = short.data[:5]
+    short.dlc = 5
+    wire.host_bus.send(short)
+    res = wire.deliver(0.2)
+    assert res == [None, "config", None, None]
+    assert wire.devices.counters.configs_rejected == 3
+    assert loc.broadcast(0.2) == (True, 5, 6, 3)  # the last *valid* config
+    # no valid config for more than 1 s: keeps its ID and codes, speed level 0
+    assert loc.broadcast(1.3) == (True, 5, 6, 0)
+    wire.host.send(LocissConfig(5, 6, 3, False))
+    wire.deliver(1.4)
+    assert loc.broadcast(1.4)[0] is False  # TxEnable off
+
+
+def test_unknown_and_foreign_frames_are_counted_not_used(wire):
+    wire.host_bus.send(can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False))
+    wire.host_bus.send(can.Message(arbitration_id=0x203, data=bytes(8), is_extended_id=True))
+    wire.host_bus.send(can.Message(arbitration_id=0x203, is_remote_frame=True, is_extended_id=False))
+    assert wire.deliver(0.0) == [None, None, None]
+    assert sum(wire.devices.counters.frames_unhandled.values()) == 3
+    assert wire.devices.counters.commands_ok == 0
+
+
+def test_locis_window_frames_decode_with_cantools(wire):
+    db = cantools.database.load_file(str(default_dbc_path()))
+    chans = [ChannelReport()] * 8
+    chans[1] = ChannelReport(Reception.ROBOT, 7, 3, 2)
+    chans[6] = ChannelReport(Reception.OBSTACLE, 4, 0, 0)
+    wire.devices.locis.send_window(tuple(chans))
+    frames = wire.host_frames()
+    assert [m.arbitration_id for m, _ in frames] == [0x182, 0x282]
+    a = db.decode_message(frames[0][0].arbitration_id, frames[0][0].data)
+    b = db.decode_message(frames[1][0].arbitration_id, frames[1][0].data)
+    assert (a["Ch1_Sender"], a["Ch1_Code"], a["Ch1_Speed"]) == (7, 3, "MEDIUM")
+    assert (b["Ch6_Sender"], b["Ch6_Reflected"]) == (4, "OWN_ID_REFLECTED")
+    assert frames[0][1].channels[1] == chans[1]
+
+
+def _tick(base, t, dt=0.05):
+    base.check_watchdog(t)
+    return base.advance(dt)
+
+
+def test_wheels_follow_commands_with_the_acceleration_limit(wire):
+    base = wire.devices.base
+    assert base.state is BaseState.DISABLED
+    wire.host.send(WheelCommand((5.0, -5.0, 0.0), WheelMode.VELOCITY))
+    wire.deliver(0.0)
+    assert base.state is BaseState.ENABLED
+    mean = _tick(base, 0.0)
+    # 50 rad/s^2: 2.5 rad/s after 50 ms, mean speed over the tick 1.25 rad/s
+    np.testing.assert_allclose(base.speed, [2.5, -2.5, 0.0])
+    np.testing.assert_allclose(mean, [1.25, -1.25, 0.0])
+    _tick(base, 0.05)
+    mean = _tick(base, 0.10)  # reaches 5 rad/s exactly at 0.1 s + 0 within this tick
+    np.testing.assert_allclose(base.speed, [5.0, -5.0, 0.0])
+    # the wheel speed limit: params.max_wheel_speed / wheel radius = 16.67 rad/s
+    wire.host.send(WheelCommand((20.0, 0.0, 0.0), WheelMode.VELOCITY))
+    wire.deliver(0.15)
+    assert base.target[0] == pytest.approx(0.5 / 0.03)
+
+
+def test_ideal_drive_follows_at_once():
+    w = Wire(max_wheel_accel=None)
+    try:
+        w.host.send(WheelCommand((3.0, 2.0, 1.0)))
+        w.deliver(0.0)
+        mean = _tick(w.devices.base, 0.0)
+        np.testing.assert_allclose(mean, [3.0, 2.0, 1.0])
+    finally:
+        w.close()
+
+
+def test_watchdog_stops_the_base_reports_it_and_resumes(wire):
+    base = wire.devices.base
+    wire.host.send(WheelCommand((8.0, 8.0, 8.0)))
+    wire.deliver(0.0)
+    t = 0.0
+    while t < 0.5 - 1e-9:  # commands stop after t = 0
+        _tick(base, t)
+        t = round(t + 0.05, 10)
+    assert base.state is BaseState.ENABLED and base.speed[0] == pytest.approx(8.0)
+    stopped_at = None
+    while t < 1.0:
+        _tick(base, t)
+        t = round(t + 0.05, 10)
+        if stopped_at is None and base.standing:
+            stopped_at = t
+    assert base.state is BaseState.WATCHDOG_STOP
+    assert base.faults & BaseFault.WATCHDOG_EXPIRED
+    assert stopped_at is not None and stopped_at <= 0.5 + 0.2 + 1e-9  # 500 ms (+ one tick to brake)
+    base.send_status()
+    frames = wire.host_frames()
+    emcy = [r for _, r in frames if isinstance(r, Emergency)]
+    assert [e.error_code for e in emcy] == [EmcyCode.RPDO_TIMEOUT]
+    status = [r for _, r in frames if type(r).__name__ == "BaseStatus"][-1]
+    assert status.state is BaseState.WATCHDOG_STOP and status.faults & BaseFault.WATCHDOG_EXPIRED
+    assert base.counters.watchdog_trips == 1
+    # the next valid VELOCITY command resumes
+    wire.host.send(WheelCommand((1.0, 1.0, 1.0)))
+    wire.deliver(t)
+    assert base.state is BaseState.ENABLED and not base.faults & BaseFault.WATCHDOG_EXPIRED
+    emcy = [r for _, r in wire.host_frames() if isinstance(r, Emergency)]
+    assert [e.error_code for e in emcy] == [EmcyCode.ERROR_RESET]
+
+
+def test_bad_commands_are_rejected_counted_and_do_not_feed_the_watchdog(wire):
+    base = wire.devices.base
+    wire.host.send(WheelCommand((4.0, 4.0, 4.0)))
+    wire.deliver(0.0)
+    for k in range(2):  # two lost to corruption: the next good one is still in sequence
+        bad = wire.host.frame(WheelCommand((9.0, 9.0, 9.0)))
+        bad.data[3] ^= 0x10  # corrupted in transit
+        wire.host_bus.send(bad)
+    replay = wire.host.frame(WheelCommand((9.0, 9.0, 9.0)))
+    wire.host_bus.send(replay)
+    wire.host_bus.send(replay)  # replayed frame: REPEATED
+    assert wire.deliver(0.3) == [None, None, "command", None]
+    assert base.counters.commands_rejected == 3
+    assert base.status().rejected_commands == 3
+    # only the one valid frame fed the watchdog (at 0.3)
+    _tick(base, 0.75)
+    assert base.state is BaseState.ENABLED
+    _tick(base, 0.85)
+    assert base.state is BaseState.WATCHDOG_STOP
+
+
+def test_host_base_driver_dead_reckons_the_emulated_base(wire):
+    """The runtime's BaseDriver, talking to the emulated base: odometry = what the wheels did."""
+    t = [0.0]
+    drv = BaseDriver(wire.host_bus, codec=Codec(wire.codec.protocol), clock=lambda: t[0])
+    drv.configure()
+    drv.activate()
+    drv.command_body_velocity(0.2, 0.1, 0.0)
+    base = wire.devices.base
+    base.send_encoders()  # the baseline, before anything moves
+    for k in range(40):  # 2 s
+        t[0] = k * 0.05
+        while (msg := wire.dev_bus.recv(timeout=0)) is not None:
+            wire.devices.handle(msg, t[0])
+        _tick(base, t[0])
+        base.send_encoders()
+        while (msg := wire.host_bus.recv(timeout=0)) is not None:
+            drv.handle(msg, t[0] + 0.05)
+        if k % 2 == 0:
+            drv.command_body_velocity(0.2, 0.1, 0.0)
+    # the wheels took 0.2 s to ramp up (here ~10 rad/s peak at 50 rad/s^2): compare with the true travel
+    vx, vy, _ = base.model.geometry.pseudo_inverse @ base.angle
+    assert drv.pose.x == pytest.approx(vx, abs=2e-3)
+    assert drv.pose.y == pytest.approx(vy, abs=2e-3), drv.pose
+    assert 0.3 < drv.pose.x < 0.4
+    assert base.encoder_sample().ticks[0] == int(math.floor(base.counted[0] * 4096 / (2 * math.pi))) % 4096
+
+
+def test_encoder_counters_wrap_and_slip_and_noise():
+    params = PhysicalParams(wheel_slip=0.25, odom_noise=0.05)
+    bus = can.Bus(interface="virtual", channel=f"emu-test-{next(_names)}")
+    try:
+        dev = RobotDevices(bus, params, BaseModel(max_wheel_accel=None), rng=np.random.default_rng(5))
+        base = dev.base
+        base.apply(WheelCommand((15.0, 15.0, 15.0)), 0.0)
+        for k in range(20):
+            base.advance(0.05)  # (no watchdog here)
+        # 15 rad/s for 1 s = 2.39 revolutions = 9778 ticks: the 12-bit counter wrapped twice
+        assert base.angle[0] == pytest.approx(15.0)
+        assert base.encoder_sample().ticks[0] < 4096
+        assert abs(base.counted[0] - 15.0) > 1e-6  # noise on the counted increments
+        assert abs(base.counted[0] - 15.0) < 15.0 * 0.05
+        vx, vy = base.body_velocity(np.array([3.0, 0.0, -3.0]))
+        vx0, vy0, _ = base.model.geometry.pseudo_inverse @ np.array([3.0, 0.0, -3.0])
+        assert (vx, vy) == pytest.approx((0.75 * vx0, 0.75 * vy0))  # slip: the body moves less
+    finally:
+        bus.shutdown()
