@@ -113,20 +113,35 @@ frame_ids = st.one_of(st.sampled_from([0x080, 0x081, 0x082, 0x083, 0x182, 0x183,
 
 @settings(max_examples=10_000, deadline=None)
 @given(frame_ids, st.binary(max_size=12), st.booleans(), st.booleans())
-def test_fuzz_codec_decode(frame_id: int, data: bytes, extended: bool, fd: bool):
-    """Random ID, DLC and data: the decoder returns a record or None, or raises DecodeError."""
-    codec = _FUZZ_CODEC
+def test_fuzz_decoders_then_good_frame_still_decodes(frame_id: int, data: bytes, extended: bool,
+                                                     fd: bool):
+    """Random ID, DLC and data through the codec and the E2E receiver, then a good frame.
+
+    The codec returns a record or None, or raises DecodeError, nothing else;
+    the receiver never raises; and the good frame that follows the garbage
+    (into the same receiver, whose state carries over from example to
+    example) still decodes.
+    """
     m = can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended, is_fd=fd)
     try:
-        codec.decode(m)
+        _FUZZ_CODEC.decode(m)
     except DecodeError:
         pass
+    _FUZZ_STATE["t"] += 0.01
+    t = _FUZZ_STATE["t"]
+    rx = _FUZZ_RECEIVER.receive(m, t)
+    assert rx is None or rx.result in (None, *E2EResult)
+    good = _FUZZ_SENDER.frame(EncoderSample((frame_id % 4096, len(data), 7)))
+    rx = _FUZZ_RECEIVER.receive(good, t + 0.005)
+    assert rx is not None and rx.record == EncoderSample((frame_id % 4096, len(data), 7))
+    # only a forged frame with a right CRC (1 in 256 random ones) can disturb the sequence
+    assert rx.result in (E2EResult.OK, E2EResult.WRONG_SEQUENCE, E2EResult.REPEATED)
 
 
-@settings(max_examples=10_000, deadline=None)
+@settings(max_examples=1000, deadline=None)
 @given(st.lists(st.tuples(frame_ids, st.binary(max_size=9)), min_size=1, max_size=6))
-def test_fuzz_receiver_then_good_frames_still_decode(garbage):
-    """Garbage never raises from the receiver, and a good stream afterwards becomes valid."""
+def test_fuzz_receiver_garbage_bursts_then_a_valid_stream(garbage):
+    """Bursts of garbage, then three good frames: the stream is OK again at once."""
     receiver = _FUZZ_RECEIVER
     t = 0.0
     receiver.reset(t)  # a fresh stream per example, without rebuilding 12 checkers
@@ -152,6 +167,7 @@ class _NullSink:
 _FUZZ_CODEC = Codec()
 _FUZZ_RECEIVER = FrameReceiver(_FUZZ_CODEC, ALL_MESSAGES)
 _FUZZ_SENDER = FrameSender(_FUZZ_CODEC, _NullSink())
+_FUZZ_STATE = {"t": 0.0}
 
 
 @settings(max_examples=2000, deadline=None)

@@ -279,7 +279,7 @@ def test_window_config_is_validated():
         E2ELayout(data_id=0x10000)
 
 
-@settings(max_examples=10_000, deadline=None)
+@settings(max_examples=2000, deadline=None)  # the codec fuzzers drive the checker 10,000 times more
 @given(st.lists(st.tuples(st.binary(max_size=10), st.floats(0, 1.0)), max_size=8))
 def test_fuzz_checker_never_raises(events):
     c = checker()

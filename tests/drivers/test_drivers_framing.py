@@ -89,20 +89,23 @@ def test_truncated_packet_then_good_packet():
 # --- fuzzing ------------------------------------------------------------------------------------
 
 @settings(max_examples=10_000, deadline=None)
-@given(st.binary(max_size=64), st.integers(0, 64), st.booleans(), frame_ids, payloads,
-       st.integers(1, 16))
-def test_fuzz_stream_garbage_and_truncation_then_good_frame(garbage: bytes, cut: int, truncate: bool,
+@given(st.binary(max_size=64), st.integers(0, 15), frame_ids, payloads, st.integers(1, 16))
+def test_fuzz_stream_garbage_and_truncation_then_good_frame(garbage: bytes, cut: int,
                                                            frame_id: int, payload: bytes,
                                                            chunk: int):
-    """Random garbage, optionally a truncated real packet, then a good one: the good one decodes."""
+    """Random garbage, a real packet truncated after ``cut`` bytes (0: none), then a good one.
+
+    Whatever came before, the good packet decodes; everything else that comes
+    out is a well-formed frame.  Bytes arrive in pieces of ``chunk``.
+    """
     decoder = FrameDecoder()
     good = encode_packet(frame_id, payload)
-    stream = garbage + (good[:cut % len(good)] if truncate else b"") + good
+    stream = garbage + good[:cut % len(good)] + good
     out = []
-    for i in range(0, len(stream), chunk):  # delivered in arbitrary pieces
+    for i in range(0, len(stream), chunk):
         out += decoder.feed(stream[i:i + chunk], now=0.0)
     assert out[-1:] == [(frame_id, payload)]
-    for fid, data in out:  # anything else that came out is a well-formed frame
+    for fid, data in out:
         assert 0 <= fid <= 0x7FF and len(data) <= 8
 
 
