@@ -200,6 +200,15 @@ def cmd_fig10(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from .runtime import RobotConfigError, run_daemon
+
+    try:
+        return run_daemon(args.config)
+    except RobotConfigError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .tables.learn import TrainConfig
 
@@ -257,6 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--out", default="fig10")
     f.set_defaults(func=cmd_fig10)
+
+    r = sub.add_parser("run", help="the on-robot daemon (runtime) of one robot, until SIGTERM/SIGINT")
+    r.add_argument("--config", required=True, help="the robot's TOML config (deploy/robot.sample.toml)")
+    r.set_defaults(func=cmd_run)
     return p
 
 

@@ -117,6 +117,9 @@ class RobotConfig:
 
     def __post_init__(self) -> None:
         _validate(self)
+        object.__setattr__(self, "start", (float(self.start[0]), float(self.start[1])))
+        if self.goal is not None:
+            object.__setattr__(self, "goal", (float(self.goal[0]), float(self.goal[1])))
 
     # -- derived values ---------------------------------------------------------------
 

@@ -1,0 +1,729 @@
+"""The on-robot runtime: one robot's control loop over its CAN bus (``locirl run``).
+
+Each cycle (200 ms) :class:`RobotDaemon` reads the hardware
+(:class:`~locirl_hw.runtime.hardware.RobotHardware`), checks the watchdogs,
+builds the :class:`~locirl_hw.observation.Observation` from the latest verified
+LOCISS window and the *dead-reckoned* pose, lets the controller (layered
+tables or rules) choose a behaviour, and executes it: new motion direction
+``(m + d) mod 8``, body velocity ``SPEED_LEVELS[s]`` in body direction
+``45 m`` degrees (the base keeps its orientation, omega 0), LOCISS transmit
+config (own id, motion direction, speed level) and the wheel command, then the
+heartbeat carrying the lifecycle state.
+
+Watchdogs (any one -> zero command and SAFE_STOP; back to ACTIVE by itself
+when all have cleared):
+
+* LOCISS silent: the newest verified window is ``locis_silent_cycles`` cycles
+  old or older (default 2: one missing window is tolerated and the robot acts
+  on the previous verified window; the second missing one stops it);
+* LOCISS E2E: report frames arrive but their E2E streams are not VALID;
+* encoders stale: no accepted encoder sample for more than ``encoder_stale_s``;
+* encoders E2E: encoder frames arrive but their E2E stream is not VALID;
+* link down (disconnected or bus-off), base FAULT/ESTOP.
+
+A base that drives another number of wheels than configured, or an exception
+in the cycle, is FAULT (zero command until restart).  No goal is not a fault:
+the daemon is ACTIVE and commands zero.  Frames that fail E2E (bad CRC,
+repeated or out-of-sequence counter) are counted by the drivers and never
+reach the controller.
+
+Time modes:
+
+* ``realtime``: the daemon's own timer on the monotonic clock (deadlines every
+  ``cycle``; the loop sleeps in the bus receive until the next deadline, so
+  frames are time-stamped as they arrive; missed deadlines, period jitter,
+  cycle cost and frame-to-command latency are measured).  With
+  ``sync_producer`` it also sends SYNC every ``sync_period`` (the DBC makes the
+  runtime the SYNC producer in real time).
+* ``lockstep``: exactly one cycle per SYNC (0x080).  On SYNC(k) the daemon's
+  clock becomes ``k * StepPeriod`` (``cycle`` if StepPeriod is 0); the frames
+  received since SYNC(k-1) are handed to the drivers with their messages'
+  times spread over the step (:func:`~locirl_hw.runtime.loop.spread_times`),
+  then one cycle runs and sends LOCISS config, wheel command and heartbeat.
+  The simulator advances once it has every robot's wheel command.
+
+In-process use (the simulator)::
+
+    d = RobotDaemon(RobotConfig(robot_id=1, bus="virtual:robot1", time_mode="lockstep"),
+                    bus=my_virtual_bus, telemetry=shared_telemetry)
+    d.start()   # configure + activate, loop thread
+    ...
+    d.stop()    # zero command, heartbeat, join
+
+Tests may instead call :meth:`RobotDaemon.configure`, :meth:`~RobotDaemon.activate`
+and :meth:`~RobotDaemon.cycle` (one synchronous cycle at a given time) themselves.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.base import StatusReading
+from drivers.errors import ConfigError as DriverConfigError, DriverError, LifecycleError
+from drivers.kinematics import Pose2D
+from drivers.messages import EmcyCode, RuntimeState, WheelCommand
+from drivers.node import Goal
+from drivers.transport import LinkState
+from locirl_hw import encoding as enc
+from locirl_hw.controllers.base import Controller, Decision
+from locirl_hw.observation import Observation, body_bearing, sensor_objects
+from locirl_hw.params import SPEED_LEVELS, PhysicalParams
+
+from .config import RobotConfig, RobotConfigError
+from .hardware import HardwareState, RobotHardware, Setpoint
+from .lifecycle import FAULT_EMCY, Fault, Lifecycle
+from .logs import close_logger, event, open_logger
+from .loop import DeadlineTimer, LoopStats, spread_times
+
+__all__ = ["RobotDaemon", "CycleResult", "build_controller", "run_daemon"]
+
+#: the loop wakes at least this often (stop requests, driver polls, reconnects)
+_IDLE_WAKE = 0.05
+#: lock step: frames buffered before a SYNC beyond this are handled at once (no SYNC coming?)
+_MAX_PENDING = 4096
+_EPS = 1e-6
+
+
+# --- controllers ------------------------------------------------------------------------------
+
+_tables_lock = threading.Lock()
+_tables_cache: dict[tuple[str, int, int, float], Any] = {}
+
+
+def _load_tables_cached(path: Path, params: PhysicalParams):
+    """Load a table file once per process (several in-process daemons share it)."""
+    from locirl_hw.tables.format import load_tables
+
+    st = path.stat()
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, params.cycle)
+    with _tables_lock:
+        tables = _tables_cache.get(key)
+        if tables is None:
+            tables = load_tables(path, params)
+            _tables_cache.clear()  # keep one table set: a new file replaces the old one
+            _tables_cache[key] = tables
+        return tables
+
+
+def build_controller(config: RobotConfig) -> Controller:
+    """The controller ``config`` asks for; a table problem is a RobotConfigError naming ``tables``."""
+    if config.controller == "rules":
+        from locirl_hw.controllers.rules import RuleController
+
+        return RuleController()
+    from locirl_hw.controllers.layered import LayeredController
+    from locirl_hw.tables.format import TableFileError
+
+    path = config.tables_path
+    params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance)
+    try:
+        tables = _load_tables_cached(path, params)
+    except OSError as exc:
+        raise RobotConfigError(f"{config.source}: tables: {path}: cannot read table file: "
+                               f"{exc.strerror or exc}") from None
+    except TableFileError as exc:
+        raise RobotConfigError(f"{config.source}: tables: {exc}") from None
+    return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id)
+
+
+# --- results ------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CycleResult:
+    """What one cycle saw and did (returned by :meth:`RobotDaemon.cycle`)."""
+
+    cycle: int
+    now: float
+    state: RuntimeState
+    faults: frozenset[Fault]
+    pose: Pose2D
+    motion_dir: int
+    speed: int
+    behaviour: int | None  # the controller's choice; None when it was not asked
+    decision: Decision | None
+    observation: Observation | None
+    command: WheelCommand | None
+    goal_distance: float | None
+    goal_reached: bool
+    cost_s: float
+    #: newest LOCISS window's arrival -> wheel command (daemon clock); NaN if no decision
+    latency_s: float = math.nan
+
+
+@dataclass
+class _Counters:
+    decisions: int = 0
+    safe_stop_cycles: int = 0
+    state_cycles: dict[str, int] = field(default_factory=dict)
+
+
+# --- the daemon ---------------------------------------------------------------------------------
+
+class RobotDaemon:
+    """One robot's runtime.  Thread-safe only in :meth:`start`/:meth:`stop`; everything
+    else runs in the thread that owns the loop (the loop thread after :meth:`start`).
+
+    :param config: the robot's configuration.
+    :param bus: a python-can bus to use instead of opening ``config.bus`` (the
+        simulator's virtual bus); the daemon never shuts a handed-in bus down.
+    :param telemetry: a :class:`locirl_hw.telemetry.Telemetry` to log into (not
+        closed by the daemon); None opens ``config.telemetry`` (and closes it).
+    :param controller: a ready controller instead of the one ``config`` names.
+    :param clock: the real-time clock (default ``time.monotonic``).
+    :raises RobotConfigError: the controller's tables cannot be loaded.
+    """
+
+    def __init__(self, config: RobotConfig, bus: can.BusABC | None = None, telemetry: Any = None,
+                 *, controller: Controller | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.config = config
+        self._clock = clock
+        self.lockstep = config.time_mode == "lockstep"
+        self._now = 0.0 if self.lockstep else clock()
+        self._t_origin = self._now
+        self.log, self._log_handler = open_logger(f"locirl.runtime.{config.name}", config.log,
+                                                  config.log_level)
+        self.controller = controller if controller is not None else build_controller(config)
+        self.stats = LoopStats()
+        self.counters = _Counters()
+        self.lifecycle = Lifecycle(self._on_state_change)
+        self.hw = RobotHardware(config, bus, clock=lambda: self._now,
+                                on_link_change=self._on_link_change)
+        self._telemetry = telemetry
+        self._owns_telemetry = telemetry is None
+        # what the robot executes (observation inputs and LOCISS broadcast)
+        self.motion_dir = self._initial_motion_dir()
+        self.speed = 0
+        self.behaviour: int | None = None
+        self.faults: frozenset[Fault] = frozenset()
+        self.cycle_count = 0
+        self.last: CycleResult | None = None
+        self._goal: Goal | None = None
+        self._goal_reached_logged = False
+        self._step_time: float | None = None
+        self._period_warned = False
+        self._foreign_sync_warned = False
+        self._next_summary = self._now + config.summary_period
+        self._seen_emcy = (0, 0)
+        self._thread: threading.Thread | None = None
+        self._stop_event = threading.Event()
+        self._finished = False
+        self._lock = threading.Lock()
+        self.stop_reason: str | None = None
+
+    # -- small helpers ------------------------------------------------------------------------
+
+    @property
+    def state(self) -> RuntimeState:
+        return self.lifecycle.state
+
+    @property
+    def pose(self) -> Pose2D:
+        """The dead-reckoned pose (odometry frame)."""
+        return self.hw.base.pose
+
+    @property
+    def now(self) -> float:
+        """The daemon's clock: monotonic seconds, or simulated seconds in lock step."""
+        return self._now
+
+    def _initial_motion_dir(self) -> int:
+        c = self.config
+        if c.goal is None:
+            return 0
+        dx, dy = c.goal[0] - c.start[0], c.goal[1] - c.start[1]
+        if math.hypot(dx, dy) <= 0:
+            return 0
+        return enc.sector_of_angle(body_bearing(dx, dy, c.heading_rad))
+
+    def _event(self, level: int, name: str, **fields: Any) -> None:
+        event(self.log, level, name, robot=self.config.robot_id, t=round(self._now, 6), **fields)
+
+    def _on_state_change(self, old: RuntimeState, new: RuntimeState, reason: str) -> None:
+        self._event(logging.WARNING if new in (RuntimeState.SAFE_STOP, RuntimeState.FAULT)
+                    else logging.INFO, "state_change", old=old.name, new=new.name, reason=reason,
+                    cycle=self.cycle_count)
+
+    def _on_link_change(self, old: LinkState, new: LinkState) -> None:
+        self._event(logging.WARNING if new is not LinkState.ACTIVE else logging.INFO, "link_state",
+                    old=old.value, new=new.value, error=self.hw.supervisor.last_error
+                    if hasattr(self, "hw") else None)
+
+    def _heartbeat(self) -> None:
+        self.hw.send_heartbeat(self.state, self.cycle_count, behaviour=self.behaviour,
+                               motion_dir=self.motion_dir, speed=self.speed)
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """UNCONFIGURED -> INACTIVE: open the bus and telemetry, configure the drivers."""
+        with self._lock:
+            if not self.lockstep:
+                self._now = self._clock()
+            try:
+                self.hw.configure()
+            except DriverConfigError as exc:
+                raise RobotConfigError(f"{self.config.source}: bus: {exc}") from None
+            if self._telemetry is None and self.config.telemetry != "off":
+                from locirl_hw.telemetry import open_telemetry  # Rerun only when telemetry is on
+
+                self._telemetry = open_telemetry(self.config.telemetry, recording_id=self.config.recording_id,
+                                                 name=self.config.name)
+            self._event(logging.INFO, "configured", config=self.config.as_dict(), pid=os.getpid(),
+                        controller=getattr(self.controller, "name", type(self.controller).__name__))
+            self.lifecycle.transition("configure", "configured")
+            self._heartbeat()
+
+    def activate(self) -> None:
+        """INACTIVE -> ACTIVE (SAFE_STOP at once if the data are not verified yet; FAULT if the
+        base refuses): the pose starts at the configured start, the config goal is set."""
+        with self._lock:
+            if not self.lockstep:
+                self._now = self._clock()
+            c = self.config
+            try:
+                self.hw.activate()
+            except LifecycleError as exc:
+                self.lifecycle.transition("fault", str(exc))
+                self.faults = frozenset({Fault.CONFIG_MISMATCH})
+                self.hw.send_emcy(FAULT_EMCY[Fault.CONFIG_MISMATCH])
+                self._heartbeat()
+                return
+            self.hw.base.reset_pose(Pose2D(c.start[0], c.start[1], c.heading_rad))
+            if c.goal is not None and self.hw.goals.goal is None:
+                self.hw.goals.goal = Goal(0, float(c.goal[0]), float(c.goal[1]), self._now)
+            self.controller.reset()
+            self.lifecycle.transition("activate", "activated")
+            self._apply_faults(self._check(self.hw.read(self._now)))
+            self._heartbeat()
+
+    def start(self) -> None:
+        """Configure and activate (if not done yet) and run the loop in a thread of its own."""
+        if self._thread is not None:
+            raise RuntimeError("RobotDaemon already started")
+        if self.state is RuntimeState.UNCONFIGURED:
+            self.configure()
+        if self.state is RuntimeState.INACTIVE:
+            self.activate()
+        self._stop_event.clear()
+        self._thread = threading.Thread(target=self.run, args=(self._stop_event,),
+                                        name=f"locirl-{self.config.name}", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0, reason: str = "stop") -> None:
+        """Zero command, final heartbeat, drivers finalized, logs flushed; joins the loop thread."""
+        self.stop_reason = self.stop_reason or reason
+        self._stop_event.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+            if thread.is_alive():
+                self._event(logging.ERROR, "stop_timeout", timeout=timeout)
+        else:
+            self.finish()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def finish(self) -> None:
+        """The shutdown sequence (idempotent): zero command, INACTIVE, FINALIZED, close."""
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+            if not self.lockstep:
+                self._now = self._clock()
+            try:
+                if self.hw.active:
+                    self.speed = 0
+                    self.behaviour = None
+                    self.hw.write(Setpoint(self.motion_dir, 0, brake=True), self._now)
+                if self.lifecycle.supervising:
+                    self.lifecycle.transition("deactivate", self.stop_reason or "stop")
+                    self._heartbeat()
+                self.hw.deactivate()
+                self.lifecycle.transition("shutdown", self.stop_reason or "stop")
+                self._heartbeat()
+            except DriverError as exc:  # best effort: the bus may be gone
+                self._event(logging.ERROR, "shutdown_error", error=str(exc))
+            finally:
+                self._event(logging.INFO, "stopped", reason=self.stop_reason or "stop",
+                            **self.summary())
+                self.hw.shutdown()
+                if self._owns_telemetry and self._telemetry is not None:
+                    try:
+                        self._telemetry.close()
+                    except Exception as exc:  # noqa: BLE001 - telemetry must not block shutdown
+                        self._event(logging.ERROR, "telemetry_close_failed", error=str(exc))
+                close_logger(self.log, self._log_handler)
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Run the loop in this thread until ``stop`` is set, then :meth:`finish`."""
+        stop = stop or self._stop_event
+        try:
+            if self.state is RuntimeState.UNCONFIGURED:
+                self.configure()
+            if self.state is RuntimeState.INACTIVE:
+                self.activate()
+            self._event(logging.INFO, "running", time_mode=self.config.time_mode,
+                        state=self.state.name)
+            if self.lockstep:
+                self._run_lockstep(stop)
+            else:
+                self._run_realtime(stop)
+        except Exception as exc:
+            self._event(logging.CRITICAL, "loop_crashed", error=f"{type(exc).__name__}: {exc}",
+                        exc_info=True)
+            self.stop_reason = self.stop_reason or "crash"
+            raise
+        finally:
+            self.finish()
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        cfg = self.config
+        clock = self._clock
+        timer = DeadlineTimer(cfg.cycle, clock(), self.stats)
+        next_sync = clock()
+        while not stop.is_set():
+            now = clock()
+            if timer.due(now):
+                timer.begin_cycle(now)
+                self.cycle(now)
+                continue
+            wake = timer.deadline
+            if cfg.sync_producer:
+                if now >= next_sync:
+                    self.hw.send_sync()
+                    next_sync += cfg.sync_period
+                    if next_sync < now:  # fell behind: no burst of SYNCs
+                        next_sync = now + cfg.sync_period
+                wake = min(wake, next_sync)
+            frames = self.hw.receive(min(max(0.0, wake - now), _IDLE_WAKE))
+            t = clock()
+            self._now = t
+            for msg in frames:
+                self._handle(msg, t)
+            self.hw.poll(t)
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        sync_id = self.hw.sync_id
+        pending: list[can.Message] = []
+        while not stop.is_set():
+            frames = self.hw.receive(_IDLE_WAKE)
+            t_wall = time.perf_counter()
+            for msg in frames:
+                if msg.arbitration_id == sync_id and not msg.is_extended_id:
+                    if self._on_sync(msg, pending, t_wall):
+                        pending = []
+                else:
+                    pending.append(msg)
+            if len(pending) > _MAX_PENDING:
+                for msg in pending:
+                    self._handle(msg, self._now)
+                pending = []
+            self.hw.supervisor.poll()
+
+    def _on_sync(self, msg: can.Message, pending: list[can.Message], t_wall: float) -> bool:
+        """One lock-step step: True if the SYNC was new and a cycle ran."""
+        monitor = self.hw.sync
+        ignored_before = monitor.out_of_order
+        missed_before = monitor.missed_steps
+        rx = monitor.handle(msg, self._now)
+        if rx is None or rx.record is None or monitor.out_of_order != ignored_before:
+            self.stats.sync_ignored += 1
+            return False
+        sync = rx.record
+        period = sync.step_period or self.config.cycle
+        if abs(period - self.config.cycle) > _EPS and not self._period_warned:
+            self._period_warned = True
+            self._event(logging.WARNING, "sync_period_mismatch", step_period=period,
+                        cycle=self.config.cycle, note="one control cycle per SYNC regardless")
+        t = sync.step * period
+        t_prev = self._step_time if self._step_time is not None else t - period
+        t_prev = min(t_prev, t)
+        for m, ti in zip(pending, spread_times(pending, t_prev, t)):
+            self.hw.handle(m, ti)
+        self._step_time = t
+        self.stats.sync_steps += 1
+        self.stats.sync_missed_steps += monitor.missed_steps - missed_before
+        self._run_cycle(t, t_wall=t_wall)
+        return True
+
+    def _handle(self, msg: can.Message, now: float) -> None:
+        if msg.arbitration_id == self.hw.sync_id and not self.lockstep and not self._foreign_sync_warned:
+            self._foreign_sync_warned = True
+            self._event(logging.WARNING, "foreign_sync", note="another node sends SYNC on this bus")
+        self.hw.handle(msg, now)
+
+    # -- one cycle -----------------------------------------------------------------------------
+
+    def cycle(self, now: float | None = None) -> CycleResult | None:
+        """Handle every frame waiting on the bus at ``now``, then run one control cycle.
+
+        ``now`` defaults to the real-time clock (lock step: the current step's time).
+        Returns None when the daemon is not ACTIVE/SAFE_STOP/FAULT (not activated or stopped).
+        """
+        if now is None:
+            now = self._now if self.lockstep else self._clock()
+        self._now = now
+        for msg in self.hw.receive(0.0):
+            self._handle(msg, now)
+        return self._run_cycle(now)
+
+    def _check(self, hs: HardwareState) -> frozenset[Fault]:
+        c = self.config
+        faults: set[Fault] = set()
+        if hs.locis_reports is None or hs.locis_age >= c.locis_silent_cycles * c.cycle - _EPS:
+            faults.add(Fault.LOCISS_SILENT)
+        if hs.locis_e2e_invalid:
+            faults.add(Fault.LOCISS_E2E)
+        if hs.encoder_age > c.encoder_stale_s + _EPS:
+            faults.add(Fault.ENCODERS_STALE)
+        if hs.encoders_e2e_invalid:
+            faults.add(Fault.ENCODERS_E2E)
+        if hs.link not in (LinkState.ACTIVE, LinkState.ERROR_PASSIVE):
+            faults.add(Fault.LINK_DOWN)
+        if RobotHardware.base_faulted(hs.base_status):
+            faults.add(Fault.BASE_FAULT)
+        if hs.wheel_count_mismatch:
+            faults.add(Fault.CONFIG_MISMATCH)
+        return frozenset(faults)
+
+    def _apply_faults(self, faults: frozenset[Fault], hs: HardwareState | None = None) -> None:
+        """Log raised/cleared faults, send EMCY, move between ACTIVE, SAFE_STOP and FAULT."""
+        old = self.faults
+        for f in sorted(faults - old):
+            self._event(logging.WARNING, "fault_raised", fault=f.value, **self._fault_detail(f, hs))
+            self.hw.send_emcy(FAULT_EMCY[f])
+        for f in sorted(old - faults):
+            self._event(logging.INFO, "fault_cleared", fault=f.value)
+        if self.state is RuntimeState.FAULT:
+            self.faults = old | faults  # FAULT is latched: only a restart clears it
+            return
+        self.faults = faults
+        fatal = [f for f in faults if f.fatal]
+        reason = ",".join(sorted(f.value for f in faults))
+        if fatal:
+            self.lifecycle.transition("fault", reason)
+        elif faults and self.state is RuntimeState.ACTIVE:
+            self.lifecycle.transition("safe_stop", reason)
+        elif not faults and self.state is RuntimeState.SAFE_STOP:
+            self.lifecycle.transition("resume", "data valid")
+            self.hw.send_emcy(EmcyCode.ERROR_RESET)
+
+    def _fault_detail(self, f: Fault, hs: HardwareState | None) -> dict[str, Any]:
+        if hs is None:
+            return {}
+        if f in (Fault.LOCISS_SILENT, Fault.LOCISS_E2E):
+            return {"locis_age_s": round(hs.locis_age, 6) if math.isfinite(hs.locis_age) else None}
+        if f in (Fault.ENCODERS_STALE, Fault.ENCODERS_E2E):
+            return {"encoder_age_s": round(hs.encoder_age, 6) if math.isfinite(hs.encoder_age) else None}
+        if f is Fault.LINK_DOWN:
+            return {"link": hs.link.value, "error": self.hw.supervisor.last_error}
+        if f is Fault.BASE_FAULT and hs.base_status is not None:
+            st: StatusReading = hs.base_status
+            return {"base_state": st.status.state.name, "base_faults": int(st.status.faults)}
+        return {}
+
+    def _track_goal(self, now: float) -> Goal | None:
+        goal = self.hw.goals.goal
+        if goal is not self._goal:
+            if goal is None:
+                self._event(logging.INFO, "goal_cleared", goal_id=self._goal.goal_id if self._goal else None)
+            else:
+                self._event(logging.INFO, "goal_set", goal_id=goal.goal_id, x=goal.x, y=goal.y)
+            self._goal = goal
+            self._goal_reached_logged = False
+            self.controller.reset()
+        return goal
+
+    def _run_cycle(self, now: float, t_wall: float | None = None) -> CycleResult | None:
+        if self.state not in (RuntimeState.ACTIVE, RuntimeState.SAFE_STOP, RuntimeState.FAULT):
+            return None
+        t0 = time.perf_counter()
+        self._now = now
+        self.cycle_count += 1
+        self.stats.cycles += 1
+        decision: Decision | None = None
+        obs: Observation | None = None
+        command: WheelCommand | None = None
+        distance: float | None = None
+        reached = False
+        latency = math.nan
+        hs: HardwareState | None = None
+        try:
+            hs = self.hw.read(now)
+            self._apply_faults(self._check(hs), hs)
+            self._log_new_emergencies()
+            goal = self._track_goal(now)
+            pose = hs.pose
+            if goal is not None:
+                distance = math.hypot(goal.x - pose.x, goal.y - pose.y)
+            if self.state is not RuntimeState.ACTIVE:
+                # SAFE_STOP or FAULT: never move on stale or unverified data
+                self.speed, self.behaviour = 0, None
+                setpoint = Setpoint(self.motion_dir, 0, brake=True)
+                self.counters.safe_stop_cycles += 1
+            elif goal is None:
+                self.speed, self.behaviour = 0, None
+                setpoint = Setpoint(self.motion_dir, 0)
+            elif self.hw.goals.reached or distance <= self.config.goal_tolerance:  # type: ignore[operator]
+                reached = True
+                if not self.hw.goals.reached:
+                    self.hw.goals.mark_reached()
+                if not self._goal_reached_logged:
+                    self._goal_reached_logged = True
+                    self._event(logging.INFO, "goal_reached", goal_id=goal.goal_id, distance=distance,
+                                x=pose.x, y=pose.y, cycle=self.cycle_count)
+                self.speed, self.behaviour = 0, None
+                setpoint = Setpoint(self.motion_dir, 0)
+            else:
+                assert hs.locis_reports is not None  # ACTIVE implies a verified window
+                obs = Observation(hs.locis_reports, self.motion_dir, self.speed,
+                                  body_bearing(goal.x - pose.x, goal.y - pose.y, pose.theta),
+                                  distance)  # type: ignore[arg-type]
+                decision = self.controller.decide(obs)
+                b = int(decision.behaviour)
+                self.motion_dir = int(enc.new_motion_direction(self.motion_dir, b))
+                self.speed = int(enc.behaviour_speed(b))
+                self.behaviour = b
+                v = SPEED_LEVELS[self.speed]
+                angle = self.motion_dir * enc.SECTOR
+                setpoint = Setpoint(self.motion_dir, self.speed, v * math.cos(angle), v * math.sin(angle))
+                self.counters.decisions += 1
+            command = self.hw.write(setpoint, now)
+            if command is not None and decision is not None and math.isfinite(hs.locis_time):
+                latency = (now if self.lockstep else self._clock()) - hs.locis_time
+                self.stats.latency.add(latency)
+            if t_wall is not None:
+                self.stats.response.add(time.perf_counter() - t_wall)
+            self._heartbeat()
+            self.hw.poll(now)
+        except Exception as exc:  # a bug must not leave the robot driving
+            self._event(logging.CRITICAL, "cycle_failed", error=f"{type(exc).__name__}: {exc}",
+                        exc_info=True)
+            self.speed, self.behaviour = 0, None
+            try:
+                if self.state is not RuntimeState.FAULT:
+                    self.faults = self.faults | {Fault.INTERNAL}
+                    self.lifecycle.transition("fault", f"{type(exc).__name__}: {exc}")
+                    self.hw.send_emcy(FAULT_EMCY[Fault.INTERNAL])
+                command = self.hw.write(Setpoint(self.motion_dir, 0, brake=True), now)
+                self._heartbeat()
+            except Exception as exc2:  # noqa: BLE001
+                self._event(logging.CRITICAL, "fault_reaction_failed", error=str(exc2))
+        cost = time.perf_counter() - t0
+        self.stats.cycle_cost.add(cost)
+        name = self.state.name
+        self.counters.state_cycles[name] = self.counters.state_cycles.get(name, 0) + 1
+        pose = self.hw.base.pose
+        result = CycleResult(self.cycle_count, now, self.state, self.faults, pose, self.motion_dir,
+                             self.speed, self.behaviour, decision, obs, command, distance, reached, cost,
+                             latency)
+        self.last = result
+        if self.log.isEnabledFor(logging.DEBUG):
+            self._event(logging.DEBUG, "cycle", cycle=self.cycle_count, state=name,
+                        behaviour=self.behaviour, motion_dir=self.motion_dir, speed=self.speed,
+                        x=pose.x, y=pose.y, faults=sorted(f.value for f in self.faults),
+                        cost_ms=round(cost * 1e3, 3))
+        self._log_telemetry(result)
+        if now >= self._next_summary:
+            self._next_summary = now + self.config.summary_period
+            self._event(logging.INFO, "summary", **self.summary())
+        return result
+
+    def _log_new_emergencies(self) -> None:
+        counts = (len(self.hw.locis.emergencies), len(self.hw.base.emergencies))
+        if counts == self._seen_emcy:
+            return
+        for node, items, seen in (("LOCISS", self.hw.locis.emergencies, self._seen_emcy[0]),
+                                  ("BASE", self.hw.base.emergencies, self._seen_emcy[1])):
+            for e in items[seen:] if len(items) >= seen else items:
+                self._event(logging.WARNING, "device_emcy", node=node, code=f"0x{e.error_code:04X}",
+                            register=e.error_register, detail=e.detail)
+        self._seen_emcy = counts
+
+    def _log_telemetry(self, r: CycleResult) -> None:
+        tel = self._telemetry
+        if tel is None or not getattr(tel, "enabled", False):
+            return
+        trace = r.decision.trace if r.decision is not None else {}
+        single = trace.get("single")
+        groups = trace.get("groups")
+        if single is not None and r.observation is not None:
+            objs = sensor_objects(r.observation)
+            single = [b if o >= 0 else None for b, o in zip(single, objs)]
+        if groups is not None and "group_active" in trace:
+            groups = [b if on else None for b, on in zip(groups, trace["group_active"])]
+        behaviours = {"goal": trace.get("goal"), "single": single, "groups": groups,
+                      "final": r.behaviour}
+        e2e = {f"{g}.{k}": v for g, d in self.hw.e2e_totals().items() for k, v in d.items()}
+        try:
+            tel.log_daemon_cycle(r.now - (0.0 if self.lockstep else self._t_origin), self.config.robot_id,
+                                 (r.pose.x, r.pose.y, r.pose.theta), r.state.name, behaviours, e2e,
+                                 r.cost_s, r.latency_s, cycle=r.cycle)
+        except Exception as exc:  # noqa: BLE001 - telemetry never stops the robot
+            self._event(logging.ERROR, "telemetry_failed", error=f"{type(exc).__name__}: {exc}")
+            self._telemetry = None
+
+    # -- diagnostics -----------------------------------------------------------------------------
+
+    def summary(self) -> dict[str, Any]:
+        """Counters and timing so far (the periodic and the final log record)."""
+        pose = self.hw.base.pose
+        odo = self.hw.base.odometry
+        return {"cycle": self.cycle_count, "state": self.state.name,
+                "faults": sorted(f.value for f in self.faults),
+                "pose": [round(pose.x, 4), round(pose.y, 4), round(pose.theta, 5)],
+                "goal_state": self.hw.goal_state.name, "decisions": self.counters.decisions,
+                "state_cycles": dict(self.counters.state_cycles),
+                "timing": self.stats.summary(), "e2e": self.hw.e2e_totals(),
+                "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs,
+                             "encoder_faults": odo.encoder_faults},
+                "locis": {"own_id_mismatch": self.hw.locis.diagnostics.own_id_mismatch,
+                          "duplicate_id": self.hw.locis.diagnostics.duplicate_id,
+                          "torn_windows": self.hw.locis.diagnostics.torn_windows},
+                "link": self.hw.link_counters(),
+                "unrouted": {f"0x{k:03X}" if k >= 0 else "non_std": v
+                             for k, v in self.hw.router.unrouted.items()}}
+
+
+# --- the command line ----------------------------------------------------------------------------
+
+def run_daemon(config_path: str | Path) -> int:
+    """``locirl run --config FILE``: run until SIGTERM/SIGINT; 0 after a clean stop.
+
+    :raises RobotConfigError: the file, its tables or its bus string are unusable (exit 2).
+    """
+    from .config import load_config
+
+    config = load_config(config_path)
+    daemon = RobotDaemon(config)
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        daemon.stop_reason = daemon.stop_reason or signal.Signals(signum).name
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        daemon.configure()
+        daemon.activate()
+        daemon.run(stop)
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return 0

@@ -1,0 +1,324 @@
+"""The robot as the control loop sees it: a ros2_control-style hardware interface over the drivers.
+
+:class:`RobotHardware` owns the bus (through a :class:`~drivers.transport.BusSupervisor`)
+and every driver of the runtime node: the LOCISS driver, the base driver, the
+goal receiver, the heartbeat and EMCY producers and the SYNC monitor/producer.
+
+* lifecycle: :meth:`configure` (open the bus, build the E2E checkers),
+  :meth:`activate`, :meth:`deactivate` (the base brakes, LOCISS announces
+  speed 0), :meth:`shutdown`;
+* I/O: :meth:`receive` blocks until a frame arrives or the timeout passes (the
+  loop sleeps there), :meth:`handle` gives one frame to its driver(s);
+* :meth:`read` returns one :class:`HardwareState` - the latest *verified* LOCISS
+  window and its age, the encoder age, E2E verdicts, the dead-reckoned pose,
+  base status and link state; it never blocks and never guesses;
+* :meth:`write` sends the LOCISS transmit config and then the wheel command
+  (in that order: the lock-step simulator advances on the wheel command, and
+  the config must already be there for the next step).
+
+Times are the daemon's clock (monotonic seconds, or simulated seconds in lock step),
+passed in explicitly; the drivers' ``clock`` reads the same value.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+from pathlib import Path
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+
+import can
+
+from drivers.base import BaseDriver, StatusReading
+import drivers.codec as _codec_module
+from drivers.codec import Codec, Protocol
+from drivers.dispatch import FrameRouter
+from drivers.e2e import E2ECounters
+from drivers.errors import TransportError
+from drivers.kinematics import Pose2D
+from drivers.locis_can import LocissDriver, LocissReading
+from drivers.messages import (
+    BaseState, EmcyCode, ErrorRegister, GoalState, Heartbeat, NodeId, RuntimeState, Sync,
+    WheelCommand,
+)
+from drivers.node import EmergencyProducer, GoalReceiver, HeartbeatProducer, SyncMonitor, SyncProducer
+from drivers.transport import BusConfig, BusSupervisor, LinkState, open_bus, state_from_error_frame
+from locirl_hw.observation import ChannelReport
+
+from .config import RobotConfig
+
+__all__ = ["RobotHardware", "HardwareState", "Setpoint", "ReturnType", "shared_protocol"]
+
+
+class ReturnType(Enum):
+    """Result of read()/write(), as ros2_control's ``return_type``."""
+
+    OK = "ok"
+    ERROR = "error"
+
+
+@functools.lru_cache(maxsize=1)
+def shared_protocol() -> Protocol:
+    """The robot DBC, loaded once per process (immutable; shared by every daemon).
+
+    The file is located beside ``drivers/codec.py`` rather than through
+    ``drivers.codec.default_dbc_path()`` (``importlib.resources`` on the package),
+    which resolves to the wrong directory when a namespace package of the same
+    name (the test suite's ``tests/drivers/``) shadows ``drivers`` on ``sys.path``.
+    """
+    return Protocol(Path(_codec_module.__file__).with_name("robot.dbc"))
+
+
+@dataclass(frozen=True, slots=True)
+class HardwareState:
+    """What the hardware says at ``now`` (the daemon decides from this only)."""
+
+    now: float
+    #: the latest complete LOCISS window that passed E2E (by physical channel), or None
+    locis_reports: tuple[ChannelReport, ...] | None
+    #: arrival time of that window (-inf: none yet) and its age at ``now``
+    locis_time: float
+    locis_age: float
+    #: LOCISS frames are arriving but their E2E streams are not VALID
+    locis_e2e_invalid: bool
+    #: age of the latest accepted encoder sample (inf: none yet)
+    encoder_age: float
+    #: encoder frames are arriving but their E2E stream is not VALID
+    encoders_e2e_invalid: bool
+    pose: Pose2D
+    base_status: StatusReading | None
+    wheel_count_mismatch: bool
+    link: LinkState
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the loop commands in one cycle: LOCISS broadcast and body velocity.
+
+    ``brake`` sends a BRAKE (zero, hold) wheel command instead of a velocity.
+    """
+
+    motion_dir: int
+    speed: int
+    vx: float = 0.0
+    vy: float = 0.0
+    brake: bool = False
+
+
+class _BusOnce:
+    """Opener for a bus handed in by the caller: it is returned once, never reopened."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus: can.BusABC | None = bus
+
+    def __call__(self, config: BusConfig) -> can.BusABC:
+        bus, self.bus = self.bus, None
+        if bus is None:
+            raise TransportError(f"the bus handed in for {config} failed and cannot be reopened here")
+        return bus
+
+
+class RobotHardware:
+    """Bus, drivers and frame routing of one robot's runtime node."""
+
+    def __init__(self, config: RobotConfig, bus: can.BusABC | None = None, *,
+                 clock: Callable[[], float], codec: Codec | None = None,
+                 on_link_change: Callable[[LinkState, LinkState], None] | None = None) -> None:
+        self.config = config
+        self.clock = clock
+        self.codec = codec or Codec(shared_protocol())
+        self.owns_bus = bus is None
+        opener = None if bus is None else _BusOnce(bus)
+        self.supervisor = BusSupervisor(config.bus, clock=time.monotonic, opener=opener,
+                                        on_state_change=on_link_change)
+        sink = self.supervisor
+        self.locis = LocissDriver(sink, config.robot_id, codec=self.codec, clock=clock,
+                                  config_period=config.cycle)
+        self.base = BaseDriver(sink, config.base, codec=self.codec, clock=clock)
+        self.goals = GoalReceiver(codec=self.codec, clock=clock)
+        self.sync = SyncMonitor(codec=self.codec, clock=clock)
+        self.heartbeat = HeartbeatProducer(sink, codec=self.codec)
+        self.emcy = EmergencyProducer(sink, NodeId.RUNTIME, codec=self.codec)
+        self.sync_producer = SyncProducer(sink, codec=self.codec, step_period=config.sync_period)
+        self.router = FrameRouter([self.locis, self.base, self.goals, self.sync])
+        self.sync_id = self.codec.protocol.spec("SYNC").frame_id
+        enc_spec = self.codec.protocol.spec("BASE_Encoders")
+        rep_spec = self.codec.protocol.spec("LOCISS_ReportA")
+        # the E2E checkers' reception timeouts (1.5 x the DBC cycle time, drivers.e2e)
+        self._encoder_timeout = 1.5 * (enc_spec.period or 0.05)
+        self._locis_timeout = 1.5 * (rep_spec.period or config.cycle)
+        self._locis_reports: tuple[ChannelReport, ...] | None = None
+        self._locis_time = -math.inf
+        #: error frames taken by a blocking receive (the supervisor never saw them)
+        self.error_frames = 0
+        self.last_error_frame_state: LinkState | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Open the bus (a failure is retried by :meth:`poll`) and configure the drivers."""
+        self.supervisor.open()
+        for driver in (self.locis, self.base):
+            driver.configure()
+
+    def activate(self) -> None:
+        """Allow commands; restart every E2E deadline; drop what was received before.
+
+        :raises drivers.errors.LifecycleError: the base reports another wheel count.
+        """
+        self.locis.activate()
+        try:
+            self.base.activate()
+        except Exception:
+            self.locis.deactivate()
+            raise
+        self._locis_reports = None
+        self._locis_time = -math.inf
+
+    def deactivate(self) -> None:
+        """Make the devices safe (BRAKE, LOCISS speed 0) and stop commanding."""
+        for driver in (self.base, self.locis):
+            if driver.is_active:
+                driver.deactivate()
+
+    def shutdown(self) -> None:
+        """Deactivate, finalize the drivers, close the bus if this object opened it."""
+        self.deactivate()
+        for driver in (self.base, self.locis):
+            driver.shutdown()
+        if self.owns_bus:
+            self.supervisor.close()
+
+    @property
+    def active(self) -> bool:
+        return self.base.is_active and self.locis.is_active
+
+    # -- frames in ------------------------------------------------------------------------
+
+    def receive(self, timeout: float) -> list[can.Message]:
+        """Frames waiting now; if none, block up to ``timeout`` s for the next one.
+
+        ``BusSupervisor.receive`` never blocks, so the wait is one blocking
+        ``recv`` on the supervised bus; its failures are left for the
+        supervisor's next non-blocking receive to find (and reconnect).
+        """
+        frames = self.supervisor.receive()
+        if frames or timeout <= 0:
+            return frames
+        bus = self.supervisor.bus
+        if bus is None or self.supervisor.state is LinkState.BUS_OFF:
+            time.sleep(timeout)
+            return self.supervisor.receive()
+        try:
+            msg = bus.recv(timeout=timeout)
+        except (can.CanError, OSError, ValueError):
+            return self.supervisor.receive()
+        if msg is None:
+            return []
+        if msg.is_error_frame:
+            self.error_frames += 1
+            self.last_error_frame_state = state_from_error_frame(msg)
+            return self.supervisor.receive()
+        return [msg, *self.supervisor.receive()]
+
+    def handle(self, msg: can.Message, now: float) -> int:
+        """Give one frame to the drivers that consume it; returns how many took it."""
+        return self.router.route(msg, now)
+
+    def poll(self, now: float) -> None:
+        """Time-driven driver work: reconnect, E2E deadlines, command/config refresh."""
+        self.supervisor.poll()
+        self.locis.poll(now)
+        self.base.poll(now)
+
+    # -- state in ----------------------------------------------------------------------------
+
+    def read(self, now: float) -> HardwareState:
+        """The hardware's state at ``now`` (see :class:`HardwareState`)."""
+        reading: LocissReading = self.locis.read(now)
+        newest_age = min(c.age for c in reading.channels)
+        if reading.valid:
+            arrival = now - max(c.age for c in reading.channels)
+            if arrival > self._locis_time:
+                self._locis_time = arrival
+                self._locis_reports = reading.reports()
+            locis_e2e_invalid = False
+        else:
+            # frames keep coming but the E2E layer will not vouch for them
+            locis_e2e_invalid = newest_age <= self._locis_timeout
+        base = self.base
+        enc = base.encoder
+        encoder_age = math.inf if enc is None else enc.age(now)
+        encoders_e2e_invalid = (not base.encoders_usable(now)) and encoder_age <= self._encoder_timeout
+        return HardwareState(
+            now=now, locis_reports=self._locis_reports, locis_time=self._locis_time,
+            locis_age=now - self._locis_time, locis_e2e_invalid=locis_e2e_invalid,
+            encoder_age=encoder_age, encoders_e2e_invalid=encoders_e2e_invalid,
+            pose=base.pose, base_status=base.status(now),
+            wheel_count_mismatch=base.wheel_count_mismatch, link=self.supervisor.state)
+
+    @staticmethod
+    def base_faulted(status: StatusReading | None) -> bool:
+        """True if a valid base status says the base cannot drive (FAULT or ESTOP)."""
+        return (status is not None and status.valid
+                and status.status.state in (BaseState.FAULT, BaseState.ESTOP))
+
+    # -- commands out --------------------------------------------------------------------------
+
+    def write(self, setpoint: Setpoint, now: float) -> WheelCommand | None:
+        """LOCISS config, then the wheel command; returns the wheel command (None if inactive)."""
+        if not self.active:
+            return None
+        self.locis.write_config(setpoint.motion_dir, setpoint.speed, now=now)
+        if setpoint.brake:
+            return self.base.stop(now=now)
+        return self.base.command_body_velocity(setpoint.vx, setpoint.vy, 0.0, now=now)
+
+    def send_heartbeat(self, state: RuntimeState, cycle: int, *, behaviour: int | None,
+                       motion_dir: int, speed: int) -> Heartbeat:
+        goal = self.goals.goal
+        return self.heartbeat.send(state, cycle, behaviour=behaviour, motion_dir=motion_dir,
+                                   speed=speed, goal_state=self.goals.goal_state,
+                                   goal_id=0 if goal is None else goal.goal_id)
+
+    def send_emcy(self, code: EmcyCode, detail: int = 0) -> None:
+        register = ErrorRegister.NONE if code == EmcyCode.ERROR_RESET else ErrorRegister.COMMUNICATION
+        self.emcy.send(int(code), int(register), detail)
+
+    def send_sync(self) -> Sync:
+        return self.sync_producer.send()
+
+    # -- diagnostics -----------------------------------------------------------------------
+
+    def e2e_totals(self) -> dict[str, dict[str, int]]:
+        """E2E counters summed per stream group: locis, encoders, status, goal."""
+        groups = {"locis": ("LOCISS_ReportA", "LOCISS_ReportB"), "encoders": ("BASE_Encoders",),
+                  "status": ("BASE_Status",), "goal": ("GOAL_Set", "GOAL_Clear")}
+        counters: dict[str, E2ECounters] = {}
+        counters.update(self.locis.e2e_counters())
+        counters.update(self.base.e2e_counters())
+        counters.update(self.goals.counters())
+        out: dict[str, dict[str, int]] = {}
+        for group, names in groups.items():
+            total: dict[str, int] = {}
+            for name in names:
+                c = counters.get(name)
+                if c is None:
+                    continue
+                for k, v in c.as_dict().items():
+                    total[k] = total.get(k, 0) + v
+            out[group] = total
+        return out
+
+    def link_counters(self) -> dict[str, object]:
+        s = self.supervisor
+        return {"state": s.state.value, "sent": s.sent, "received": s.received,
+                "send_failures": s.send_failures, "receive_failures": s.receive_failures,
+                "error_frames": s.error_frames + self.error_frames, "reconnects": s.reconnects,
+                "last_error": s.last_error}
+
+    @property
+    def goal_state(self) -> GoalState:
+        return self.goals.goal_state
