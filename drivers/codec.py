@@ -24,7 +24,6 @@ simulation); a codec adds only its counters.
 """
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -548,10 +547,3 @@ class Codec:
             return "unknown_id"
         return None
 
-
-def is_finite_number(value: Any) -> bool:
-    """True for real, finite numbers (helpers validating physical inputs use it)."""
-    try:
-        return math.isfinite(value)
-    except TypeError:
-        return False

@@ -84,6 +84,10 @@ def write_run_outputs(out: Path, scenario, result) -> list[Path]:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     scenario = _load_scenario(args.scenario)
+    if args.bus is not None:
+        return _run_hil(args, scenario)
+    if args.processes or args.time_mode or args.telemetry != "off":
+        raise UsageError("--processes, --time-mode and --telemetry need --bus (the CAN runner)")
     from sim_bus.runner import run_direct
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
@@ -97,6 +101,47 @@ def cmd_sim(args: argparse.Namespace) -> int:
     else:
         print(format_summary(result.summary))
     return 1 if (args.strict and not result.summary["success"]) else 0
+
+
+def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
+    """``sim --bus ...`` and ``demo``: the scenario through emulated devices, CAN and daemons."""
+    from sim_bus.hil import run_hil, write_outputs
+    from .telemetry import parse_spec
+
+    if args.controller == "layered":
+        _controller_factory("layered", args.tables)  # a missing/bad table file is a usage error
+    if args.processes and args.bus == "virtual":
+        raise UsageError("--processes: daemon processes need --bus socketcand or socketcan")
+    try:
+        parse_spec(args.telemetry)
+    except ValueError as exc:
+        raise UsageError(f"--telemetry: {exc}") from None
+    out = out or args.out
+    result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
+                     processes=args.processes, time_mode=args.time_mode or "lockstep",
+                     telemetry=args.telemetry, seed=args.seed, log_dir=out,
+                     greedy=not getattr(args, "roulette", False))
+    if out:
+        written = write_outputs(Path(out), scenario, result) + result.logs
+        if args.telemetry.startswith("save:"):
+            written.append(Path(args.telemetry[5:]))
+        for p in written:
+            print(f"wrote {p}", file=sys.stderr)
+    summary = {k: v for k, v in result.summary.items() if k != "daemons"}
+    if args.json:
+        print(json.dumps(result.summary))
+    else:
+        print(format_summary({k: v for k, v in summary.items() if not isinstance(v, dict)}))
+    return 1 if (args.strict and not result.summary["success"]) else 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """SPEC 6: Fig. 16 end to end through the real stack, every output in --out."""
+    scenario = _load_scenario("fig16")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    args.telemetry = f"save:{out / (scenario.name + '.rrd')}" if not args.no_rerun else "off"
+    return _run_hil(args, scenario, out=str(out))
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -226,7 +271,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", help="write summary.json and the trajectory PNG to this directory")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--strict", action="store_true", help="exit 1 when the run is not a success")
+    s.add_argument("--bus", choices=("virtual", "socketcand", "socketcan"),
+                   help="run through the real stack: emulated devices and one daemon per robot on "
+                        "this kind of CAN bus (default: the direct runner, no bus)")
+    s.add_argument("--processes", action="store_true",
+                   help="one 'locirl run' process per robot (needs --bus socketcand or socketcan)")
+    s.add_argument("--time-mode", choices=("lockstep", "realtime"),
+                   help="with --bus: lock-step SYNC (default, deterministic) or wall-clock real time")
+    s.add_argument("--telemetry", default="off", metavar="SPEC",
+                   help="with --bus: off | save:PATH | connect:URL | spawn (Rerun)")
     s.set_defaults(func=cmd_sim)
+
+    d = sub.add_parser("demo", help="paper Fig. 16 end to end through the real stack (SPEC 6)")
+    d.add_argument("--out", default="locirl-demo", help="output directory (default ./locirl-demo/)")
+    d.add_argument("--controller", choices=("layered", "rules"), default="layered")
+    d.add_argument("--tables", help="table file (default: tables/default.lcrt)")
+    d.add_argument("--bus", choices=("virtual", "socketcand", "socketcan"), default="virtual")
+    d.add_argument("--processes", action="store_true", help="one 'locirl run' process per robot")
+    d.add_argument("--time-mode", choices=("lockstep", "realtime"), default="lockstep")
+    d.add_argument("--no-rerun", action="store_true", help="skip the Rerun recording")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--json", action="store_true", help="print the summary object as the last line")
+    d.add_argument("--strict", action="store_true", help="exit 1 when the run is not a success")
+    d.set_defaults(func=cmd_demo)
 
     t = sub.add_parser("train", help="build score tables with the four-layer curriculum")
     t.add_argument("--out", default=str(_default_tables()), help="table file to write")

@@ -1,9 +1,8 @@
-"""LOCISS drivers: over CAN (python-can virtual bus, and SocketCAN vcan where present) and over
-a UART (loop:// and a pty), with garbage, loss, torn windows and ID mismatches."""
+"""LOCISS drivers: over CAN frames (bus back-to-back in test_drivers_backtoback.py) and over a
+UART (loop:// and a pty), with garbage, loss, torn windows and ID mismatches."""
 from __future__ import annotations
 
 import os
-import socket
 import time
 
 import can
@@ -18,7 +17,6 @@ from drivers.framing import FrameDecoder, encode_packet
 from drivers.locis_can import LocissDriver
 from drivers.locis_serial import LocissSerialDriver, SerialFrameLink, SerialLinkState
 from drivers.messages import LocissConfig, LocissReport
-from drivers.transport import open_bus
 from locirl_hw.observation import NOTHING, ChannelReport, Reception
 
 OWN_ID = 7
@@ -31,65 +29,6 @@ WINDOW = (
 def window_frames(sender: FrameSender, cycle: int, channels=WINDOW) -> list[can.Message]:
     a, b = LocissReport.split(cycle % 16, list(channels))
     return [sender.frame(a), sender.frame(b)]
-
-
-def _vcan_available() -> bool:
-    try:
-        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)  # type: ignore[attr-defined]
-    except (AttributeError, OSError):
-        return False
-    try:
-        s.bind(("vcan0",))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-BUSES = [
-    pytest.param(("virtual:locis_test", "virtual:locis_test"), id="virtual"),
-    pytest.param(("socketcan:vcan0", "socketcan:vcan0"), id="socketcan", marks=[
-        pytest.mark.vcan,
-        pytest.mark.skipif(not _vcan_available(), reason="no SocketCAN vcan0 here")]),
-]
-
-
-def recv_all(bus: can.BusABC, n: int, timeout: float = 2.0) -> list[can.Message]:
-    out: list[can.Message] = []
-    deadline = time.monotonic() + timeout
-    while len(out) < n and time.monotonic() < deadline:
-        m = bus.recv(timeout=0.05)
-        if m is not None:
-            out.append(m)
-    return out
-
-
-@pytest.mark.parametrize("configs", BUSES)
-def test_back_to_back_over_a_bus(codec: Codec, clock, configs):
-    """Device emulator and host driver on two ends of one bus: reports in, config out."""
-    host_bus, device_bus = open_bus(configs[0]), open_bus(configs[1])
-    try:
-        driver = LocissDriver(host_bus, OWN_ID, codec=codec, clock=clock)
-        driver.configure()
-        driver.activate()
-        device = FrameSender(Codec(codec.protocol), device_bus)
-        for cycle in range(3):
-            clock.advance(0.2)
-            for frame in window_frames(device, cycle):
-                device_bus.send(frame)
-            for frame in recv_all(host_bus, 2):
-                assert driver.handle(frame).result is E2EResult.OK
-        reading = driver.read()
-        assert reading.valid and reading.cycle == 2
-        assert reading.reports() == WINDOW
-        assert all(c.age == pytest.approx(0.0) and c.valid for c in reading.channels)
-        driver.write_config(motion_dir=3, speed=2)
-        [config] = recv_all(device_bus, 1)
-        assert codec.decode(config) == LocissConfig(OWN_ID, 3, 2, True)
-    finally:
-        host_bus.shutdown()
-        device_bus.shutdown()
 
 
 def test_reading_ages_and_goes_invalid_on_timeout(codec, sink, clock):

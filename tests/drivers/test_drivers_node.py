@@ -5,7 +5,6 @@ import can
 import pytest
 
 from drivers.base import BaseDriver
-from drivers.codec import Codec
 from drivers.dispatch import FrameRouter
 from drivers.e2e import E2EResult
 from drivers.errors import EncodeError
