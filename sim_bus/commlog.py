@@ -114,7 +114,7 @@ def plot_timeline(path: str | Path, spans: Sequence[Span], robot_ids: Sequence[i
     fig, axes = plt.subplots(len(ids), 1, figsize=(9, 1.0 + 0.9 * len(ids)), sharex=True,
                              squeeze=False)
     for ax, rid in zip(axes[:, 0], ids):
-        rows = ids  # one row per possible sender; the robot's own row is the obstacle row
+        rows = [rid] + [s for s in ids if s != rid]  # the obstacle row (own ID) at the bottom
         for r, sender in enumerate(rows):
             bars = [(sp.start, sp.end - sp.start) for sp in spans
                     if sp.robot == rid and sp.sender == sender]

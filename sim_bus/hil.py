@@ -374,7 +374,8 @@ class HilSimulator:
         elif msg.arbitration_id == link.hb_id and not msg.is_extended_id:
             rx = link.hb_rx.receive(msg, now)
             if rx is not None and rx.fresh:
-                if link.heartbeat_wall is not None and self.options.time_mode == "realtime":
+                if (link.heartbeat_wall is not None and self._started
+                        and self.options.time_mode == "realtime"):
                     dt = wall - link.heartbeat_wall
                     self.timing.daemon_cycles += 1
                     self.timing.period_jitter.add(abs(dt - self.params.cycle))
@@ -898,7 +899,7 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
             bus: str = "virtual", processes: bool = False, time_mode: str = "lockstep",
             telemetry: str = "off", seed: int = 0, log_dir: str | Path | None = None,
             workdir: str | Path | None = None, options: HilOptions | None = None,
-            ready_timeout: float = 60.0,
+            ready_timeout: float = 60.0, greedy: bool = True,
             on_started: Callable[[HilSimulator, Any], None] | None = None) -> HilResult:
     """Run ``scenario`` end to end through the real stack: emulated devices, one CAN bus per
     robot, one daemon per robot (in this process, or ``processes=True``: one ``locirl run``
@@ -938,11 +939,12 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                     workdir = tmp.name
                 configs = robot_configs(scenario, sim, controller=controller, tables=tables,
                                         seed=seed, telemetry=str(spec), recording_id=recording_id,
-                                        log=str(Path(workdir) / "daemons.log"))
+                                        log=str(Path(workdir) / "daemons.log"), greedy=greedy)
                 daemons = ProcessDaemons(configs, workdir)
             else:
                 configs = robot_configs(scenario, sim, controller=controller, tables=tables,
-                                        seed=seed, recording_id=recording_id, log=None)
+                                        seed=seed, recording_id=recording_id, log=None,
+                                        greedy=greedy)
                 daemons = InProcessDaemons(configs, telemetry=tel)
             daemons.start()
             sim.wait_ready(ready_timeout, alive=daemons.alive)
@@ -965,3 +967,37 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
             tel.close()
         if tmp is not None:
             tmp.cleanup()
+
+
+def write_outputs(out: str | Path, scenario: Scenario, result: HilResult) -> list[Path]:
+    """summary.json, the trajectory PNG (Fig. 17 style) and the communication log (Fig. 18
+    style: ``<name>_commlog.png``, ``.csv`` and ``.txt``) of a finished run; the CAN logs and
+    the .rrd were written during the run.  Returns every file of the run in ``out``."""
+    import json
+
+    from locirl_hw.plots import plot_trajectories
+
+    from . import commlog
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rec = result.recording
+    written = [out / "summary.json"]
+    written[0].write_text(json.dumps(result.summary, indent=2) + "\n")
+    written.append(plot_trajectories(
+        out / f"{scenario.name}_trajectories.png",
+        f"{scenario.name} ({result.summary['controller']}, HIL {result.summary['time_mode']})",
+        rec.robot_ids, rec.times, rec.positions,
+        [r.start for r in scenario.robots], [r.goal for r in scenario.robots],
+        walls=[(w.start, w.end) for w in scenario.walls],
+        obstacles=[(o.center, o.radius) for o in scenario.obstacles],
+        radius=scenario.params.robot_radius))
+    spans = commlog.reception_spans(rec, scenario.params.cycle)
+    written.append(commlog.write_csv(out / f"{scenario.name}_commlog.csv", spans))
+    txt = out / f"{scenario.name}_commlog.txt"
+    txt.write_text(commlog.format_spans(spans, rec.robot_ids) + "\n")
+    written.append(txt)
+    written.append(commlog.plot_timeline(out / f"{scenario.name}_commlog.png", spans, rec.robot_ids,
+                                         rec.times[-1] if rec.times else 0.0,
+                                         title=f"{scenario.name} communication log"))
+    return written
