@@ -94,7 +94,7 @@ def wedge_segment_distance(rel_a: np.ndarray, rel_b: np.ndarray, ab: np.ndarray,
     t = np.maximum(t_proj, lo)
     np.minimum(t, hi, out=t)
     d = np.abs(rel_a + t * ab)
-    d[empty] = np.inf
+    np.copyto(d, np.inf, where=empty)
     return d
 
 
@@ -123,7 +123,7 @@ def wedge_disc_distance(rel_c: np.ndarray, radius: np.ndarray, centre_sector: np
     miss = (along <= 0) | (disc < 0)
     np.maximum(disc, 0.0, out=disc)
     entry = along - np.sqrt(disc)
-    entry[miss] = np.inf
+    np.copyto(entry, np.inf, where=miss)
     d = np.minimum(direct, np.minimum(entry[_LOWER], entry[_UPPER]))
     d[np.broadcast_to(dist < radius, d.shape)] = 0.0
     return d

@@ -227,6 +227,8 @@ class World:
         self._speed_mps = np.array(SPEED_LEVELS)
         self._ii = np.arange(R)[:, None, None]  # (R, 1, 1)
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
+        self._i_rw = (np.arange(R) * R * W)[:, None, None]  # (R, 1, 1): row i of an (R, R, W) array
+        self._heading_cache = (None, None, None)  # heading, exp(1j heading), conj edges
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
 
@@ -274,6 +276,17 @@ class World:
         d = np.abs(d)
         d += pair_add
         return d
+
+    def _edges(self) -> np.ndarray:
+        """(R, 9, 1, W) conjugated world-frame unit vectors of every robot's edge rays
+        (cached while ``heading`` does not change)."""
+        h, eh, ce = self._heading_cache
+        if h is None or not np.array_equal(h, self._heading):
+            h = self._heading.copy()
+            eh = np.exp(1j * h)
+            ce = (np.conj(eh)[:, None, :] * self._e9)[:, :, None, :]
+            self._heading_cache = (h, eh, ce)
+        return ce
 
     # --- sensing ---------------------------------------------------------------
 
@@ -339,15 +352,18 @@ class World:
                 jbest = per_chan.argmin(axis=0)
             else:
                 jbest = np.where(per_chan == distance, self._j_col, R - 1).min(axis=0)
-            ww = self._ww
-            code = enc.sensor_number(chan[jbest, self._ii, ww], self._motion_dir[jbest, ww])
+            # gathers through flat indices (much cheaper than multi-array fancy indexing)
+            jw = jbest * W
+            jw += self._ww  # (R, 8, W): flat index of (jbest, w) in an (R, W) array
+            back = chan.transpose(1, 0, 2).ravel().take(jw + self._i_rw)  # j's channel facing i
+            code = enc.sensor_number(back, self._motion_dir.ravel().take(jw))
             no_robot = ~has_robot
             code[no_robot] = 0
             sender = jbest
             sender[no_robot] = -1
-            sender_id = self._robot_id[jbest, ww]
+            sender_id = self._robot_id.ravel().take(jw)
             sender_id[no_robot] = 0
-            speed = self._speed[jbest, ww]
+            speed = self._speed.ravel().take(jw)
             speed[no_robot] = 0
             kind = has_robot.view(np.int8) * np.int8(Reception.ROBOT)
         else:
@@ -370,7 +386,7 @@ class World:
             line2 += wall_add
             near_wall = (line2 <= p.obstacle_range ** 2).any()
         if near_wall or NO:
-            ce = (np.exp(-1j * heading)[:, None, :] * self._e9)[:, :, None, :]  # (R, 9, 1, W)
+            ce = self._edges()
             rd = None
             with np.errstate(invalid="ignore", divide="ignore"):
                 if near_wall:
