@@ -247,7 +247,9 @@ class RobotDaemon:
         return enc.sector_of_angle(body_bearing(dx, dy, c.heading_rad))
 
     def _event(self, level: int, name: str, **fields: Any) -> None:
-        event(self.log, level, name, robot=self.config.robot_id, t=round(self._now, 6), **fields)
+        # t: simulated seconds in lock step, seconds since the daemon was built in real time
+        t = self._now if self.lockstep else self._now - self._t_origin
+        event(self.log, level, name, robot=self.config.robot_id, t=round(t, 6), **fields)
 
     def _on_state_change(self, old: RuntimeState, new: RuntimeState, reason: str) -> None:
         self._event(logging.WARNING if new in (RuntimeState.SAFE_STOP, RuntimeState.FAULT)
@@ -255,7 +257,8 @@ class RobotDaemon:
                     cycle=self.cycle_count)
 
     def _on_link_change(self, old: LinkState, new: LinkState) -> None:
-        self._event(logging.WARNING if new is not LinkState.ACTIVE else logging.INFO, "link_state",
+        quiet = new in (LinkState.ACTIVE, LinkState.CLOSED)
+        self._event(logging.INFO if quiet else logging.WARNING, "link_state",
                     old=old.value, new=new.value, error=self.hw.supervisor.last_error
                     if hasattr(self, "hw") else None)
 

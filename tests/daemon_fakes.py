@@ -1,0 +1,225 @@
+"""Test helpers of the daemon tests: a tiny scripted LOCISS board + base (device side of the DBC).
+
+:class:`FakeRobot` sits on one robot bus as the LOCISS board, the base, the
+operator tool and the lock-step time master, all through the drivers' own codec
+and E2E (:class:`drivers.endpoint.FrameSender`), and judges what the daemon
+sends with a :class:`drivers.endpoint.FrameReceiver` (so every daemon frame is
+E2E-checked too).  The base integrates the commanded wheel speeds into its
+encoder counters, so dead reckoning is exercised end to end.  Not the real
+emulators (sim_bus/), just enough to script each test.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+import pytest
+from can.interfaces import virtual
+
+from drivers.codec import Codec
+from drivers.endpoint import FrameReceiver, FrameSender, Received
+from drivers.kinematics import OmniGeometry, wheel_speeds
+from drivers.messages import (
+    BaseState, BaseStatus, Emergency, EncoderSample, Heartbeat, LocissConfig, LocissReport,
+    RuntimeState, WheelCommand, WheelMode,
+)
+from drivers.node import GoalSender, SyncProducer
+from locirl_hw.observation import NOTHING, ChannelReport, Reception
+from locirl_hw.runtime.hardware import shared_protocol
+
+TPR = 4096
+PERIOD = 0.2
+_channel_ids = itertools.count()
+
+
+def unique_channel(name: str) -> str:
+    """A virtual channel name no other test uses."""
+    return f"daemon-{name}-{next(_channel_ids)}-{time.monotonic_ns()}"
+
+
+def robot(sender: int, code: int = 0, speed: int = 0) -> ChannelReport:
+    return ChannelReport(Reception.ROBOT, sender, code, speed)
+
+
+def obstacle(own_id: int) -> ChannelReport:
+    return ChannelReport(Reception.OBSTACLE, own_id)
+
+
+@dataclass
+class Step:
+    """What the daemon sent in reply to one SYNC."""
+
+    command: WheelCommand | None
+    config: LocissConfig | None
+    heartbeat: Heartbeat | None
+    emcy: list[Emergency] = field(default_factory=list)
+
+    @property
+    def zero(self) -> bool:
+        return self.command is not None and all(s == 0.0 for s in self.command.speeds)
+
+
+class FakeRobot:
+    """The device side of one robot bus (see the module docstring)."""
+
+    def __init__(self, channel: str, robot_id: int = 1, geometry: OmniGeometry | None = None) -> None:
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.codec = Codec(shared_protocol())
+        self.robot_id = robot_id
+        self.geometry = geometry or OmniGeometry.regular(3)
+        self.tx = FrameSender(self.codec, self.bus)
+        self.goals = GoalSender(self.bus, codec=self.codec)
+        self.sync = SyncProducer(self.bus, codec=self.codec, step_period=PERIOD, first_step=1)
+        self.rx = FrameReceiver(self.codec, ("BASE_WheelCmd", "LOCISS_Config", "HEARTBEAT_RUNTIME",
+                                             "EMCY_RUNTIME", "SYNC"))
+        self.angles = np.zeros(self.geometry.n_wheels)
+        self.speeds = np.zeros(self.geometry.n_wheels)
+        self.window = 0
+        self.channels: list[ChannelReport] = [NOTHING] * 8
+        self.wheel_count = self.geometry.n_wheels
+        self.base_state = BaseState.ENABLED
+        self.received: list[Received] = []
+        self.commands: list[WheelCommand] = []
+        self.configs: list[LocissConfig] = []
+        self.heartbeats: list[Heartbeat] = []
+        self.emcys: list[Emergency] = []
+        self.t = 0.0
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    # -- device frames --------------------------------------------------------------------
+
+    def send_window(self, channels: list[ChannelReport] | None = None) -> tuple[can.Message, can.Message]:
+        a, b = LocissReport.split(self.window % 16, channels if channels is not None else self.channels)
+        self.window += 1
+        fa, fb = self.tx.frame(a), self.tx.frame(b)
+        self.bus.send(fa)
+        self.bus.send(fb)
+        return fa, fb
+
+    def send_raw(self, msg: can.Message) -> None:
+        self.bus.send(msg)
+
+    def corrupted(self, msg: can.Message, byte: int = 3) -> can.Message:
+        data = bytearray(msg.data)
+        data[byte] ^= 0x10
+        return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+
+    def encoder_frame(self, fault_mask: int = 0) -> can.Message:
+        ticks = tuple(int(round(a * TPR / (2 * math.pi))) % 4096 for a in self.angles)
+        return self.tx.frame(EncoderSample(ticks, fault_mask))
+
+    def send_encoders(self, n: int = 4, dt: float = 0.05) -> None:
+        """n samples, the base moving with the last commanded wheel speeds for dt each."""
+        for _ in range(n):
+            self.angles += self.speeds * dt
+            self.bus.send(self.encoder_frame())
+
+    def send_status(self) -> None:
+        self.bus.send(self.tx.frame(BaseStatus(self.base_state, wheel_count=self.wheel_count,
+                                               supply_voltage=24.0, temperature=30)))
+
+    def move_without_encoders(self, dt: float) -> None:
+        self.angles += self.speeds * dt
+
+    # -- daemon frames --------------------------------------------------------------------
+
+    def _take(self, msg: can.Message) -> Received | None:
+        rx = self.rx.receive(msg, self.t)
+        if rx is None:
+            return None
+        assert rx.record is not None, f"daemon sent an undecodable frame: {rx}"
+        assert rx.result is None or rx.fresh, f"daemon frame failed E2E: {rx}"
+        self.received.append(rx)
+        r = rx.record
+        if isinstance(r, WheelCommand):
+            self.commands.append(r)
+            n = self.geometry.n_wheels
+            self.speeds = (np.zeros(n) if r.mode != WheelMode.VELOCITY
+                           else np.asarray(r.speeds[:n], dtype=float))
+        elif isinstance(r, LocissConfig):
+            self.configs.append(r)
+        elif isinstance(r, Heartbeat):
+            self.heartbeats.append(r)
+        elif isinstance(r, Emergency):
+            self.emcys.append(r)
+        return rx
+
+    def drain(self, timeout: float = 0.0) -> list[Received]:
+        out = []
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                return out
+            rx = self._take(msg)
+            if rx is not None:
+                out.append(rx)
+
+    def wait_for(self, predicate, timeout: float = 3.0) -> Received:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            msg = self.bus.recv(timeout=max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                break
+            rx = self._take(msg)
+            if rx is not None and predicate(rx):
+                return rx
+        raise AssertionError("the daemon did not send the expected frame in time")
+
+    # -- lock step --------------------------------------------------------------------------
+
+    def step(self, *, locis: bool = True, encoders: bool = True, status: bool = True,
+             channels: list[ChannelReport] | None = None, extra: list[can.Message] = ()) -> Step:
+        """One lock-step step: device frames, SYNC(k), then the daemon's reply (config,
+        wheel command, heartbeat)."""
+        if encoders:
+            self.send_encoders(4, PERIOD / 4)
+        else:
+            self.move_without_encoders(PERIOD)
+        if locis:
+            self.send_window(channels)
+        if status:  # every 100 ms, as the DBC says
+            self.send_status()
+            self.send_status()
+        for msg in extra:
+            self.bus.send(msg)
+        self.t += PERIOD
+        n_cmd, n_cfg, n_emcy = len(self.commands), len(self.configs), len(self.emcys)
+        self.sync.send()
+        self.wait_for(lambda rx: rx.name == "BASE_WheelCmd")
+        self.wait_for(lambda rx: rx.name == "HEARTBEAT_RUNTIME")
+        assert len(self.commands) == n_cmd + 1, "exactly one wheel command per step"
+        return Step(self.commands[-1], self.configs[-1] if len(self.configs) > n_cfg else None,
+                    self.heartbeats[-1], self.emcys[n_emcy:])
+
+
+def body_wheels(geometry: OmniGeometry, vx: float, vy: float) -> tuple[float, ...]:
+    """The wheel command the base driver sends for a body velocity (rounded as on the wire)."""
+    return tuple(round(float(v), 2) for v in wheel_speeds(geometry, vx, vy, 0.0))
+
+
+@pytest.fixture
+def no_leaked_channels():
+    """Fail a test that leaves a virtual bus open (as tests/drivers/conftest.py does)."""
+    before = set(virtual.channels)
+    yield
+    deadline = time.monotonic() + 2.0
+    while set(virtual.channels) - before and time.monotonic() < deadline:
+        time.sleep(0.01)
+    leaked = set(virtual.channels) - before
+    assert not leaked, f"virtual bus channel(s) left open: {leaked}"
+
+
+def heartbeat_states(fake: FakeRobot) -> list[RuntimeState]:
+    """The distinct states in the heartbeats so far, in order."""
+    out: list[RuntimeState] = []
+    for hb in fake.heartbeats:
+        if not out or out[-1] != hb.state:
+            out.append(RuntimeState(hb.state))
+    return out

@@ -1,0 +1,138 @@
+"""Daemon config: the dataclass and the TOML loader; every mistake is one message naming file and key."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from drivers.base import BaseConfig
+from locirl_hw import cli
+from locirl_hw.runtime import RobotConfig, RobotConfigError, load_config
+from locirl_hw.runtime.config import default_tables
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "deploy" / "robot.sample.toml"
+MINIMAL = 'robot_id = 3\nbus = "virtual:robot3"\n'
+
+
+def write(tmp_path: Path, text: str, name: str = "robot.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def error_of(tmp_path: Path, text: str) -> str:
+    p = write(tmp_path, text)
+    with pytest.raises(RobotConfigError) as info:
+        load_config(p)
+    msg = str(info.value)
+    assert msg.startswith(f"{p}: "), msg
+    assert "\n" not in msg
+    return msg
+
+
+def test_sample_config_loads_with_defaults():
+    c = load_config(SAMPLE)
+    assert c.robot_id == 1 and c.bus == "socketcan:can0" and c.time_mode == "realtime"
+    assert c.controller == "layered" and c.tables is None and c.tables_path == default_tables()
+    assert c.tables_path == cli._default_tables()
+    assert c.base == BaseConfig() and c.locis_silent_cycles == 2 and c.encoder_stale_s == 0.3
+    assert c.goal is None and c.start == (0.0, 0.0) and c.source == str(SAMPLE)
+
+
+def test_minimal_file_and_relative_paths(tmp_path):
+    c = load_config(write(tmp_path, MINIMAL + 'tables = "t/x.lcrt"\nlog = "logs/r3.jsonl"\n'
+                                             'telemetry = "save:out/run.rrd"\ngoal = [1, 2]\n'
+                                             'heading = 90\n[base]\nwheels = 4\n'
+                                             '[watchdog]\nlocis_silent_cycles = 3\n'))
+    assert c.tables == str(tmp_path / "t" / "x.lcrt")
+    assert c.log == str(tmp_path / "logs" / "r3.jsonl")
+    assert c.telemetry == f"save:{tmp_path / 'out' / 'run.rrd'}"
+    assert c.goal == (1.0, 2.0) and math.isclose(c.heading_rad, math.pi / 2)
+    assert c.base.geometry.n_wheels == 4 and c.locis_silent_cycles == 3
+    assert load_config(write(tmp_path, MINIMAL + 'log = ""\n')).log is None
+
+
+@pytest.mark.parametrize("text, key, words", [
+    (MINIMAL + "robot_idd = 4\n", "robot_idd", "did you mean 'robot_id'"),
+    (MINIMAL + "[base]\nwheel_radios = 0.03\n", "base.wheel_radios", "did you mean 'wheel_radius'"),
+    (MINIMAL + "[watchdog]\nencoder_stale = 0.3\n", "watchdog.encoder_stale", "did you mean 'encoder_stale_s'"),
+    ('bus = "virtual:r"\n', "robot_id", "missing required key"),
+    ("robot_id = 1\n", "bus", "missing required key"),
+    ('robot_id = "one"\nbus = "virtual:r"\n', "robot_id", "expected an integer"),
+    ('robot_id = 64\nbus = "virtual:r"\n', "robot_id", "1..63"),
+    (MINIMAL + "greedy = 1\n", "greedy", "true or false"),
+    (MINIMAL + "heading = nan\n", "heading", "finite"),
+    (MINIMAL + "goal = [1.0, inf]\n", "goal[1]", "finite"),
+    (MINIMAL + "start = [1.0]\n", "start", "point [x, y]"),
+    (MINIMAL + "goal_tolerance = -0.1\n", "goal_tolerance", "> 0"),
+    (MINIMAL + 'time_mode = "lockstop"\n', "time_mode", "did you mean 'lockstep'"),
+    (MINIMAL + 'controller = "rule"\n', "controller", "did you mean 'rules'"),
+    (MINIMAL + 'log_level = "verbose"\n', "log_level", "debug, info"),
+    (MINIMAL + 'telemetry = "save"\n', "telemetry", "off, save:PATH"),
+    (MINIMAL + "node_id = 5\n", "node_id", "fixes the runtime's node id at 1"),
+    (MINIMAL + "[watchdog]\nlocis_silent_cycles = 0\n", "watchdog.locis_silent_cycles", "1..100"),
+    (MINIMAL + "[watchdog]\nencoder_stale_s = 0\n", "watchdog.encoder_stale_s", "> 0"),
+    (MINIMAL + "[base]\nwheels = 2\n", "base.wheels", "3 or 4"),
+    (MINIMAL + "[base]\nmount_angles = [0, 0, 0]\n", "base", "cannot produce every body motion"),
+    (MINIMAL + "[base]\ncommand_period = 1.0\n", "base", "command_period < command_timeout"),
+    (MINIMAL + "base = 3\n", "base", "expected a table"),
+])
+def test_each_mistake_is_one_message_naming_the_key(tmp_path, text, key, words):
+    msg = error_of(tmp_path, text)
+    assert f": {key}: " in msg, msg
+    assert words in msg, msg
+
+
+def test_bad_bus_strings(tmp_path):
+    assert "INTERFACE:CHANNEL" in error_of(tmp_path, 'robot_id = 1\nbus = "virtual"\n')
+    msg = error_of(tmp_path, 'robot_id = 1\nbus = "udp_multicast:x"\n')
+    assert ": bus: " in msg and "refused" in msg
+    assert ": bus: " in error_of(tmp_path, 'robot_id = 1\nbus = "nosuchbus:x"\n')
+
+
+def test_unreadable_and_invalid_toml(tmp_path):
+    with pytest.raises(RobotConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    assert "not valid TOML" in error_of(tmp_path, "robot_id = = 1\n")
+
+
+def test_config_in_code_is_validated_too():
+    with pytest.raises(RobotConfigError, match=r"^<RobotConfig>: robot_id: "):
+        RobotConfig(robot_id=0, bus="virtual:x")
+    with pytest.raises(RobotConfigError, match=r"^<RobotConfig>: encoder_stale_s: must be finite"):
+        RobotConfig(robot_id=1, bus="virtual:x", encoder_stale_s=math.inf)
+    c = RobotConfig(robot_id=2, bus="virtual:x", goal=(1, 2), start=[0, 1])
+    assert c.goal == (1.0, 2.0) and c.start == (0.0, 1.0) and c.name == "robot2"
+    assert c.as_dict()["base"]["wheels"] == 3
+
+
+def test_missing_tables_name_the_key(tmp_path):
+    from locirl_hw.runtime import RobotDaemon
+
+    p = write(tmp_path, MINIMAL + 'tables = "nope.lcrt"\nlog = ""\n')
+    with pytest.raises(RobotConfigError, match=rf"^{p}: tables: .*nope.lcrt"):
+        RobotDaemon(load_config(p))
+
+
+def test_locirl_run_exits_2_with_one_message(tmp_path, capsys):
+    p = write(tmp_path, MINIMAL + "robot_idd = 4\n")
+    assert cli.main(["run", "--config", str(p)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"locirl run: error: {p}: robot_idd: unknown key (did you mean 'robot_id'?); "
+                   f"allowed: {err[0].split('allowed: ')[1]}"]
+    p2 = write(tmp_path, MINIMAL + 'tables = "nope.lcrt"\nlog = ""\n', "r2.toml")
+    assert cli.main(["run", "--config", str(p2)]) == 2
+    assert f"{p2}: tables: " in capsys.readouterr().err
+
+
+def test_locirl_run_subprocess_exit_status_2(tmp_path):
+    p = write(tmp_path, 'robot_id = 70\nbus = "virtual:x"\n')
+    proc = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "run", "--config", str(p)],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"locirl run: error: {p}: robot_id: expected an integer in 1..63, "
+                                   "got 70")

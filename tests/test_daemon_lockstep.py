@@ -1,0 +1,420 @@
+"""The daemon in lock step over a virtual bus against a scripted LOCISS board + base.
+
+Every test runs the daemon's real loop thread (``RobotDaemon.start``): the fake
+sends the device frames of step k, then SYNC(k), and waits for the daemon's
+wheel command and heartbeat - the protocol of the HIL simulator.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+
+import numpy as np
+import pytest
+
+from daemon_fakes import (
+    PERIOD, FakeRobot, body_wheels, heartbeat_states, no_leaked_channels, obstacle, robot,
+    unique_channel,
+)
+from drivers.messages import (
+    BaseState, EmcyCode, GoalState, LocissConfig, LocissReport, NmtState, RuntimeState, WheelMode,
+)
+from locirl_hw import encoding as enc
+from locirl_hw.observation import NOTHING
+from locirl_hw.params import PhysicalParams, LearningParams
+from locirl_hw.runtime import Fault, RobotConfig, RobotDaemon
+from locirl_hw.tables.format import TableMeta, save_tables
+from locirl_hw.tables.scores import ScoreTables, goal_row
+
+pytestmark = [pytest.mark.usefixtures("no_leaked_channels"), pytest.mark.timeout(60)]
+
+
+class Rig:
+    """A daemon (own loop thread, own virtual bus) and its fake devices on one channel."""
+
+    def __init__(self, name: str, **overrides) -> None:
+        self.channel = unique_channel(name)
+        kw = dict(robot_id=1, bus=f"virtual:{self.channel}", time_mode="lockstep",
+                  controller="rules", log=None)
+        kw.update(overrides)
+        self.config = RobotConfig(**kw)
+        self.fake = FakeRobot(self.channel, robot_id=self.config.robot_id)
+        self.daemon = RobotDaemon(self.config)
+
+    def start(self):
+        self.daemon.start()
+        return self
+
+    def wheels(self, vx: float, vy: float) -> tuple[float, ...]:
+        return body_wheels(self.fake.geometry, vx, vy) + (0.0,)
+
+    def warm_up(self, **kw):
+        """Two steps: E2E windows filled, the daemon ACTIVE (or not, if told otherwise)."""
+        self.fake.step(**kw)
+        return self.fake.step(**kw)
+
+    def close(self) -> None:
+        self.daemon.stop()
+        self.fake.drain(0.05)
+        self.fake.close()
+
+
+@pytest.fixture
+def rigs():
+    made: list[Rig] = []
+
+    def make(name: str, **overrides) -> Rig:
+        r = Rig(name, **overrides)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def speeds(step) -> tuple[float, ...]:
+    return tuple(step.command.speeds)
+
+
+# --- lifecycle, heartbeat, one lock-step cycle -------------------------------------------------
+
+def test_lockstep_cycle_sends_config_wheel_command_and_heartbeat(rigs):
+    rig = rigs("cycle", goal=(3.0, 0.0))
+    rig.daemon.configure()
+    rig.fake.wait_for(lambda rx: rx.name == "HEARTBEAT_RUNTIME")
+    hb = rig.fake.heartbeats[-1]
+    assert hb.state is RuntimeState.INACTIVE and hb.nmt is NmtState.PRE_OPERATIONAL
+    rig.start()
+    # power-on: no verified data yet -> SAFE_STOP, zero (BRAKE) command, LOCISS speed 0
+    s1 = rig.fake.step()
+    assert s1.heartbeat.state is RuntimeState.SAFE_STOP and s1.heartbeat.nmt is NmtState.OPERATIONAL
+    assert s1.zero and s1.command.mode is WheelMode.BRAKE
+    assert s1.config == LocissConfig(1, 0, 0, True)
+    assert s1.heartbeat.goal_state is GoalState.ACTIVE and s1.heartbeat.behaviour is None
+    # second window: E2E VALID -> ACTIVE, heading east at full speed (goal east, body frame)
+    s2 = rig.fake.step()
+    assert s2.heartbeat.state is RuntimeState.ACTIVE
+    assert s2.config == LocissConfig(own_id=1, motion_dir=0, speed=3, transmit=True)
+    assert s2.command.mode is WheelMode.VELOCITY and speeds(s2) == rig.wheels(0.3, 0.0)
+    hb = s2.heartbeat
+    assert (hb.behaviour, hb.motion_dir, hb.speed, hb.goal_id) == (enc.behaviour_index(0, 3), 0, 3, 0)
+    assert hb.cycle == s1.heartbeat.cycle + 1
+    # dead reckoning from the fake's encoders: 0.3 m/s for one step
+    s3 = rig.fake.step()
+    assert s3.heartbeat.state is RuntimeState.ACTIVE
+    assert rig.daemon.pose.x == pytest.approx(0.3 * PERIOD, abs=2e-3)
+    assert rig.daemon.stats.sync_steps == 3 and rig.daemon.stats.cycles == 3
+    rig.daemon.stop()
+    rig.fake.drain(0.05)
+    assert heartbeat_states(rig.fake) == [RuntimeState.INACTIVE, RuntimeState.SAFE_STOP,
+                                          RuntimeState.ACTIVE, RuntimeState.INACTIVE,
+                                          RuntimeState.FINALIZED]
+    assert rig.fake.heartbeats[-1].nmt is NmtState.STOPPED
+    last = rig.fake.commands[-1]
+    assert last.mode is WheelMode.BRAKE and all(v == 0.0 for v in last.speeds)
+    assert rig.fake.configs[-1].speed == 0 and rig.fake.configs[-1].transmit
+
+
+def test_no_goal_is_active_standing_still(rigs):
+    rig = rigs("nogoal").start()
+    s = rig.warm_up()
+    assert s.heartbeat.state is RuntimeState.ACTIVE and s.heartbeat.goal_state is GoalState.NONE
+    assert s.zero and s.command.mode is WheelMode.VELOCITY  # not a brake: nothing is wrong
+    assert s.config.speed == 0 and s.config.transmit and s.heartbeat.behaviour is None
+    assert rig.daemon.faults == frozenset()
+
+
+def test_goal_over_can_sets_and_changes_the_direction(rigs):
+    rig = rigs("goal").start()
+    rig.warm_up()
+    rig.fake.goals.set_goal(0.0, 2.0, goal_id=5)  # due north
+    s = rig.fake.step()
+    assert s.config.motion_dir == 2 and speeds(s) == rig.wheels(0.0, 0.3)
+    assert (s.heartbeat.goal_state, s.heartbeat.goal_id) == (GoalState.ACTIVE, 5)
+    rig.fake.step()
+    rig.fake.goals.set_goal(-5.0, 0.0, goal_id=6)  # changed without restart: due west
+    s = rig.fake.step()
+    assert s.config.motion_dir == 4 and speeds(s) == rig.wheels(-0.3, 0.0)
+    assert s.heartbeat.goal_id == 6
+    rig.fake.goals.clear_goal(5)  # a late clear of the old goal is ignored
+    s = rig.fake.step()
+    assert s.config.motion_dir == 4 and not s.zero
+    rig.fake.goals.clear_goal(6)
+    s = rig.fake.step()
+    assert s.zero and s.heartbeat.goal_state is GoalState.NONE and s.heartbeat.state is RuntimeState.ACTIVE
+
+
+def test_body_frame_with_a_heading(rigs):
+    # the body is turned 90 degrees: a goal due north is straight ahead in the body frame
+    rig = rigs("heading", heading=90.0, goal=(0.0, 3.0)).start()
+    s = rig.warm_up()
+    assert s.config.motion_dir == 0 and speeds(s) == rig.wheels(0.3, 0.0)
+    rig.fake.step()
+    assert rig.daemon.pose.y == pytest.approx(0.06, abs=2e-3)  # odometry in the world frame
+    assert rig.daemon.pose.x == pytest.approx(0.0, abs=2e-3)
+
+
+def test_goal_reached_stops_and_keeps_broadcasting(rigs):
+    rig = rigs("reached", goal=(0.6, 0.0)).start()
+    rig.warm_up()
+    for _ in range(20):
+        s = rig.fake.step()
+        if s.heartbeat.goal_state is GoalState.REACHED:
+            break
+    else:
+        pytest.fail("goal not reached")
+    assert s.zero and s.command.mode is WheelMode.VELOCITY and s.heartbeat.state is RuntimeState.ACTIVE
+    assert math.hypot(rig.daemon.pose.x - 0.6, rig.daemon.pose.y) <= 0.1
+    for _ in range(3):  # stays stopped, still broadcasting its id with speed 0
+        s = rig.fake.step()
+        assert s.zero and s.config == LocissConfig(1, 0, 0, True)
+        assert s.heartbeat.goal_state is GoalState.REACHED
+    # a new goal over CAN moves it again
+    rig.fake.goals.set_goal(0.6, 2.0, goal_id=2)
+    s = rig.fake.step()
+    assert s.heartbeat.goal_state is GoalState.ACTIVE and s.config.motion_dir == 2 and not s.zero
+
+
+# --- watchdogs -----------------------------------------------------------------------------------
+
+def test_locis_silent_zero_command_within_two_cycles_then_recovery(rigs):
+    rig = rigs("silent", goal=(10.0, 0.0)).start()
+    moving = speeds(rig.warm_up())
+    assert moving == rig.wheels(0.3, 0.0)
+    s = rig.fake.step(locis=False)  # one window lost: tolerated, acting on the last verified one
+    assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == moving
+    s = rig.fake.step(locis=False)  # second cycle silent: stop
+    assert s.zero and s.command.mode is WheelMode.BRAKE
+    assert s.heartbeat.state is RuntimeState.SAFE_STOP and s.config.speed == 0
+    assert Fault.LOCISS_SILENT in rig.daemon.faults
+    assert [e.error_code for e in s.emcy] == [EmcyCode.RPDO_TIMEOUT]
+    for _ in range(3):
+        s = rig.fake.step(locis=False)
+        assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+    # the board comes back: the E2E window must be convincing again, then ACTIVE by itself
+    for n in range(1, 5):
+        s = rig.fake.step()
+        if s.heartbeat.state is RuntimeState.ACTIVE:
+            break
+        assert s.zero
+    assert s.heartbeat.state is RuntimeState.ACTIVE and n <= 3
+    assert speeds(s) == moving and rig.daemon.faults == frozenset()
+    assert EmcyCode.ERROR_RESET in [e.error_code for e in s.emcy]
+
+
+def test_stale_encoders_stop_the_robot(rigs):
+    rig = rigs("stale", goal=(10.0, 0.0)).start()
+    moving = speeds(rig.warm_up())
+    s = rig.fake.step(encoders=False)  # 200 ms old: within encoder_stale_s
+    assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == moving
+    s = rig.fake.step(encoders=False)  # 400 ms > 300 ms: stale
+    assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+    assert rig.daemon.faults == frozenset({Fault.ENCODERS_STALE})
+    s = rig.fake.step()  # samples again (a new odometry baseline): driving again
+    assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == moving
+    assert rig.daemon.hw.base.odometry.resyncs >= 1
+
+
+def test_base_estop_stops_the_robot(rigs):
+    rig = rigs("estop", goal=(10.0, 0.0)).start()
+    rig.warm_up()
+    rig.fake.base_state = BaseState.ESTOP
+    s = rig.fake.step()
+    assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+    assert Fault.BASE_FAULT in rig.daemon.faults
+    rig.fake.base_state = BaseState.ENABLED
+    assert rig.fake.step().heartbeat.state is RuntimeState.ACTIVE
+
+
+def test_wheel_count_mismatch_is_a_fault_until_restart(rigs):
+    rig = rigs("wheels", goal=(10.0, 0.0)).start()
+    rig.fake.wheel_count = 4  # the base says 4 wheels, the config has 3
+    s = rig.fake.step()
+    assert s.heartbeat.state is RuntimeState.FAULT and s.heartbeat.nmt is NmtState.STOPPED
+    assert s.zero and s.command.mode is WheelMode.BRAKE
+    assert EmcyCode.CONFIG_MISMATCH in [e.error_code for e in s.emcy]
+    rig.fake.wheel_count = 3
+    for _ in range(3):
+        s = rig.fake.step()
+        assert s.heartbeat.state is RuntimeState.FAULT and s.zero
+
+
+# --- E2E: corrupted and replayed frames ----------------------------------------------------------
+
+def test_corrupted_and_replayed_frames_are_rejected_counted_and_never_acted_on(rigs):
+    rig = rigs("e2e", goal=(10.0, 0.0)).start()
+    fake, hw = rig.fake, rig.daemon.hw
+    rig.warm_up()
+    for _ in range(2):  # a full E2E window of good frames (4): one bad frame is then tolerated
+        moving = speeds(fake.step())
+    ahead = [robot(7, code=0, speed=2)] + [NOTHING] * 7  # rules: code 0 on sensor 0 -> turn left
+    errors0 = hw.e2e_totals()["locis"]["error"]
+    # 1. a window whose A half (the robot ahead) is corrupted on the wire
+    a, b = LocissReport.split(fake.window % 16, ahead)
+    fake.window += 1
+    bad_a = fake.corrupted(fake.tx.frame(a))
+    s = fake.step(locis=False, extra=[bad_a, fake.tx.frame(b)])
+    assert rig.daemon.faults == frozenset(), (rig.daemon.faults, hw.e2e_totals())
+    assert speeds(s) == moving and s.config.motion_dir == 0 and s.heartbeat.state is RuntimeState.ACTIVE
+    assert hw.e2e_totals()["locis"]["error"] == errors0 + 1
+    for _ in range(3):
+        assert speeds(fake.step()) == moving
+    # 2. a replay: the genuine window, then an A frame repeating its alive counter with other content
+    fake.send_window()
+    genuine_counter = fake.tx._counters["LOCISS_ReportA"].value - 1
+    replay = fake.codec.encode(LocissReport(0, (fake.window - 1) % 16, tuple(ahead[:4])),
+                               counter=genuine_counter % 15)
+    repeated0 = hw.e2e_totals()["locis"]["repeated"]
+    s = fake.step(locis=False, extra=[replay])
+    assert speeds(s) == moving and s.config.motion_dir == 0
+    assert hw.e2e_totals()["locis"]["repeated"] == repeated0 + 1
+    # 3. the same robot in a valid window is acted on: the frames above really were ignored
+    s = fake.step(channels=ahead)
+    assert s.config.motion_dir == 1 and speeds(s) != moving
+
+
+def test_only_corrupted_frames_never_move_the_robot(rigs):
+    rig = rigs("allbad", goal=(10.0, 0.0)).start()
+    fake = rig.fake
+    for _ in range(6):
+        a, b = LocissReport.split(fake.window % 16, [NOTHING] * 8)
+        fake.window += 1
+        s = fake.step(locis=False, extra=[fake.corrupted(fake.tx.frame(a)),
+                                          fake.corrupted(fake.tx.frame(b), byte=5)])
+        assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+    assert rig.daemon.hw.e2e_totals()["locis"]["error"] == 12
+    assert rig.daemon.counters.decisions == 0
+
+
+def test_corrupted_encoder_samples_are_not_integrated(rigs):
+    rig = rigs("badenc", goal=(10.0, 0.0)).start()
+    fake, daemon = rig.fake, rig.daemon
+    rig.warm_up()
+    fake.step()
+    x0 = daemon.pose.x
+    fake.angles += 50.0  # a corrupted sample claiming a huge jump must not move the pose
+    bad = fake.corrupted(fake.encoder_frame(), byte=4)
+    fake.angles -= 50.0
+    s = fake.step(extra=[bad])
+    assert daemon.hw.e2e_totals()["encoders"]["error"] == 1
+    assert daemon.pose.x - x0 == pytest.approx(0.3 * PERIOD, abs=2e-3)
+    assert s.heartbeat.state is RuntimeState.ACTIVE
+
+
+# --- the layered controller, cost, several daemons, telemetry -------------------------------------
+
+@pytest.fixture(scope="module")
+def goal_tables(tmp_path_factory):
+    """A table file whose goal layer heads for the goal and whose other rows are initial scores
+    (every row visited, so every decision makes all 13 look-ups)."""
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    for sector in range(8):
+        for s in range(4):
+            t.scores[goal_row(sector, s), enc.behaviour_index(sector, 3)] = 1000.0
+    path = tmp_path_factory.mktemp("tables") / "goal.lcrt"
+    save_tables(path, t, TableMeta(physical=PhysicalParams().to_dict(),
+                                   learning=LearningParams().to_dict(), seed=0,
+                                   steps_per_layer=[0, 0, 0, 0]))
+    return path
+
+
+class RecordingTelemetry:
+    enabled = True
+
+    def __init__(self) -> None:
+        self.cycles: list[dict] = []
+        self.closed = False
+
+    def log_daemon_cycle(self, t, robot_id, pose, state, behaviours, e2e, cycle_time_s, latency_s, *,
+                         cycle=None):
+        self.cycles.append(dict(t=t, robot_id=robot_id, pose=pose, state=state, behaviours=behaviours,
+                                e2e=dict(e2e), cycle_time_s=cycle_time_s, latency_s=latency_s, cycle=cycle))
+
+    def close(self):
+        self.closed = True
+
+
+def test_layered_controller_in_lockstep_cycle_cost_and_telemetry(rigs, goal_tables):
+    tel = RecordingTelemetry()
+    rig = rigs("layered", controller="layered", tables=str(goal_tables), goal=(4.0, 3.0))
+    rig.daemon = RobotDaemon(rig.config, telemetry=tel)
+    rig.start()
+    s = rig.warm_up()
+    # nothing received: the goal layer alone decides - goal sector of (4, 3) is 1 (north-east)
+    assert s.config.motion_dir == 1 and s.config.speed == 3
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        ch = [NOTHING] * 8
+        for k in rng.choice(8, size=int(rng.integers(0, 4)), replace=False):
+            ch[k] = obstacle(1) if rng.random() < 0.3 else robot(int(rng.integers(2, 9)),
+                                                                 int(rng.integers(0, 8)),
+                                                                 int(rng.integers(0, 4)))
+        s = rig.fake.step(channels=ch)
+        assert s.heartbeat.state is RuntimeState.ACTIVE and s.heartbeat.behaviour is not None
+    stats = rig.daemon.stats
+    cost = stats.cycle_cost.median
+    print(f"\nlayered, lock step, in process: median cycle cost {cost * 1e3:.3f} ms, "
+          f"p99 {stats.cycle_cost.percentile(99) * 1e3:.3f} ms; SYNC->command median "
+          f"{stats.response.median * 1e3:.3f} ms")
+    assert cost < 0.02
+    # telemetry: one record per cycle with every layer's behaviour, state, E2E counters, timing
+    assert not tel.closed and len(tel.cycles) == stats.cycles
+    rec = tel.cycles[-1]
+    assert rec["robot_id"] == 1 and rec["state"] == "ACTIVE" and rec["t"] == pytest.approx(62 * PERIOD)
+    b = rec["behaviours"]
+    assert set(b) == {"goal", "single", "groups", "final"} and len(b["single"]) == 8 and len(b["groups"]) == 3
+    assert b["final"] == s.heartbeat.behaviour
+    assert rec["e2e"]["locis.ok"] >= 120 and "encoders.error" in rec["e2e"]
+    assert rec["pose"][0] > 0 and rec["cycle_time_s"] > 0
+    rig.daemon.stop()
+    assert not tel.closed  # the caller's telemetry is the caller's to close
+
+
+def test_two_daemons_in_one_process(rigs):
+    a = rigs("two-a", robot_id=1, goal=(2.0, 0.0)).start()
+    b = rigs("two-b", robot_id=2, goal=(-2.0, 0.0)).start()
+    for _ in range(2):
+        sa, sb = a.fake.step(), b.fake.step()
+    assert sa.config == LocissConfig(1, 0, 3, True) and sb.config == LocissConfig(2, 4, 3, True)
+    assert speeds(sa) == a.wheels(0.3, 0.0) and speeds(sb) == b.wheels(-0.3, 0.0)
+
+
+def test_rerun_telemetry_file(rigs, tmp_path):
+    path = tmp_path / "run.rrd"
+    rig = rigs("rrd", goal=(2.0, 0.0), telemetry=f"save:{path}", recording_id="r-test").start()
+    rig.warm_up()
+    rig.fake.step()
+    rig.daemon.stop()
+    written = tmp_path / "run.robot1.rrd"
+    assert written.is_file() and written.stat().st_size > 0
+    from rerun.chunk import RrdReader
+
+    paths = {c.entity_path for c in RrdReader(written).stream().to_chunks()}
+    assert {"/robots/1/pose", "/robots/1/behaviour", "/robots/1/state"} <= paths
+
+
+# --- the synchronous API ---------------------------------------------------------------------------
+
+def test_synchronous_cycle_builds_the_observation(rigs):
+    rig = rigs("sync-api", goal=(0.0, -2.0))
+    d, fake = rig.daemon, rig.fake
+    d.configure()
+    d.activate()
+    assert d.state is RuntimeState.SAFE_STOP
+    t = 0.0
+    for _ in range(2):
+        fake.send_encoders()
+        fake.send_window([NOTHING, robot(4, 2, 1)] + [NOTHING] * 6)
+        fake.send_status()
+        t += PERIOD
+        r = d.cycle(t)
+    assert r.state is RuntimeState.ACTIVE and r.observation is not None
+    obs = r.observation
+    assert obs.channels[1] == robot(4, 2, 1)  # by physical channel
+    assert obs.motion_dir == 6 and obs.speed == 0  # initial motion: the goal's body sector (south)
+    assert obs.goal_bearing == pytest.approx(-math.pi / 2) and obs.goal_distance == pytest.approx(2.0)
+    assert r.command is not None and r.behaviour is not None
+    d.stop()
+    assert d.state is RuntimeState.FINALIZED
