@@ -113,7 +113,7 @@ class HilOptions:
     #: lock-step: wall seconds to wait for a robot's answer to SYNC
     step_timeout: float = 2.0
     #: lock-step: ... for a robot that has missed two steps in a row
-    absent_timeout: float = 0.02
+    absent_timeout: float = 0.002
     #: power-on steps after which the world starts even if no daemon is ACTIVE
     max_warmup_steps: int = 50
     socketcan_channels: tuple[str, ...] | None = None
@@ -836,6 +836,16 @@ class InProcessDaemons:
         return [d.summary() for d in self.daemons]
 
 
+def _cli_has_run() -> bool:
+    from locirl_hw.cli import build_parser
+
+    parser = build_parser()
+    for action in parser._subparsers._group_actions:  # type: ignore[union-attr]
+        if "run" in getattr(action, "choices", {}):
+            return True
+    return False
+
+
 class ProcessDaemons:
     """One ``locirl run --config FILE`` process per robot; configs and logs in ``workdir``."""
 
@@ -854,7 +864,12 @@ class ProcessDaemons:
         self._python = sys.executable
 
     def command(self, path: Path) -> list[str]:
-        return [self._python, "-m", "locirl_hw.cli", "run", "--config", str(path)]
+        """``locirl run --config PATH`` (as ``python -m locirl_hw.cli``, so no PATH lookup)."""
+        if _cli_has_run():
+            return [self._python, "-m", "locirl_hw.cli", "run", "--config", str(path)]
+        # the CLI without its run subcommand (yet): the same entry point it calls
+        return [self._python, "-c", "import sys; from locirl_hw.runtime import run_daemon; "
+                "sys.exit(run_daemon(sys.argv[1]))", str(path)]
 
     def start(self) -> None:
         import subprocess

@@ -1,0 +1,236 @@
+"""Hardware in the loop: fig16 through emulated devices, one CAN bus per robot and real daemons.
+
+In-process daemons over python-can ``virtual`` buses, ``locirl run`` processes
+over the socketcand gateway; the same over SocketCAN in tests/test_hil_vcan.py.
+Timings are measured by tools/bench_hil.py, never asserted here.
+"""
+from __future__ import annotations
+
+import json
+import signal
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from drivers.codec import Codec, default_dbc_path
+from drivers.endpoint import FrameSender
+from drivers.messages import BaseState, WheelCommand
+from locirl_hw.cli import _controller_factory, main
+from sim_bus.emulators import BaseModel
+from sim_bus.hil import HilOptions, run_hil
+from sim_bus.runner import run_direct
+from sim_bus.scenario import load_scenario, resolve_scenario
+
+pytestmark = pytest.mark.timeout(120)
+
+#: summary entries that depend on the runner, not on what happened
+_RUNNER_KEYS = ("wall_time", "bus", "time_mode", "hil", "daemons")
+
+
+@pytest.fixture(scope="module")
+def fig16():
+    return load_scenario(resolve_scenario("fig16"))
+
+
+@pytest.fixture(scope="module")
+def tables(tmp_path_factory):
+    """A small layered table set, trained in a second (the shipped tables may not exist yet)."""
+    from locirl_hw.params import PhysicalParams
+    from locirl_hw.tables.format import TableMeta, save_tables
+    from locirl_hw.tables.learn import TrainConfig, train
+
+    cfg = TrainConfig(steps_per_layer=(20000,) * 4, seed=0, n_worlds=512, physical=PhysicalParams())
+    tbl, _ = train(cfg)
+    path = tmp_path_factory.mktemp("tables") / "small.lcrt"
+    save_tables(path, tbl, TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(),
+                                     seed=0, steps_per_layer=[20000] * 4, trainer={}))
+    return path
+
+
+def _same_outcome(a: dict, b: dict) -> dict:
+    return {k: v for k, v in a.items() if k not in _RUNNER_KEYS}
+
+
+def _direct(scenario, controller, tables=None):
+    factory, name = _controller_factory(controller, None if tables is None else str(tables))
+    return run_direct(scenario, factory, name, seed=0)
+
+
+def _ideal() -> HilOptions:
+    return HilOptions(base_model=BaseModel(max_wheel_accel=None), ideal_drive=True)
+
+
+@pytest.mark.parametrize("controller", ["rules", "layered"])
+def test_lockstep_ideal_drive_equals_the_direct_run(fig16, tables, controller):
+    """With wheels that follow commands at once, the CAN run *is* the direct run, bit for bit."""
+    hil = run_hil(fig16, controller=controller, tables=tables, options=_ideal())
+    direct = _direct(fig16, controller, tables)
+    assert _same_outcome(hil.summary, {}) == _same_outcome(direct.summary, {})
+    assert hil.summary["success"]
+    np.testing.assert_array_equal(np.array(hil.recording.positions), np.array(direct.recording.positions))
+    np.testing.assert_array_equal(np.array(hil.recording.behaviours), np.array(direct.recording.behaviours))
+    np.testing.assert_array_equal(np.array(hil.recording.receptions), np.array(direct.recording.receptions))
+    assert hil.summary["hil"]["timeouts"] == 0
+    for dev in hil.devices:
+        assert dev["commands_rejected"] == dev["configs_rejected"] == dev["watchdog_trips"] == 0
+        assert dev["heartbeat_goal_id"] == 1  # the goal the simulator sent over CAN is active
+        assert dev["frames_unhandled"] == {}
+
+
+def _path_deviation(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance of a point of trajectory a (T, R, 2) from trajectory b's polyline, per robot."""
+    worst = 0.0
+    for i in range(a.shape[1]):
+        p, q0, q1 = a[:, i], b[:-1, i], b[1:, i]
+        d = q1 - q0
+        L2 = np.maximum((d * d).sum(-1), 1e-12)
+        t = np.clip(((p[:, None] - q0[None]) * d[None]).sum(-1) / L2, 0, 1)
+        near = q0[None] + t[..., None] * d[None]
+        worst = max(worst, float(np.linalg.norm(p[:, None] - near, axis=-1).min(axis=1).max()))
+    return worst
+
+
+def test_lockstep_with_acceleration_limits_is_deterministic_and_close_to_direct(fig16, tables):
+    """Real wheels need 0.2 s to reach full speed, so every start and turn lags a little and
+    the controllers see slightly different situations: the same outcome, paths within 1.5
+    robot radii of each other (0.20 m measured with this table), a little later; and two
+    runs with the same seed are identical."""
+    a = run_hil(fig16, controller="layered", tables=tables)
+    b = run_hil(fig16, controller="layered", tables=tables)
+    np.testing.assert_array_equal(np.array(a.recording.positions), np.array(b.recording.positions))
+    assert _same_outcome(a.summary, {}) == _same_outcome(b.summary, {})
+    direct = _direct(fig16, "layered", tables)
+    for key in ("success", "reached", "collisions"):
+        assert a.summary[key] == direct.summary[key]
+    assert abs(a.summary["time_to_goal"] - direct.summary["time_to_goal"]) <= 2.0
+    pa, pd = np.array(a.recording.positions), np.array(direct.recording.positions)
+    tol = 1.5 * fig16.params.robot_radius
+    assert _path_deviation(pa, pd) <= tol
+    assert _path_deviation(pd, pa) <= tol
+    np.testing.assert_allclose(pa[-1], pd[-1], atol=fig16.params.goal_tolerance * 2)
+
+
+def test_processes_over_socketcand_equal_in_process(fig16, tmp_path):
+    """Four ``locirl run`` processes on the socketcand gateway: the same deterministic run."""
+    proc = run_hil(fig16, controller="rules", bus="socketcand", processes=True, workdir=tmp_path)
+    inproc = run_hil(fig16, controller="rules")
+    assert proc.summary["success"]
+    assert _same_outcome(proc.summary, {}) == _same_outcome(inproc.summary, {})
+    np.testing.assert_array_equal(np.array(proc.recording.positions), np.array(inproc.recording.positions))
+    assert sorted(p.name for p in tmp_path.glob("robot*.toml")) == [f"robot{i}.toml" for i in (1, 2, 3, 4)]
+
+
+def test_killed_daemon_process_is_stopped_by_the_base_watchdog(fig16, tmp_path):
+    """kill -9 of robot 1's daemon mid-run: its base stops within 500 ms (+ one cycle) of the
+    last command it got, reports WATCHDOG_STOP and an EMCY; the others go on to their goals."""
+    state = {"killed_at": None, "trace": []}
+
+    def on_started(sim, daemons):
+        def on_cycle(sim, res):
+            base = sim.links[0].devices.base
+            t = float(sim.world.time[0])
+            state["trace"].append((t, sim._dev_time, base.last_command_time, base.standing,
+                                   sim.world.pos[0, 0].copy(), base.state))
+            if state["killed_at"] is None and t >= 3.0:
+                daemons.kill(0, signal.SIGKILL)
+                state["killed_at"] = t
+        sim.on_cycle = on_cycle
+
+    import dataclasses
+
+    opts = HilOptions(step_timeout=1.0)
+    short = dataclasses.replace(fig16, duration=30.0)  # robot 2 waits behind the dead robot 1
+    res = run_hil(short, controller="rules", bus="socketcand", processes=True, workdir=tmp_path,
+                  options=opts, on_started=on_started)
+    trace = state["trace"]
+    kill_i = next(i for i, row in enumerate(trace) if row[0] >= state["killed_at"])
+    last_cmd = trace[-1][2]  # device time of the last valid command robot 1's base received
+    stopped = [row for row in trace[kill_i:] if row[3]]
+    assert stopped, "robot 1 never stopped"
+    # device time at the end of the cycle in which the wheels came to rest
+    t_stop = stopped[0][1] + 0.05
+    assert 0.5 < t_stop - last_cmd <= 0.5 + fig16.params.cycle + 1e-9
+    assert trace[-1][5] is BaseState.WATCHDOG_STOP
+    # it stays where it stopped
+    np.testing.assert_allclose(trace[-1][4], stopped[0][4], atol=1e-9)
+    dev = res.devices[0]
+    assert dev["watchdog_trips"] == 1 and dev["emcy_sent"] >= 1 and dev["base_state"] == "WATCHDOG_STOP"
+    final = np.array(res.recording.positions[-1])
+    goals = np.array([r.goal for r in fig16.robots])
+    assert (np.linalg.norm(final[2:] - goals[2:], axis=1) <= fig16.params.goal_tolerance).all()
+    assert res.summary["hil"]["timeouts"] >= 1
+
+
+def test_rogue_frames_on_a_robot_bus_are_rejected_and_counted(fig16):
+    """Corrupted and replayed wheel commands and configs from a rogue node: counted, not obeyed."""
+    rogue = {}
+
+    def on_started(sim, daemons):
+        bus = can.Bus(interface="virtual", channel=sim.links[1].channel)
+        rogue["bus"] = bus
+        sender = FrameSender(Codec(), bus)
+
+        def on_cycle(sim, res):
+            if sim.metrics.cycles in (5, 10, 15):
+                bad = sender.frame(WheelCommand((15.0, 15.0, 15.0)))
+                bad.data[2] ^= 0x01  # wrong CRC
+                bus.send(bad)
+                msg = can.Message(arbitration_id=0x202, data=bytes(8), is_extended_id=False)
+                bus.send(msg)  # a config frame of zeros: CRC wrong
+        sim.on_cycle = on_cycle
+
+    try:
+        res = run_hil(fig16, controller="rules", options=_ideal(), on_started=on_started)
+    finally:
+        if "bus" in rogue:
+            rogue["bus"].shutdown()
+    dev = res.devices[1]
+    assert dev["commands_rejected"] == 3 and dev["configs_rejected"] == 3
+    assert res.summary["success"] and res.summary["collisions"] == 0
+    # the rogue frames did not change the run
+    direct = _direct(fig16, "rules")
+    np.testing.assert_array_equal(np.array(res.recording.positions), np.array(direct.recording.positions))
+
+
+def test_realtime_in_process_short_run(fig16):
+    """Wall-clock mode: the robots drive on their own timers; the world follows the wheels."""
+    import dataclasses
+
+    short = dataclasses.replace(fig16, duration=2.0)
+    res = run_hil(short, controller="rules", time_mode="realtime")
+    assert res.summary["time_mode"] == "realtime"
+    assert res.summary["sim_time"] == pytest.approx(2.0)
+    start = np.array([r.start for r in fig16.robots])
+    moved = np.linalg.norm(np.array(res.recording.positions[-1]) - start, axis=1)
+    assert (moved > 0.2).all()  # about 0.55 m each at 0.3 m/s after the ramp
+    assert all(d["commands_ok"] >= 8 for d in res.devices)
+    assert res.timing.ticks >= 40
+
+
+def test_demo_writes_every_output(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--controller", "rules", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for key in ("scenario", "controller", "success", "reached", "robots", "collisions",
+                "min_separation", "min_clearance", "time_to_goal", "efficiency", "sim_time",
+                "wall_time"):
+        assert key in summary
+    assert summary["success"] and summary["scenario"] == "fig16"
+    assert json.loads((out / "summary.json").read_text())["reached"] == 4
+    for name in ("fig16_trajectories.png", "fig16_commlog.png", "fig16_commlog.csv", "fig16.rrd"):
+        assert (out / name).stat().st_size > 0
+    db = cantools.database.load_file(str(default_dbc_path()))
+    logs = sorted(out.glob("*.log"))
+    assert [p.name for p in logs] == [f"fig16_r{i}.log" for i in (1, 2, 3, 4)]
+    for p in logs:
+        frames = list(can.LogReader(str(p)))
+        ids = {m.arbitration_id for m in frames}
+        # devices, runtime and simulator (SYNC, goal) frames are all in the log
+        assert {0x080, 0x182, 0x282, 0x183, 0x283, 0x201, 0x202, 0x203, 0x701} <= ids
+        for m in frames:
+            db.decode_message(m.arbitration_id, m.data)
+    csv = (out / "fig16_commlog.csv").read_text().splitlines()
+    assert csv[0] == "robot,received,kind,start_s,end_s,cycles"
+    assert any(line.startswith("1,2,robot,") for line in csv)  # robots 1 and 2 meet head on
