@@ -210,6 +210,8 @@ class World:
         self.contact_release = 2.0 * params.max_speed * params.cycle / params.substeps
         #: evaluate interaction-free cycles for all substeps at once (exact; see module doc)
         self.fast_path = True
+        #: batches with more robot pairs (R*R*W) than this sense through the sparse code path
+        self.dense_pairs = 256
         self._contact_pair = np.zeros((R, R, W), bool)
         self._contact_static = np.zeros((R, W), bool)
         # constants
@@ -317,17 +319,18 @@ class World:
             # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
             side = (np.conj(ab) * ra).imag
             side *= self._wall_mask
-        if in_range:
+        if in_range and R * R * W > self.dense_pairs:
+            kind, sender, sender_id, code, speed, distance = self._receive_sparse(
+                rel, dist, ok, side if NW else None, ra if NW else None, ab if NW else None)
+            has_robot = kind != 0
+        elif in_range:
             d2 = dist * dist
             chan = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - heading[:, None, :])
             cdz = np.conj(dz)[:, :, None, :]  # (R, R, 1, W)
             if R > 2 or NO:
                 # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
                 # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
-                rad2 = np.where(act, p.robot_radius ** 2, 0.0)
-                if NO:
-                    rad2 = np.concatenate(
-                        [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
+                rad2 = self._body_radii2()
                 q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
                 along = q.real
                 across = q.imag
@@ -421,6 +424,96 @@ class World:
         t = (2, 0, 1)
         return Sensing(kind.transpose(t), sender.transpose(t), sender_id.transpose(t),
                        code.transpose(t), speed.transpose(t), distance.transpose(t))
+
+    def _body_radii2(self) -> np.ndarray:
+        """(B, W) squared radii of the bodies that can block a line of sight (0: cannot)."""
+        rad2 = np.where(self._active, self.params.robot_radius ** 2, 0.0)
+        if self.n_obstacles:
+            rad2 = np.concatenate(
+                [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
+        return rad2
+
+    def _receive_sparse(self, rel, dist, ok, side, ra, ab):
+        """The robot receptions of :meth:`sense` for the candidate pairs only (large batches).
+
+        Evaluates exactly the same element-wise expressions as the dense code, on the
+        pairs ``ok`` (in range, both active) gathered into flat arrays; the nearest
+        sender per channel is found with a scatter-minimum.  Returns kind, sender,
+        sender_id, code, speed and distance as (R, 8, W) arrays.
+        """
+        R, W, NO = self.n_robots, self.n_worlds, self.n_obstacles
+        z = self._z
+        flat = np.flatnonzero(ok)  # (i*R + j)*W + w
+        w_ = flat % W
+        ij = flat // W
+        j_ = ij % R
+        i_ = ij // R
+        iw = i_ * W + w_
+        jw = j_ * W + w_
+        zf = z.ravel()
+        zi = zf.take(iw)
+        zj = zf.take(jw)
+        dz = zj - zi
+        dp = dist.ravel().take(flat)
+        keep = np.ones(flat.size, bool)
+        cdz = np.conj(dz)
+        if R > 2 or NO:
+            bodies_t = np.concatenate([z, self._obstacle_z]).T if NO else z.T  # (W, B)
+            relp = bodies_t.take(w_, axis=0) - zi[:, None]  # (P, B)
+            q = relp * cdz[:, None]
+            along = q.real
+            across = q.imag
+            across *= across
+            d2 = dp * dp
+            d2e = d2[:, None]
+            rad = self._third[i_, j_, :, 0] * self._body_radii2().T.take(w_, axis=0)
+            blocked = across < rad * d2e
+            along *= d2e - along
+            blocked &= along > 0
+            keep &= ~blocked.any(axis=1)
+        if side is not None:
+            NW = self.n_walls
+            side_rw = side.transpose(0, 2, 1).reshape(R * W, NW)
+            blk = side_rw.take(iw, axis=0) * side_rw.take(jw, axis=0) < 0
+            ra_rw = ra.transpose(0, 2, 1).reshape(R * W, NW)
+            ra_p = ra_rw.take(iw, axis=0)
+            ca = (cdz[:, None] * ra_p).imag
+            ca *= (cdz[:, None] * (ra_p + ab.T.take(w_, axis=0))).imag
+            blk &= ca < 0
+            keep &= ~blk.any(axis=1)
+        if not keep.all():
+            flat, i_, j_, w_, iw, jw, zi, zj, dz, dp = (
+                x[keep] for x in (flat, i_, j_, w_, iw, jw, zi, zj, dz, dp))
+        hf = self._heading.ravel()
+        chan_ij = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - hf.take(iw))
+        back = zi - zj  # j -> i, the same subtraction the dense code makes
+        chan_ji = enc.sectors_of_angles(np.arctan2(back.imag, back.real) - hf.take(jw))
+        key = i_ * N_CHANNELS
+        key += chan_ij
+        key *= W
+        key += w_  # flat index into (R, 8, W)
+        n = R * N_CHANNELS * W
+        distance = np.full(n, _INF)
+        np.minimum.at(distance, key, dp)
+        jcand = np.where(dp == distance.take(key), j_, R)
+        jbest = np.full(n, R, np.int64)
+        np.minimum.at(jbest, key, jcand)
+        win = j_ == jbest.take(key)
+        kw = key[win]
+        jww = jw[win]
+        shape = (R, N_CHANNELS, W)
+        kind = np.zeros(n, np.int8)
+        kind[kw] = Reception.ROBOT
+        sender = np.full(n, -1, np.int64)
+        sender[kw] = j_[win]
+        code = np.zeros(n, np.int64)
+        code[kw] = enc.sensor_number(chan_ji[win], self._motion_dir.ravel().take(jww))
+        sender_id = np.zeros(n, np.int64)
+        sender_id[kw] = self._robot_id.ravel().take(jww)
+        speed = np.zeros(n, np.int64)
+        speed[kw] = self._speed.ravel().take(jww)
+        return (kind.reshape(shape), sender.reshape(shape), sender_id.reshape(shape),
+                code.reshape(shape), speed.reshape(shape), distance.reshape(shape))
 
     # --- motion ----------------------------------------------------------------
 

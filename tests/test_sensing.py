@@ -304,3 +304,32 @@ def test_no_loss_draws_no_random_numbers():
     state = w.rng.bit_generator.state
     w.sense()
     assert w.rng.bit_generator.state == state
+
+
+def _crowd(seed, n_worlds=40, n_robots=6, n_walls=2, n_obstacles=2):
+    rng = np.random.default_rng(seed)
+    w = World(PhysicalParams(), n_worlds, n_robots, n_walls=n_walls, n_obstacles=n_obstacles)
+    w.pos[:] = rng.uniform(-1.2, 1.2, (n_worlds, n_robots, 2))
+    w.motion_dir[:] = rng.integers(0, 8, (n_worlds, n_robots))
+    w.speed[:] = rng.integers(0, 4, (n_worlds, n_robots))
+    w.heading[:] = rng.choice([0.0, 0.3, math.pi / 2], (n_worlds, n_robots))
+    w.active[:] = rng.random((n_worlds, n_robots)) < 0.9
+    a = rng.uniform(-1.5, 1.5, (n_worlds, n_walls, 2))
+    w.walls[:, :, 0] = a
+    w.walls[:, :, 1] = a + rng.uniform(-1.5, 1.5, (n_worlds, n_walls, 2))
+    w.wall_mask[:] = rng.random((n_worlds, n_walls)) < 0.8
+    w.obstacle_center[:] = rng.uniform(-1.5, 1.5, (n_worlds, n_obstacles, 2))
+    w.obstacle_radius[:] = rng.uniform(0.05, 0.2, (n_worlds, n_obstacles))
+    return w
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_sparse_and_dense_sensing_agree(seed):
+    w = _crowd(seed)
+    w.dense_pairs = 10 ** 9
+    dense = w.sense()
+    w.dense_pairs = 0
+    sparse = w.sense()
+    for f in ("kind", "sender", "sender_id", "code", "speed", "distance"):
+        assert np.array_equal(getattr(dense, f), getattr(sparse, f)), f
+    assert (dense.kind == ROBOT).sum() > 100 and (dense.kind == OBSTACLE).sum() > 50
