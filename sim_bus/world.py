@@ -212,6 +212,8 @@ class World:
         self.fast_path = True
         #: batches with more robot pairs (R*R*W) than this sense through the sparse code path
         self.dense_pairs = 256
+        #: batches with more robots (R*W) than this compute wall reflections sparsely
+        self.dense_robots = 64
         self._contact_pair = np.zeros((R, R, W), bool)
         self._contact_static = np.zeros((R, W), bool)
         # constants
@@ -387,12 +389,29 @@ class World:
             line2 = side * side
             line2 *= inv_l2
             line2 += wall_add
-            near_wall = (line2 <= p.obstacle_range ** 2).any()
+            near = line2 <= p.obstacle_range ** 2  # (R, NW, W)
+            near_wall = near.any()
         if near_wall or NO:
             ce = self._edges()
             rd = None
             with np.errstate(invalid="ignore", divide="ignore"):
-                if near_wall:
+                if near_wall and R * W > self.dense_robots:
+                    # only the robots near some wall line, gathered (same expressions)
+                    idx = np.flatnonzero(near.any(axis=1))  # r*W + w
+                    w_ = idx % W
+                    NW_ = self.n_walls
+                    ra_p = ra.transpose(0, 2, 1).reshape(R * W, NW_).take(idx, axis=0)
+                    ab_p = ab.T.take(w_, axis=0)
+                    t_proj = geo.projection_parameter(ra_p, ab_p, inv_l2.T.take(w_, axis=0))
+                    ce_p = ce[:, :, 0, :].transpose(0, 2, 1).reshape(R * W, 9).take(idx, axis=0)
+                    ex = (slice(None), None, slice(None), None)
+                    rd_p = geo.wedge_segment_distance(ra_p[ex], (ra_p + ab_p)[ex], ab_p[ex],
+                                                      t_proj[ex], ce_p[:, :, None, None])
+                    rd_p += wall_add.T.take(w_, axis=0)[ex]  # (P, 8, NW, 1)
+                    rd_rw = np.full((R * W, N_CHANNELS), _INF)
+                    rd_rw[idx] = rd_p.min(axis=2)[:, :, 0]
+                    rd = rd_rw.reshape(R, W, N_CHANNELS).transpose(0, 2, 1)
+                elif near_wall:
                     t_proj = geo.projection_parameter(ra, ab, inv_l2)[:, None]
                     rd = geo.wedge_segment_distance(ra[:, None], (ra + ab)[:, None], ab, t_proj, ce)
                     rd += wall_add  # (R, 8, NW, W)

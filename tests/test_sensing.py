@@ -326,9 +326,9 @@ def _crowd(seed, n_worlds=40, n_robots=6, n_walls=2, n_obstacles=2):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_sparse_and_dense_sensing_agree(seed):
     w = _crowd(seed)
-    w.dense_pairs = 10 ** 9
+    w.dense_pairs = w.dense_robots = 10 ** 9
     dense = w.sense()
-    w.dense_pairs = 0
+    w.dense_pairs = w.dense_robots = 0
     sparse = w.sense()
     for f in ("kind", "sender", "sender_id", "code", "speed", "distance"):
         assert np.array_equal(getattr(dense, f), getattr(sparse, f)), f
