@@ -46,6 +46,11 @@ Sensing (:meth:`World.sense`)
 * ``transmitting`` (default all True) switches a robot's IR transmitters: a
   robot that does not transmit is not received by others (it still occludes
   and is still an obstacle to move into) and gets no reflection of its own ID.
+* Large batches (more than ``dense_pairs`` robot pairs R*R*W, more than
+  ``dense_robots`` robots R*W) evaluate the receptions only for the pairs in
+  range and the wall reflections only for the robots near a wall line; the
+  expressions are the same element by element, so the results are identical to
+  the dense code (tested).  Disc reflections are always evaluated densely.
 * ``ir_loss``: every channel of every robot is dropped to NONE independently
   with that probability (one ``rng.random((W, R, 8))`` draw per call when
   ``ir_loss > 0``; no draw otherwise).
