@@ -92,6 +92,7 @@ def test_lockstep_cycle_sends_config_wheel_command_and_heartbeat(rigs):
     assert s1.zero and s1.command.mode is WheelMode.BRAKE
     assert s1.config == LocissConfig(1, 0, 0, True)
     assert s1.heartbeat.goal_state is GoalState.ACTIVE and s1.heartbeat.behaviour is None
+    assert s1.emcy == []  # power-on is not an error: no EMCY before the data were ever valid
     # second window: E2E VALID -> ACTIVE, heading east at full speed (goal east, body frame)
     s2 = rig.fake.step()
     assert s2.heartbeat.state is RuntimeState.ACTIVE
@@ -240,6 +241,29 @@ def test_wheel_count_mismatch_is_a_fault_until_restart(rigs):
         assert s.heartbeat.state is RuntimeState.FAULT and s.zero
 
 
+class Exploding:
+    name = "exploding"
+
+    def reset(self) -> None:
+        pass
+
+    def decide(self, obs):
+        raise ZeroDivisionError("boom")
+
+
+def test_an_exception_in_the_cycle_is_a_fault_with_a_zero_command(rigs):
+    rig = rigs("boom", goal=(10.0, 0.0))
+    rig.daemon = RobotDaemon(rig.config, controller=Exploding())
+    rig.start()
+    rig.fake.step()
+    s = rig.fake.step()
+    assert s.heartbeat.state is RuntimeState.FAULT and s.zero and s.command.mode is WheelMode.BRAKE
+    assert [e.error_code for e in s.emcy] == [EmcyCode.SOFTWARE]
+    s = rig.fake.step()
+    assert s.heartbeat.state is RuntimeState.FAULT and s.zero
+    assert rig.daemon.faults == frozenset({Fault.INTERNAL})
+
+
 # --- E2E: corrupted and replayed frames ----------------------------------------------------------
 
 def test_corrupted_and_replayed_frames_are_rejected_counted_and_never_acted_on(rigs):
@@ -379,6 +403,48 @@ def test_two_daemons_in_one_process(rigs):
         sa, sb = a.fake.step(), b.fake.step()
     assert sa.config == LocissConfig(1, 0, 3, True) and sb.config == LocissConfig(2, 4, 3, True)
     assert speeds(sa) == a.wheels(0.3, 0.0) and speeds(sb) == b.wheels(-0.3, 0.0)
+
+
+def test_handed_in_bus_is_used_and_left_open(rigs):
+    import can
+
+    rig = rigs("handed")
+    bus = can.Bus(interface="virtual", channel=rig.channel)
+    try:
+        rig.daemon = RobotDaemon(RobotConfig(robot_id=9, bus="virtual:ignored-name", time_mode="lockstep",
+                                             controller="rules", goal=(0.0, -1.0), log=None), bus=bus)
+        rig.start()
+        s = rig.warm_up()
+        assert s.config == LocissConfig(9, 6, 3, True)
+        rig.daemon.stop()
+        bus.send(can.Message(arbitration_id=0x123, data=b"", is_extended_id=False))  # still open
+    finally:
+        bus.shutdown()
+
+
+def test_json_logs_events_and_periodic_summary_not_per_cycle(rigs, tmp_path):
+    import json
+
+    log = tmp_path / "r1.jsonl"
+    rig = rigs("logs", goal=(10.0, 0.0), log=str(log), summary_period=1.0).start()
+    rig.warm_up()
+    for _ in range(10):
+        rig.fake.step()
+    rig.fake.step(locis=False)
+    rig.fake.step(locis=False)
+    rig.daemon.stop()
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    events = [r["event"] for r in records]
+    assert all(r["robot"] == 1 and r["logger"] == "locirl.runtime.robot1" and "ts" in r for r in records)
+    assert events.count("summary") == 2  # t = 1.0 and 2.0 s of simulated time
+    summary = records[events.index("summary")]
+    assert summary["timing"]["cycles"] == 5 and summary["e2e"]["locis"]["ok"] == 10
+    assert summary["state"] == "ACTIVE" and summary["pose"][0] > 0
+    changes = [(r["old"], r["new"]) for r in records if r["event"] == "state_change"]
+    assert ("ACTIVE", "SAFE_STOP") in changes and changes[-1] == ("INACTIVE", "FINALIZED")
+    raised = [r for r in records if r["event"] == "fault_raised" and r["t"] > 1.0]
+    assert [r["fault"] for r in raised] == ["locis_silent"] and raised[0]["locis_age_s"] == pytest.approx(0.4)
+    assert len(records) < 30  # 14 cycles, but no record per cycle
 
 
 def test_rerun_telemetry_file(rigs, tmp_path):

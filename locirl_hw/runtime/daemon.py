@@ -206,6 +206,8 @@ class RobotDaemon:
         self.speed = 0
         self.behaviour: int | None = None
         self.faults: frozenset[Fault] = frozenset()
+        self._ever_active = False  # verified data seen at least once (EMCYs from then on)
+        self._emcy_pending = False  # an error EMCY was sent and not yet reset
         self.cycle_count = 0
         self.last: CycleResult | None = None
         self._goal: Goal | None = None
@@ -510,7 +512,11 @@ class RobotDaemon:
         old = self.faults
         for f in sorted(faults - old):
             self._event(logging.WARNING, "fault_raised", fault=f.value, **self._fault_detail(f, hs))
-            self.hw.send_emcy(FAULT_EMCY[f])
+            # power-on (no verified data yet) is not an error worth an EMCY, as a CANopen
+            # consumer starts monitoring at the first frame; fatal faults always are
+            if self._ever_active or f.fatal:
+                self.hw.send_emcy(FAULT_EMCY[f])
+                self._emcy_pending = True
         for f in sorted(old - faults):
             self._event(logging.INFO, "fault_cleared", fault=f.value)
         if self.state is RuntimeState.FAULT:
@@ -525,7 +531,11 @@ class RobotDaemon:
             self.lifecycle.transition("safe_stop", reason)
         elif not faults and self.state is RuntimeState.SAFE_STOP:
             self.lifecycle.transition("resume", "data valid")
-            self.hw.send_emcy(EmcyCode.ERROR_RESET)
+        if not faults:
+            self._ever_active = True
+            if self._emcy_pending:
+                self._emcy_pending = False
+                self.hw.send_emcy(EmcyCode.ERROR_RESET)
 
     def _fault_detail(self, f: Fault, hs: HardwareState | None) -> dict[str, Any]:
         if hs is None:
@@ -624,6 +634,7 @@ class RobotDaemon:
                     self.faults = self.faults | {Fault.INTERNAL}
                     self.lifecycle.transition("fault", f"{type(exc).__name__}: {exc}")
                     self.hw.send_emcy(FAULT_EMCY[Fault.INTERNAL])
+                    self._emcy_pending = True
                 command = self.hw.write(Setpoint(self.motion_dir, 0, brake=True), now)
                 self._heartbeat()
             except Exception as exc2:  # noqa: BLE001

@@ -27,7 +27,6 @@ import time
 from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum
 
 import can
 
@@ -49,14 +48,7 @@ from locirl_hw.observation import ChannelReport
 
 from .config import RobotConfig
 
-__all__ = ["RobotHardware", "HardwareState", "Setpoint", "ReturnType", "shared_protocol"]
-
-
-class ReturnType(Enum):
-    """Result of read()/write(), as ros2_control's ``return_type``."""
-
-    OK = "ok"
-    ERROR = "error"
+__all__ = ["RobotHardware", "HardwareState", "Setpoint", "shared_protocol"]
 
 
 @functools.lru_cache(maxsize=1)

@@ -91,4 +91,7 @@ def event(logger: logging.Logger, level: int, name: str, **fields: Any) -> None:
     """Log one structured record ``name`` with ``fields`` (cheap when the level is off)."""
     if logger.isEnabledFor(level):
         extra = {(f"{k}_" if k in _RESERVED else k): v for k, v in fields.items()}
-        logger.log(level, name, extra={"event": name, **extra})
+        # the plain message (for handlers that are not ours): "event k=v ..." with scalars only
+        text = " ".join([name] + [f"{k}={v}" for k, v in fields.items()
+                                  if isinstance(v, (str, int, float, bool)) or v is None])
+        logger.log(level, "%s", text, extra={"event": name, **extra})
