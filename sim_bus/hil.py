@@ -72,6 +72,7 @@ import os
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -121,6 +122,11 @@ class HilOptions:
     log_dir: Path | None = None
     #: a :class:`locirl_hw.telemetry.Telemetry` for the ground truth (None: off)
     telemetry: Any = None
+    #: real time: None = the LOCISS boards send their windows on the simulator's 200 ms
+    #: schedule (free-running, like unsynchronised hardware); a number = each board sends its
+    #: window that many seconds before its runtime's next cycle (the phase is learnt from the
+    #: runtime's heartbeats: a board synchronised to its runtime)
+    locis_lead: float | None = None
 
     def __post_init__(self) -> None:
         if self.bus not in BUS_KINDS:
@@ -210,6 +216,10 @@ class _Link:
         self.got_hb = self.got_cmd = self.got_cfg = False
         self.report_wall: float | None = None  # real time: last LOCISS window sent (wall)
         self.waiting_command = False
+        self.window: tuple[ChannelReport, ...] | None = None  # the latest sensed window
+        self.window_due = math.inf  # real time, locis_lead: when to send the next window (wall)
+        self.hb_ref: float | None = None
+        self.hb_offsets: deque[float] = deque(maxlen=10)
 
     def reset_step(self) -> None:
         self.got_hb = self.got_cmd = self.got_cfg = False
@@ -384,6 +394,20 @@ class HilSimulator:
                 link.heartbeat = rx.record  # type: ignore[assignment]
                 link.heartbeat_wall = wall
                 link.got_hb = True
+                if self.options.time_mode == "realtime" and self.options.locis_lead is not None:
+                    self._learn_phase(link, wall)
+
+    def _learn_phase(self, link: _Link, wall: float) -> None:
+        """Real time: the runtime's cycle phase from its heartbeats (each follows a cycle start
+        by the cycle's cost); the earliest of the last ten is the best estimate."""
+        T = self.params.cycle
+        if link.hb_ref is None:
+            link.hb_ref = wall
+        link.hb_offsets.append((wall - link.hb_ref + T / 2) % T - T / 2)
+        start = link.hb_ref + min(link.hb_offsets)
+        lead = self.options.locis_lead or 0.0
+        n = math.floor((wall + lead - start) / T) + 1  # the next cycle start after this one
+        link.window_due = start + n * T - lead
 
     def _pump(self, timeout: float) -> bool:
         """Handle one queued frame, waiting up to ``timeout`` s; False if none came."""
@@ -454,23 +478,33 @@ class HilSimulator:
             w.motion_dir[0, i] = m
             w.speed[0, i] = 0 if w.reached[0, i] else s
 
-    def _sense_and_send(self) -> np.ndarray:
-        """Sense the world, send every robot's LOCISS window; returns sender ids (R, 8)."""
+    def _sense(self) -> np.ndarray:
+        """Sense the world now (each link keeps its window to send); returns sender ids (R, 8)."""
         self._apply_broadcast()
         sensing = self.world.sense()
         kind = sensing.kind[0].tolist()
         sid = sensing.sender_id[0].tolist()
         code = sensing.code[0].tolist()
         spd = sensing.speed[0].tolist()
-        wall = time.monotonic()
         for link in self.links:
             i = link.index
-            chans = tuple(ChannelReport(Reception(kind[i][k]), sid[i][k], code[i][k], spd[i][k])
-                          if kind[i][k] else ChannelReport() for k in range(enc.N_DIRECTIONS))
-            link.devices.locis.send_window(chans)
-            link.report_wall = wall
-            link.waiting_command = True
+            link.window = tuple(ChannelReport(Reception(kind[i][k]), sid[i][k], code[i][k], spd[i][k])
+                                if kind[i][k] else ChannelReport() for k in range(enc.N_DIRECTIONS))
         return sensing.sender_id[0].copy()
+
+    def _send_window(self, link: _Link) -> None:
+        if link.window is None:
+            return
+        link.devices.locis.send_window(link.window)
+        link.report_wall = time.monotonic()
+        link.waiting_command = True
+
+    def _sense_and_send(self) -> np.ndarray:
+        """Sense the world, send every robot's LOCISS window; returns sender ids (R, 8)."""
+        sender_ids = self._sense()
+        for link in self.links:
+            self._send_window(link)
+        return sender_ids
 
     def _base_tick(self, t: float) -> np.ndarray:
         """One 50 ms tick of every base starting at device time ``t``; world-frame velocities (R, 2)."""
@@ -700,13 +734,26 @@ class HilSimulator:
         tick = 0
         tick_vel: list[np.ndarray] = []
         sender_ids = np.zeros((self.n, enc.N_DIRECTIONS), np.int64)
+        synced = self.options.locis_lead is not None
         while True:
             deadline = t0 + tick * TICK
             while True:
-                rem = deadline - time.monotonic()
+                now = time.monotonic()
+                if synced:
+                    for link in self.links:
+                        if link.window_due <= now:
+                            self._dev_time = now - t0
+                            self._send_window(link)
+                            link.window_due = math.inf  # until its next heartbeat
+                    wake = min(deadline, min(lk.window_due for lk in self.links))
+                else:
+                    wake = deadline
+                rem = wake - now
                 if rem <= 0:
-                    break
-                self._dev_time = time.monotonic() - t0
+                    if wake >= deadline:
+                        break
+                    continue
+                self._dev_time = now - t0
                 self._pump(rem)
             start = time.monotonic()
             late = start - deadline
@@ -734,7 +781,13 @@ class HilSimulator:
                 self._check_start()
                 if not self._world_cycle_due():
                     break
-                sender_ids = self._sense_and_send()
+                if synced:
+                    sender_ids = self._sense()
+                    for link in self.links:
+                        if link.hb_ref is None:  # phase not known yet: send on our schedule
+                            self._send_window(link)
+                else:
+                    sender_ids = self._sense_and_send()
             for link in self.links:
                 self._drain_sniffer(link)
             tick += 1
