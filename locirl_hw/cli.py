@@ -156,11 +156,11 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--steps-per-layer: give one positive number, or four (one per layer)")
     if args.worlds <= 0:
         raise UsageError("--worlds must be positive")
-    if args.window < 1 or not 0.0 <= args.baseline_rate <= 1.0:
-        raise UsageError("--window must be >= 1 and --baseline-rate in [0, 1]")
+    if args.window < 1 or not 0.0 <= args.baseline_rate <= 1.0 or not 0.0 <= args.epsilon <= 1.0:
+        raise UsageError("--window must be >= 1, --baseline-rate and --epsilon in [0, 1]")
     cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams(),
                       baseline_rate=args.baseline_rate, window=args.window,
-                      robot_credit=args.robot_credit)
+                      robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits)
     tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -220,7 +220,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.families import families
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed)
-    fams = families(random_count=args.random, circles=tuple(args.circles))
+    fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
     if args.verbose:
@@ -307,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--window", type=int, default=train_defaults.window,
                    help="evaluation interval in cycles: E over this many cycles, a collision within it "
                         "disables the behaviour (1: one cycle, the SPEC's literal reading)")
+    t.add_argument("--epsilon", type=float, default=train_defaults.epsilon,
+                   help="probability of trying a random behaviour while learning (0: pure roulette)")
+    t.add_argument("--min-visits", type=int, default=train_defaults.min_visits,
+                   help="updates before a situation is trusted by the deployed controller")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,
                    help="dd_r from the robot's own move only, or the whole change (SPEC 3 literally)")
     t.set_defaults(func=cmd_train)
@@ -321,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--controller", choices=("layered", "rules"), default="layered")
     e.add_argument("--tables")
     e.add_argument("--random", type=int, default=20, help="random 6-robot instances")
+    e.add_argument("--random-seed0", type=int, default=0, help="first seed of the random instances")
     e.add_argument("--circles", type=int, nargs="*", default=[4, 8, 16], help="circle swap sizes")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--roulette", action="store_true", help="roulette selection instead of greedy")

@@ -47,10 +47,15 @@ def random_instance(seed: int, n: int = 6, side: float = 5.0, min_gap: float = 0
     return Scenario(f"random6-{seed}", duration, PhysicalParams(), robots, source=f"<random seed {seed}>")
 
 
-def families(random_count: int = 20, circles: tuple[int, ...] = (4, 8, 16)) -> dict[str, list[Scenario]]:
-    """The evaluation families: the paper scenarios, circle swaps, random instances."""
+def families(random_count: int = 20, circles: tuple[int, ...] = (4, 8, 16),
+             random_seed0: int = 0) -> dict[str, list[Scenario]]:
+    """The evaluation families: the paper scenarios, circle swaps, random instances.
+
+    The random instances use seeds ``random_seed0 .. random_seed0 + random_count - 1``
+    (the acceptance set is 0..19; development of the learning used other seeds).
+    """
     out = {"paper": [load_scenario(resolve_scenario(n)) for n in shipped_scenarios()]}
     for n in circles:
         out[f"circle{n}"] = [circle_swap(n)]
-    out["random6"] = [random_instance(s) for s in range(random_count)]
+    out["random6"] = [random_instance(s) for s in range(random_seed0, random_seed0 + random_count)]
     return out

@@ -24,7 +24,7 @@ from ..observation import goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
 from .policy import BatchPolicy
-from .scores import ScoreTables
+from .scores import LAYERS, ScoreTables
 
 #: default learning steps per layer (the paper used 1000 each)
 DEFAULT_STEPS = (200_000, 3_000_000, 6_000_000, 6_000_000)
@@ -63,6 +63,10 @@ class TrainConfig:
     #: "total": dd_r is the whole change over the cycle (SPEC 3 literally); "own": only the part
     #: the robot's own move caused (the others' move is measured against the robot standing still)
     robot_credit: str = "own"
+    #: probability that the trained layer tries a uniformly random behaviour instead of roulette
+    epsilon: float = 0.05
+    #: a situation counts as visited (is trusted by the deployed controller) after this many updates
+    min_visits: int = 1
 
 
 ProgressFactory = Callable[[int, str], object]
@@ -88,7 +92,7 @@ def _no_progress(total: int, desc: str):
 
 def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: TrainConfig,
                 rng: np.random.Generator, progress: ProgressFactory = _no_progress,
-                baseline: np.ndarray | None = None) -> LayerStats:
+                baseline: np.ndarray | None = None, visits: np.ndarray | None = None) -> LayerStats:
     """Train one layer in place on ``tables`` (float scores) until ``steps`` learning steps.
 
     ``baseline`` (per situation, float) is the running mean of E used for
@@ -103,7 +107,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
     policy = BatchPolicy(tables.scores, tables.visited, usable_layers=cur.layer + 1,
-                         explore_layer=cur.layer)
+                         explore_layer=cur.layer, epsilon=cfg.epsilon)
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
     t0 = time.perf_counter()
@@ -112,6 +116,8 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     scores = tables.scores
     if baseline is None:
         baseline = np.zeros(scores.shape[0], dtype=np.float32)
+    if visits is None:
+        visits = np.zeros(scores.shape[0], dtype=np.int64)
     k_rows = (1, enc.N_DIRECTIONS, len(enc.SENSOR_GROUPS), 1)[cur.layer]
     window = max(1, cfg.window)
     # pending evaluations, one slot per cycle of the window: what each robot looked up and did,
@@ -167,7 +173,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         p_b[slot][idx] = fwd.behaviour
         p_pos[slot] = world.pos
         p_dw[slot], p_dr[slot], p_dg[slot] = dw, dr, dg
-        tables.visited[rows[used]] = True
+        np.add.at(visits, rows[used], 1)
         tick += 1
 
         result = world.step(behaviour)
@@ -200,6 +206,8 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             bar.set_postfix_str(f"{stats.robot_cycles / max(el, 1e-9):,.0f} robot-cycles/s, "
                                 f"collisions {1000 * stats.collisions / stats.robot_cycles:.2f}/1000")
     bar.close()
+    _, first, n_rows = LAYERS[cur.layer]
+    tables.visited[first:first + n_rows] = visits[first:first + n_rows] >= max(1, cfg.min_visits)
     stats.seconds = time.perf_counter() - t0
     return stats
 
@@ -211,9 +219,10 @@ def train(cfg: TrainConfig, progress: ProgressFactory = _no_progress,
     tables = tables or ScoreTables.fresh()
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
+    visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
     for layer in cfg.layers:
         all_stats.append(train_layer(tables, CURRICULA[layer], cfg.steps_per_layer[layer], cfg, rng,
-                                     progress, baseline))
+                                     progress, baseline, visits))
     return tables, all_stats
 
 

@@ -58,15 +58,17 @@ class BatchPolicy:
 
     ``usable_layers``: layers 0..usable_layers-1 are looked up (the rest pass
     through); ``explore_layer``: that layer selects by roulette over the live
-    float scores (and ignores the visited flags, since it is being learned).
+    float scores (and ignores the visited flags, since it is being learned), and
+    with probability ``epsilon`` picks a behaviour uniformly instead.
     """
 
     def __init__(self, scores: np.ndarray, visited: np.ndarray, usable_layers: int = 4,
-                 explore_layer: int | None = None) -> None:
+                 explore_layer: int | None = None, epsilon: float = 0.0) -> None:
         self.scores = scores
         self.visited = visited
         self.usable_layers = usable_layers
         self.explore_layer = explore_layer
+        self.epsilon = epsilon
         self.choice = np.argmax(scores, axis=1)  # frozen layers: greedy, computed once
 
     def _pick(self, layer: int, rows: np.ndarray, fallback: np.ndarray,
@@ -74,7 +76,13 @@ class BatchPolicy:
         if layer >= self.usable_layers:
             return fallback
         if layer == self.explore_layer:
-            return roulette(self.scores[rows], rng)
+            b = roulette(self.scores[rows], rng)
+            if self.epsilon > 0:
+                # a disabled (zero-score) behaviour is never drawn by roulette again; trying a
+                # random one now and then lets it earn its score back if it was disabled by bad luck
+                wild = rng.random(b.shape[0]) < self.epsilon
+                b[wild] = rng.integers(0, enc.N_BEHAVIOURS, int(wild.sum()))
+            return b
         return np.where(self.visited[rows], self.choice[rows], fallback)
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
