@@ -57,6 +57,19 @@ def test_deadline_timer_counts_missed_deadlines_and_jitter():
     assert stats.period_jitter.count == 2 and stats.period_jitter.minimum == pytest.approx(0.01)
 
 
+def test_deadline_timer_aligns_its_phase_to_an_event():
+    stats = LoopStats()
+    timer = DeadlineTimer(0.2, 10.0, stats)
+    timer.begin_cycle(10.0)  # next deadline 10.2
+    # an event just after the cycle that ran at 10.0: the next deadline moves 10 ms later
+    assert timer.align(10.01, now=10.005) == pytest.approx(0.01) and timer.deadline == pytest.approx(10.21)
+    timer.begin_cycle(10.21)  # next 10.41
+    # an event 150 ms after the cycle: nearer to the next deadline, which moves 60 ms earlier
+    assert timer.align(10.36, now=10.359) == pytest.approx(-0.05) and timer.deadline == pytest.approx(10.36)
+    assert timer.align(10.3605, now=10.36) == 0.0  # within the dead band
+    assert stats.phase_corrections == 2
+
+
 def test_spread_times_give_each_message_its_period():
     msgs = [can.Message(arbitration_id=i, is_extended_id=False) for i in (0x183, 0x183, 0x182, 0x183,
                                                                          0x183, 0x282)]
@@ -80,7 +93,8 @@ def test_realtime_loop_in_process(no_leaked_channels):  # noqa: F811
         assert 6 <= st.cycles <= 9
         assert st.missed_deadlines <= 1
         assert st.period_jitter.median < 0.02
-        assert st.latency.count > 0 and 0.0 <= st.latency.median <= 0.25
+        # frame-to-command latency: the timer follows the board's windows (align_to_locis)
+        assert st.latency.count > 0 and 0.0 <= st.latency.median <= 0.03
         assert daemon.pose.x > 0.05  # dead-reckoned from the fake's encoders
         syncs = [rx for rx in fake.received if rx.name == "SYNC"]
         assert len(syncs) >= 20  # the runtime is the SYNC producer in real time (50 ms)

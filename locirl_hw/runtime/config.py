@@ -25,6 +25,7 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     cycle = 0.2
     sync_producer = true            # realtime only: send SYNC every sync_period
     sync_period = 0.05
+    align_to_locis = true           # realtime only: run each cycle right after a LOCISS window
     telemetry = "off"               # off | save:PATH | connect:URL | spawn
     recording_id = "..."            # optional, shared by all processes of one run
     log = "-"                       # "-" = stderr, a path, or "" = no handler of its own
@@ -107,6 +108,7 @@ class RobotConfig:
     encoder_stale_s: float = 0.3
     sync_producer: bool = True
     sync_period: float = 0.05
+    align_to_locis: bool = True
     telemetry: str = "off"
     recording_id: str | None = None
     log: str | None = "-"
@@ -143,7 +145,8 @@ class RobotConfig:
             v = getattr(self, f.name)
             if isinstance(v, BaseConfig):
                 g = v.geometry
-                v = {"wheels": g.n_wheels, "mount_angles": [round(math.degrees(a), 6) for a in g.mount_angles],
+                v = {"wheels": g.n_wheels,
+                     "mount_angles": [round(math.degrees(a), 6) for a in g.mount_angles],
                      "wheel_distance": g.wheel_distance, "wheel_radius": g.wheel_radius,
                      "ticks_per_rev": v.ticks_per_rev, "wheel_speed_limit": v.wheel_speed_limit,
                      "command_period": v.command_period, "command_timeout": v.command_timeout}
@@ -231,6 +234,7 @@ def _validate(c: RobotConfig) -> None:
     integer("locis_silent_cycles", 1, 100)
     number("encoder_stale_s", c.encoder_stale_s, positive=True)
     boolean("sync_producer")
+    boolean("align_to_locis")
     number("sync_period", c.sync_period, positive=True)
     if not isinstance(c.telemetry, str):
         raise _fail(src, "telemetry", f"expected a string (off, save:PATH, connect:URL, spawn), "
@@ -253,8 +257,8 @@ def _validate(c: RobotConfig) -> None:
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
              "start", "heading", "goal", "goal_tolerance", "cycle", "base", "watchdog",
-             "sync_producer", "sync_period", "telemetry", "recording_id", "log", "log_level",
-             "summary_period"}
+             "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
+             "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
 _BASE_KEYS = {"wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks_per_rev",
               "wheel_speed_limit", "command_period", "command_timeout"}
@@ -265,6 +269,7 @@ _TYPES: dict[str, tuple[type, ...]] = {
     "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,),
     "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
+    "align_to_locis": (bool,),
     "telemetry": (str,), "recording_id": (str,), "log": (str,), "log_level": (str,),
     "summary_period": (int, float),
 }

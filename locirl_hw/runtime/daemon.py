@@ -33,6 +33,8 @@ Time modes:
   ``cycle``; the loop sleeps in the bus receive until the next deadline, so
   frames are time-stamped as they arrive; missed deadlines, period jitter,
   cycle cost and frame-to-command latency are measured).  With
+  ``align_to_locis`` the timer's phase follows the LOCISS board's windows, so
+  each decision uses a window a few milliseconds old.  With
   ``sync_producer`` it also sends SYNC every ``sync_period`` (the DBC makes the
   runtime the SYNC producer in real time).
 * ``lockstep``: exactly one cycle per SYNC (0x080).  On SYNC(k) the daemon's
@@ -92,6 +94,8 @@ _IDLE_WAKE = 0.05
 #: lock step: frames buffered before a SYNC beyond this are handled at once (no SYNC coming?)
 _MAX_PENDING = 4096
 _EPS = 1e-6
+#: real time: a cycle runs this long after the LOCISS window it is aligned to
+_ALIGN_MARGIN = 0.002
 
 
 # --- controllers ------------------------------------------------------------------------------
@@ -402,6 +406,8 @@ class RobotDaemon:
         clock = self._clock
         timer = DeadlineTimer(cfg.cycle, clock(), self.stats)
         next_sync = clock()
+        report_ids = self.hw.report_ids
+        last_aligned = -math.inf
         while not stop.is_set():
             now = clock()
             if timer.due(now):
@@ -419,8 +425,16 @@ class RobotDaemon:
             frames = self.hw.receive(min(max(0.0, wake - now), _IDLE_WAKE))
             t = clock()
             self._now = t
+            window = False
             for msg in frames:
                 self._handle(msg, t)
+                window = window or msg.arbitration_id in report_ids
+            if window and cfg.align_to_locis:
+                # run the cycle right after each LOCISS window, not up to a cycle later
+                arrival = self.hw.window_arrival(t)
+                if arrival is not None and arrival - last_aligned > 0.75 * cfg.cycle:
+                    last_aligned = arrival
+                    timer.align(arrival + _ALIGN_MARGIN, t)
             self.hw.poll(t)
 
     def _run_lockstep(self, stop: threading.Event) -> None:

@@ -136,6 +136,8 @@ class RobotHardware:
         self.sync_producer = SyncProducer(sink, codec=self.codec, step_period=config.sync_period)
         self.router = FrameRouter([self.locis, self.base, self.goals, self.sync])
         self.sync_id = self.codec.protocol.spec("SYNC").frame_id
+        self.report_ids = frozenset(self.codec.protocol.spec(n).frame_id
+                                    for n in ("LOCISS_ReportA", "LOCISS_ReportB"))
         enc_spec = self.codec.protocol.spec("BASE_Encoders")
         rep_spec = self.codec.protocol.spec("LOCISS_ReportA")
         # the E2E checkers' reception timeouts (1.5 x the DBC cycle time, drivers.e2e)
@@ -250,6 +252,14 @@ class RobotHardware:
             encoder_age=encoder_age, encoders_e2e_invalid=encoders_e2e_invalid,
             pose=base.pose, base_status=base.status(now),
             wheel_count_mismatch=base.wheel_count_mismatch, link=self.supervisor.state)
+
+    def window_arrival(self, now: float) -> float | None:
+        """When the newest complete, verified LOCISS window was complete (its later half's
+        arrival), or None."""
+        reading = self.locis.read(now)
+        if not reading.valid:
+            return None
+        return now - max(c.age for c in reading.channels)
 
     @staticmethod
     def base_faulted(status: StatusReading | None) -> bool:

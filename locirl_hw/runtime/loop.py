@@ -2,8 +2,11 @@
 
 Real time (:class:`DeadlineTimer`): deadlines ``t0 + k * period`` on the
 monotonic clock; the loop sleeps (blocked in the bus receive) until the next
-deadline.  A cycle that starts one or more whole periods late skips those
-deadlines instead of bursting to catch up, and counts them as missed (the
+deadline.  :meth:`DeadlineTimer.align` shifts the phase onto the LOCISS
+board's windows (the board reports on its own 200 ms clock; without alignment
+a decision could use a window up to one cycle old).  A cycle that starts one
+or more whole periods late skips those deadlines instead of bursting to catch
+up, and counts them as missed (the
 "overrun" accounting of ros2_control's ``controller_manager``).  Measured per
 cycle: the period since the previous cycle (its deviation from the nominal
 period is the jitter), the lateness against the deadline, the cost of the
@@ -27,6 +30,9 @@ from dataclasses import dataclass, field
 import can
 
 __all__ = ["RunningStats", "DeadlineTimer", "LoopStats", "spread_times"]
+
+#: phase errors below this are left alone (the board's own timing jitter)
+_ALIGN_DEADBAND = 1e-3
 
 
 class RunningStats:
@@ -92,6 +98,9 @@ class LoopStats:
     latency: RunningStats = field(default_factory=RunningStats)
     #: lock step: SYNC received -> wheel command sent, wall s
     response: RunningStats = field(default_factory=RunningStats)
+    #: real time, align_to_locis: timer phase shifts onto LOCISS window arrivals, and their size (s)
+    phase_corrections: int = 0
+    phase_error: RunningStats = field(default_factory=RunningStats)
     sync_steps: int = 0
     sync_missed_steps: int = 0
     sync_ignored: int = 0  # duplicate or out-of-order SYNC
@@ -103,6 +112,8 @@ class LoopStats:
                 "cycle_cost_ms": self.cycle_cost.summary(1e3, 3),
                 "latency_ms": self.latency.summary(1e3, 3),
                 "response_ms": self.response.summary(1e3, 3),
+                "phase_corrections": self.phase_corrections,
+                "phase_error_ms": self.phase_error.summary(1e3, 3),
                 "sync_steps": self.sync_steps, "sync_missed_steps": self.sync_missed_steps,
                 "sync_ignored": self.sync_ignored}
 
@@ -140,6 +151,20 @@ class DeadlineTimer:
         self._last_start = now
         self.deadline = deadline + self.period
         return deadline
+
+    def align(self, target: float, now: float) -> float:
+        """Shift the timer's phase so that a deadline falls on ``target`` (a LOCISS window's
+        arrival plus a margin): the nearer of the previous and the next deadline moves onto it,
+        which changes one period by at most half a period.  Returns the correction (s)."""
+        previous = self.deadline - self.period
+        error = target - previous if abs(target - previous) < abs(target - self.deadline) \
+            else target - self.deadline
+        if abs(error) < _ALIGN_DEADBAND:
+            return 0.0
+        self.deadline = max(now, self.deadline + error)
+        self.stats.phase_corrections += 1
+        self.stats.phase_error.add(abs(error))
+        return error
 
 
 def spread_times(frames: Sequence[can.Message], t_prev: float, t_now: float) -> list[float]:
