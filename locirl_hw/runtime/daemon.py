@@ -195,9 +195,10 @@ class RobotDaemon:
         self.lockstep = config.time_mode == "lockstep"
         self._now = 0.0 if self.lockstep else clock()
         self._t_origin = self._now
+        # the controller first: a bad table file must not leave a log handler behind
+        self.controller = controller if controller is not None else build_controller(config)
         self.log, self._log_handler = open_logger(f"locirl.runtime.{config.name}", config.log,
                                                   config.log_level)
-        self.controller = controller if controller is not None else build_controller(config)
         self.stats = LoopStats()
         self.counters = _Counters()
         self.lifecycle = Lifecycle(self._on_state_change)
@@ -748,8 +749,12 @@ def run_daemon(config_path: str | Path) -> int:
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        daemon.configure()
-        daemon.activate()
+        try:
+            daemon.configure()
+            daemon.activate()
+        except BaseException:
+            daemon.finish()  # a bus that cannot be configured: close what was opened, flush logs
+            raise
         daemon.run(stop)
     finally:
         for s, h in previous.items():
