@@ -238,6 +238,7 @@ class World:
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
         self._i_rw = (np.arange(R) * R * W)[:, None, None]  # (R, 1, 1): row i of an (R, R, W) array
         self._heading_cache = (None, None, None)  # heading, exp(1j heading), conj edges
+        self._wall_cache = None
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
 
@@ -254,9 +255,7 @@ class World:
         """Static objects prepared for distance queries, or None when the world has none."""
         if self.n_walls == 0 and self.n_obstacles == 0:
             return None
-        a = self._walls_z[:, 0, :]  # (NW, W)
-        ab = self._walls_z[:, 1, :] - a
-        inv_l2 = geo.inverse_square_length(ab)
+        a, ab, inv_l2, _ = self._wall_prep() if self.n_walls else (None, None, None, None)
         if self.n_walls and self.n_obstacles:
             mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
         else:
@@ -285,6 +284,19 @@ class World:
         d = np.abs(d)
         d += pair_add
         return d
+
+    def _wall_prep(self):
+        """(a, ab, 1/|ab|^2, 0/inf mask) of the walls, (NW, W) each; cached while the walls
+        and their mask do not change (compared element by element on every call)."""
+        c = self._wall_cache
+        if c is None or not (np.array_equal(c[0], self._walls_z)
+                             and np.array_equal(c[1], self._wall_mask)):
+            a = self._walls_z[:, 0, :]
+            ab = self._walls_z[:, 1, :] - a
+            prep = (a.copy(), ab, geo.inverse_square_length(ab),
+                    np.where(self._wall_mask, 0.0, _INF))
+            c = self._wall_cache = (self._walls_z.copy(), self._wall_mask.copy(), prep)
+        return c[2]
 
     def _edges(self) -> np.ndarray:
         """(R, 9, 1, W) conjugated world-frame unit vectors of every robot's edge rays
@@ -320,8 +332,7 @@ class World:
         ok &= self._not_eye
         in_range = ok.any()
         if NW:
-            a = self._walls_z[:, 0, :]  # (NW, W)
-            ab = self._walls_z[:, 1, :] - a
+            a, ab, inv_l2, wall_add = self._wall_prep()  # (NW, W)
             ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
             # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
             side = (np.conj(ab) * ra).imag
@@ -389,8 +400,6 @@ class World:
         near_wall = False
         if NW:
             # broad phase: a wall can only reflect if its line is within range
-            inv_l2 = geo.inverse_square_length(ab)
-            wall_add = np.where(self._wall_mask, 0.0, _INF)  # (NW, W)
             line2 = side * side
             line2 *= inv_l2
             line2 += wall_add
@@ -806,9 +815,8 @@ class World:
         d_r = d.sum(axis=1)
         d_w = np.zeros(z.shape)
         if self.n_walls:
-            a = self._walls_z[:, 0, :]
-            ab = self._walls_z[:, 1, :] - a
-            c = geo.segment_distance(a - z[:, None, :], ab, geo.inverse_square_length(ab))
+            a, ab, inv_l2, _ = self._wall_prep()
+            c = geo.segment_distance(a - z[:, None, :], ab, inv_l2)
             np.minimum(c, p.obstacle_range, out=c)
             c *= self._wall_mask
             d_w += c.sum(axis=1)

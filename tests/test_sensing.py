@@ -333,3 +333,14 @@ def test_sparse_and_dense_sensing_agree(seed):
     for f in ("kind", "sender", "sender_id", "code", "speed", "distance"):
         assert np.array_equal(getattr(dense, f), getattr(sparse, f)), f
     assert (dense.kind == ROBOT).sum() > 100 and (dense.kind == OBSTACLE).sum() > 50
+
+
+def test_moving_a_wall_after_sensing_is_seen():
+    w = make([(0, 0)], walls=[((-2.0, -0.5), (2.0, -0.5))])
+    assert w.sense().kind[0, 0, 6] == OBSTACLE
+    w.walls[0, 0, :, 1] -= 1.0  # the world model caches wall data: it must notice
+    assert w.sense().kind[0, 0, 6] == NONE
+    assert w.distances()[0][0, 0] == pytest.approx(0.6)
+    w.walls[0, 0] = ((-2.0, 0.3), (2.0, 0.3))
+    res = w.step(np.array([[enc.behaviour_index(2, 3)]]))
+    assert res.new_static_contacts[0, 0]

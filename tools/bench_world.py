@@ -6,7 +6,7 @@ region by a cheap batched policy (:class:`Policy`: head for the goal at full
 speed, a random behaviour 20 % of the time; two variants, one that backs off
 after a contact and one that keeps pushing), so robots meet each other and the
 walls; a robot that reaches its goal gets a new one (also outside the timed
-region).  The machine is shared with other work, so each case is repeated 5
+region).  The machine is shared with other work, so each case is repeated 7
 times and the best repeat is the figure (the median is printed beside it).
 Timings are never asserted by the tests.
 
@@ -124,22 +124,27 @@ def bench(world: World, cycles: int, lo: float, hi: float, repeats: int, backoff
         policy.update(world.step(policy(world)))
         world.distances()
         regoal(world, rng, lo, hi)
-    rates = []
+    rates, cpu_rates = [], []
     resolved[0] = 0
+    n = world.n_worlds * world.n_robots * cycles
     for _ in range(repeats):
-        spent = 0.0
+        spent = cpu = 0.0
         for _ in range(cycles):
             b = policy(world)
+            c0 = time.process_time()
             t0 = time.perf_counter()
             world.sense()
             res = world.step(b)
             world.distances()
             spent += time.perf_counter() - t0
+            cpu += time.process_time() - c0
             policy.update(res)
             regoal(world, rng, lo, hi)
-        rates.append(world.n_worlds * world.n_robots * cycles / spent)
+        rates.append(n / spent)
+        cpu_rates.append(n / max(cpu, 1e-9))
     del world._resolve
-    return max(rates), statistics.median(rates), min(rates), resolved[0] / (repeats * cycles)
+    return (max(rates), statistics.median(rates), min(rates), resolved[0] / (repeats * cycles),
+            statistics.median(cpu_rates))
 
 
 def main(argv=None) -> int:
@@ -152,15 +157,16 @@ def main(argv=None) -> int:
         "bench_world: robot-cycles/s of one full cycle (sense + step + distances)",
         f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
         f"{os.cpu_count()} cpu(s), {time.strftime('%Y-%m-%d')}",
-        "best of 5 repeats (median, min); policy and re-goaling outside the timed region;",
+        "best of 7 repeats (median, min); policy and re-goaling outside the timed region;",
         "the machine is shared: load average at the start "
         f"{'/'.join(f'{x:.2f}' for x in os.getloadavg())} (2 cpus); targets judged on the best;",
         "policy 'backoff': goal + 20 % random + 5 random cycles after a contact;",
         "policy 'push': goal + 20 % random, keeps pushing into contacts (worst case);",
-        "resolved: share of cycles that needed the substep-by-substep robot-robot resolution",
+        "resolved: share of cycles that needed the substep-by-substep robot-robot resolution;",
+        "cpu: robot-cycles per second of process CPU time (median; beside the wall figure: time spent waiting for a cpu)",
         "",
         f"{'case':8s} {'scene':22s} {'policy':8s} {'cycles':>6s} {'robot-cycles/s':>15s} "
-        f"{'us/cycle':>9s} {'(median, min)':>22s} {'resolved':>8s}  target",
+        f"{'us/cycle':>9s} {'(median, min)':>22s} {'resolved':>8s} {'cpu':>9s}  target",
     ]
     print("\n".join(lines), flush=True)
     ok_all = True
@@ -173,7 +179,7 @@ def main(argv=None) -> int:
         cases.append(("1024x4", "4 m area, 1 wall each", make_batch(1024, 4, rng),
                       max(10, int(scale * 100)), -2.0, 2.0))
         for name, scene, world, cycles, lo, hi in cases:
-            best, med, mn, frac = bench(world, cycles, lo, hi, repeats=5, backoff=backoff)
+            best, med, mn, frac, cpu = bench(world, cycles, lo, hi, repeats=7, backoff=backoff)
             us = world.n_worlds * world.n_robots / best * 1e6
             target = TARGETS.get(name)
             if target is None:
@@ -184,7 +190,7 @@ def main(argv=None) -> int:
                     ok_all &= ok  # the exit status follows the 'backoff' policy
                 verdict = f">= {target:,.0f}: {'PASS' if ok else 'FAIL'}"
             line = (f"{name:8s} {scene:22s} {pname:8s} {cycles:6d} {best:15,.0f} {us:9.1f} "
-                    f"{f'({med:,.0f}, {mn:,.0f})':>22s} {frac:8.0%}  {verdict}")
+                    f"{f'({med:,.0f}, {mn:,.0f})':>22s} {frac:8.0%} {cpu:9,.0f}  {verdict}")
             print(line, flush=True)
             lines.append(line)
     lines.append(f"load average at the end {'/'.join(f'{x:.2f}' for x in os.getloadavg())}")
