@@ -341,6 +341,6 @@ def test_moving_a_wall_after_sensing_is_seen():
     w.walls[0, 0, :, 1] -= 1.0  # the world model caches wall data: it must notice
     assert w.sense().kind[0, 0, 6] == NONE
     assert w.distances()[0][0, 0] == pytest.approx(0.6)
-    w.walls[0, 0] = ((-2.0, 0.3), (2.0, 0.3))
+    w.walls[0, 0] = ((-2.0, 0.25), (2.0, 0.25))
     res = w.step(np.array([[enc.behaviour_index(2, 3)]]))
     assert res.new_static_contacts[0, 0]
