@@ -1,0 +1,102 @@
+"""The learning rule and the curriculum trainer: determinism, the update, collision disabling."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from locirl_hw import encoding as enc
+from locirl_hw.params import PhysicalParams
+from locirl_hw.tables.curriculum import CURRICULA
+from locirl_hw.tables.fig10 import learn_fig10, write_fig10
+from locirl_hw.tables.learn import TrainConfig, robot_distance_sum, train, train_layer
+from locirl_hw.tables.scores import LAYERS, ScoreTables, goal_row, initial_scores
+
+SMALL = (300, 600, 600, 600)
+
+
+def small_cfg(**kw):
+    return TrainConfig(steps_per_layer=SMALL, n_worlds=16, **kw)
+
+
+def test_same_seed_same_tables_other_seed_differs():
+    a, sa = train(small_cfg(seed=3))
+    b, sb = train(small_cfg(seed=3))
+    c, _ = train(small_cfg(seed=4))
+    assert np.array_equal(a.scores, b.scores) and np.array_equal(a.visited, b.visited)
+    assert [s.as_dict()["steps"] for s in sa] == [s.as_dict()["steps"] for s in sb]
+    assert not np.array_equal(a.scores, c.scores)
+
+
+def test_each_layer_learns_only_its_own_rows():
+    tables = ScoreTables.fresh()
+    rng = np.random.default_rng(0)
+    before = tables.scores.copy()
+    train_layer(tables, CURRICULA[0], 500, small_cfg(), rng)
+    changed = np.flatnonzero((tables.scores != before).any(axis=1))
+    _, first, n = LAYERS[0]
+    assert changed.size > 0 and changed.min() >= first and changed.max() < first + n
+    assert (tables.scores >= 0).all()
+
+
+def test_layer1_learns_to_head_for_the_goal():
+    tables, _ = train(TrainConfig(steps_per_layer=(20000, 1, 1, 1), n_worlds=64, layers=(0,)))
+    # goal straight ahead in the motion frame, moving at full speed: go straight on at full speed
+    row = tables.scores[goal_row(0, 3)]
+    assert int(np.argmax(row)) == enc.behaviour_index(0, 3)
+    # goal to the left (sector 2): turn there, at speed
+    assert enc.behaviour_offset(int(np.argmax(tables.scores[goal_row(2, 3)]))) in (1, 2, 3)
+
+
+def test_collisions_disable_behaviours():
+    # two robots placed nose to nose and told to drive into each other keep colliding:
+    # whatever they did in the window before must have lost its score
+    tables = ScoreTables.fresh()
+    cfg = small_cfg(epsilon=0.0)
+    rng = np.random.default_rng(1)
+    st = train_layer(tables, CURRICULA[1], 3000, cfg, rng)
+    assert st.collisions > 0
+    _, first, n = LAYERS[1]
+    single = tables.scores[first:first + n]
+    assert (single == 0).any(), "a collision must zero a score"
+    assert (single >= 0).all()
+
+
+def test_robot_distance_sum_counts_range_and_activity():
+    p = np.array([[[0.0, 0.0], [0.5, 0.0], [5.0, 0.0]]])
+    active = np.array([[True, True, False]])
+    d = robot_distance_sum(p, p, active, 1.2)
+    assert d[0, 0] == pytest.approx(0.5) and d[0, 1] == pytest.approx(0.5) and d[0, 2] == 0.0
+    far = np.array([[[0.0, 0.0], [3.0, 0.0], [5.0, 0.0]]])
+    assert robot_distance_sum(far, far, np.ones((1, 3), bool), 1.2)[0, 0] == pytest.approx(2.4)
+
+
+def test_fig10_outputs(tmp_path):
+    res = learn_fig10(steps=120, seed=0)
+    assert res.ratios.shape == (120, 32)
+    assert np.allclose(res.ratios.sum(axis=1)[res.ratios.sum(axis=1) > 0], 1.0, atol=1e-6)
+    paths = write_fig10(res, tmp_path)
+    assert all(p.exists() and p.stat().st_size > 0 for p in paths)
+    header = (tmp_path / "fig10_ratios.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "step" and len(header) == 33
+    assert 1 <= res.stable_from <= 121
+
+
+def test_initial_ratios_before_learning():
+    r = initial_scores() / initial_scores().sum()
+    assert r[enc.behaviour_index(0, 3)] == pytest.approx(4 * r[enc.STOP])
+
+
+def test_train_cli_writes_a_loadable_table(tmp_path):
+    out = tmp_path / "t.lcrt"
+    proc = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "train", "--steps-per-layer", "200",
+                           "--worlds", "8", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    info = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "tables", "info", str(out)],
+                          capture_output=True, text=True, timeout=120)
+    assert info.returncode == 0, info.stderr
+    assert "139,552" in info.stdout and "4,465,664" in info.stdout
+    bad = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "train", "--steps-per-layer", "1", "2"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "steps-per-layer" in bad.stderr

@@ -1,0 +1,43 @@
+"""`locirl sim` end to end on the direct runner."""
+import json
+import subprocess
+import sys
+
+from locirl_hw.controllers.rules import RuleController
+from sim_bus.runner import run_direct
+from sim_bus.scenario import load_scenario, resolve_scenario
+
+FIELDS = {"scenario", "controller", "success", "reached", "robots", "collisions", "min_separation",
+          "min_clearance", "time_to_goal", "efficiency", "sim_time", "wall_time"}
+
+
+def test_fig15a_reaches_goal_efficiently():
+    sc = load_scenario(resolve_scenario("fig15a"))
+    s = run_direct(sc, lambda spec: RuleController(), "rules").summary
+    assert s["success"] and s["reached"] == 1 and s["collisions"] == 0
+    assert s["efficiency"] >= 0.90
+
+
+def test_sim_json_last_line_is_the_summary(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "sim", "fig16", "--controller", "rules",
+                          "--json", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(out.stdout.strip().splitlines()[-1])
+    assert FIELDS <= summary.keys()
+    assert summary["scenario"] == "fig16" and summary["robots"] == 4
+    assert json.loads((tmp_path / "summary.json").read_text())["robots"] == 4
+    assert (tmp_path / "fig16_trajectories.png").stat().st_size > 1000
+
+
+def test_same_seed_same_summary():
+    sc = load_scenario(resolve_scenario("fig15e"))
+    a = run_direct(sc, lambda spec: RuleController(), "rules", seed=5).summary
+    b = run_direct(sc, lambda spec: RuleController(), "rules", seed=5).summary
+    a.pop("wall_time"), b.pop("wall_time")
+    assert a == b
+
+
+def test_missing_scenario_exits_2():
+    out = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "sim", "no_such_scenario"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "no shipped scenario" in out.stderr
