@@ -668,7 +668,8 @@ class World:
         d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
         # robot pairs: free motion (with the caps) is exact unless some move creates a new
         # or deeper overlap; only the worlds where one does are resolved substep by substep
-        need = (d[1:] < np.minimum(d[:-1], two_r)).any(axis=(0, 1, 2))
+        hits = (d[1:] < np.minimum(d[:-1], two_r)).any(axis=(1, 2))  # (S, W): free move s -> s+1
+        need = hits.any(axis=0)
         dmin = d.min(axis=0)
         if self.fast_path and not need.any():
             # free motion with the caps: every robot made all its moves; beyond its cap a
@@ -687,7 +688,9 @@ class World:
             att_p = np.zeros((R, R, W), bool)
             att_s = np.zeros((R, W), bool) if sblock is None else sblock.copy()
             d_end = d[S].copy()
-            part = self._resolve(zs[..., idx], d[0][..., idx], cap[:, idx],
+            # before the first substep with a conflict in any of these worlds, free motion holds
+            s0 = int(hits[:, idx].any(axis=1).argmax())
+            part = self._resolve(zs[..., idx], d[..., idx], s0, cap[:, idx],
                                  mover[:, idx], pair_add[..., idx],
                                  None if sblock is None else sblock[:, idx],
                                  None if sblock is None else first[:, idx])
@@ -738,26 +741,29 @@ class World:
             min_static_clearance=clearance,
         )
 
-    def _resolve(self, zs, d0, cap, mover, pair_add, sblock, first):
+    def _resolve(self, zs, d_all, s0, cap, mover, pair_add, sblock, first):
         """Robot-robot blocking substep by substep (module doc), for a batch of worlds.
 
-        ``zs`` (S+1, R, W') the capped trajectory points, ``d0`` the pair distances at
-        the start, ``cap`` the moves each robot may make at most, ``mover`` robots with
-        a move to make, ``sblock``/``first`` the robots stopped by a static object and
-        where (or None).  Returns the moves made, the attempted robot-robot overlaps,
-        the attempted static overlaps, the least pair distances over the substep ends
-        and the pair distances at the end.
+        ``zs`` (S+1, R, W') the capped trajectory points, ``d_all`` the pair distances along
+        them, ``s0`` a substep before which free motion holds in all these worlds,
+        ``cap`` the moves each robot may make at most, ``mover`` robots with a move to
+        make, ``sblock``/``first`` the robots stopped by a static object and where (or
+        None).  Returns the moves made, the attempted robot-robot overlaps, the
+        attempted static overlaps, the least pair distances over the substep ends and
+        the pair distances at the end.
         """
         two_r = 2.0 * self.params.robot_radius
         R, Wp = cap.shape
         ii = self._ii[:, :, 0]  # (R, 1)
         ww = np.arange(Wp)[None, :]
-        cnt = np.zeros((R, Wp), np.int64)
+        cnt = np.minimum(cap, s0)  # the free moves of substeps 0 .. s0-1
         att_p = np.zeros((R, R, Wp), bool)
         att_s = np.zeros((R, Wp), bool)
-        d_prev = d0
-        dmin = d0.copy()
-        for _ in range(self.params.substeps):
+        if sblock is not None:
+            att_s |= sblock & (first < s0)  # stopped by a static object in those substeps
+        d_prev = d_all[s0]
+        dmin = d_all[:s0 + 1].min(axis=0)
+        for _ in range(s0, self.params.substeps):
             if sblock is not None:
                 att_s |= sblock & (cnt == first)
             moving = mover & (cnt < cap)
@@ -784,6 +790,12 @@ class World:
                     break
                 att_p |= hit_p
                 moving &= ~hit
+            if not moving.any():
+                # nobody moved: the next substeps start from the same state with the same
+                # proposals, so they end the same way (a standstill, e.g. robots pushing)
+                if sblock is not None:
+                    att_s |= sblock & (cnt == first)
+                break
             cnt = tc
             d_prev = d
             np.minimum(dmin, d, out=dmin)
