@@ -47,7 +47,11 @@ fast as the daemons answer.
 robot every tick, base status every second tick, and every fourth tick (one
 cycle) the world integrates the cycle and each LOCISS board sends its window.
 Frames are handed to the devices as they arrive (device time = wall seconds
-since the start).  The daemons run on their own 200 ms timers; no SYNC.
+since the start).  The daemons run on their own 200 ms timers; no SYNC.  The LOCISS boards
+report on the simulator's own clock, as unsynchronised hardware does (the
+runtime aligns its timer to their windows, ``RobotConfig.align_to_locis``).  For
+the run the interpreter's thread switch interval is lowered to
+``switch_interval`` (1 ms), which in-process daemons need to start on time.
 
 Both modes: the world clock (``world.time``, the metrics, the recording)
 starts at the first step in which some daemon's heartbeat says ACTIVE; the
@@ -72,7 +76,6 @@ import os
 import queue
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -122,11 +125,8 @@ class HilOptions:
     log_dir: Path | None = None
     #: a :class:`locirl_hw.telemetry.Telemetry` for the ground truth (None: off)
     telemetry: Any = None
-    #: real time: None = the LOCISS boards send their windows on the simulator's 200 ms
-    #: schedule (free-running, like unsynchronised hardware); a number = each board sends its
-    #: window that many seconds before its runtime's next cycle (the phase is learnt from the
-    #: runtime's heartbeats: a board synchronised to its runtime)
-    locis_lead: float | None = None
+    #: real time: the interpreter's thread switch interval during the run (s)
+    switch_interval: float = 0.001
 
     def __post_init__(self) -> None:
         if self.bus not in BUS_KINDS:
@@ -158,7 +158,8 @@ class TimingStats:
 
     #: real time: |interval between a robot's heartbeats - cycle| (the daemon's period jitter)
     period_jitter: _Stat = field(default_factory=_Stat)
-    #: real time: a robot's LOCISS window sent -> its next wheel command received
+    #: real time: a robot's LOCISS window sent -> its next wheel command received (once the
+    #: world has started)
     report_to_command: _Stat = field(default_factory=_Stat)
     #: lock-step: SYNC sent -> the last robot's answer received
     step_response: _Stat = field(default_factory=_Stat)
@@ -217,9 +218,6 @@ class _Link:
         self.report_wall: float | None = None  # real time: last LOCISS window sent (wall)
         self.waiting_command = False
         self.window: tuple[ChannelReport, ...] | None = None  # the latest sensed window
-        self.window_due = math.inf  # real time, locis_lead: when to send the next window (wall)
-        self.hb_ref: float | None = None
-        self.hb_offsets: deque[float] = deque(maxlen=10)
 
     def reset_step(self) -> None:
         self.got_hb = self.got_cmd = self.got_cfg = False
@@ -376,7 +374,7 @@ class HilSimulator:
         what = link.devices.handle(msg, now)
         if what == "command":
             link.got_cmd = True
-            if link.waiting_command and link.report_wall is not None:
+            if link.waiting_command and link.report_wall is not None and self._started:
                 self.timing.report_to_command.add(wall - link.report_wall)
                 link.waiting_command = False
         elif what == "config":
@@ -394,20 +392,6 @@ class HilSimulator:
                 link.heartbeat = rx.record  # type: ignore[assignment]
                 link.heartbeat_wall = wall
                 link.got_hb = True
-                if self.options.time_mode == "realtime" and self.options.locis_lead is not None:
-                    self._learn_phase(link, wall)
-
-    def _learn_phase(self, link: _Link, wall: float) -> None:
-        """Real time: the runtime's cycle phase from its heartbeats (each follows a cycle start
-        by the cycle's cost); the earliest of the last ten is the best estimate."""
-        T = self.params.cycle
-        if link.hb_ref is None:
-            link.hb_ref = wall
-        link.hb_offsets.append((wall - link.hb_ref + T / 2) % T - T / 2)
-        start = link.hb_ref + min(link.hb_offsets)
-        lead = self.options.locis_lead or 0.0
-        n = math.floor((wall + lead - start) / T) + 1  # the next cycle start after this one
-        link.window_due = start + n * T - lead
 
     def _pump(self, timeout: float) -> bool:
         """Handle one queued frame, waiting up to ``timeout`` s; False if none came."""
@@ -728,31 +712,31 @@ class HilSimulator:
         self._dev_time = k * T
 
     def _run_realtime(self) -> None:
+        # in-process daemons and this loop share the GIL: hand it over every 1 ms, not 5 ms, so a
+        # thread whose deadline has come waits less for the others (restored afterwards)
+        import sys
+
+        previous = sys.getswitchinterval()
+        sys.setswitchinterval(min(previous, self.options.switch_interval))
+        try:
+            self._realtime_loop()
+        finally:
+            sys.setswitchinterval(previous)
+
+    def _realtime_loop(self) -> None:
         T = self.params.cycle
         tpc = self._ticks_per_cycle
         t0 = time.monotonic() + 0.02
         tick = 0
         tick_vel: list[np.ndarray] = []
         sender_ids = np.zeros((self.n, enc.N_DIRECTIONS), np.int64)
-        synced = self.options.locis_lead is not None
         while True:
             deadline = t0 + tick * TICK
             while True:
                 now = time.monotonic()
-                if synced:
-                    for link in self.links:
-                        if link.window_due <= now:
-                            self._dev_time = now - t0
-                            self._send_window(link)
-                            link.window_due = math.inf  # until its next heartbeat
-                    wake = min(deadline, min(lk.window_due for lk in self.links))
-                else:
-                    wake = deadline
-                rem = wake - now
+                rem = deadline - now
                 if rem <= 0:
-                    if wake >= deadline:
-                        break
-                    continue
+                    break
                 self._dev_time = now - t0
                 self._pump(rem)
             start = time.monotonic()
@@ -772,6 +756,7 @@ class HilSimulator:
             if tick % tpc == 0:
                 if tick > 0:
                     self.steps += 1
+                    self._check_start()  # a runtime that went ACTIVE in this cycle moved already
                     if self._started:
                         res = self._move_world(tick_vel)
                         self._after_cycle(res, sender_ids)
@@ -781,13 +766,7 @@ class HilSimulator:
                 self._check_start()
                 if not self._world_cycle_due():
                     break
-                if synced:
-                    sender_ids = self._sense()
-                    for link in self.links:
-                        if link.hb_ref is None:  # phase not known yet: send on our schedule
-                            self._send_window(link)
-                else:
-                    sender_ids = self._sense_and_send()
+                sender_ids = self._sense_and_send()
             for link in self.links:
                 self._drain_sniffer(link)
             tick += 1
@@ -843,7 +822,7 @@ def config_toml(config) -> str:
     lines = []
     for key in ("robot_id", "bus", "time_mode", "controller", "tables", "greedy", "seed", "start",
                 "heading", "goal", "goal_tolerance", "cycle", "sync_producer", "sync_period",
-                "telemetry", "recording_id", "log", "log_level", "summary_period"):
+                "align_to_locis", "telemetry", "recording_id", "log", "log_level", "summary_period"):
         v = d.get(key)
         if key == "log" and v is None:
             v = ""
@@ -963,11 +942,18 @@ class ProcessDaemons:
         return (self.workdir / f"{self.configs[i].name}.stderr").read_text(errors="replace")
 
 
+def _override(configs: list, overrides: dict[str, Any] | None) -> list:
+    import dataclasses
+
+    return configs if not overrides else [dataclasses.replace(c, **overrides) for c in configs]
+
+
 def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Path | None = None,
             bus: str = "virtual", processes: bool = False, time_mode: str = "lockstep",
             telemetry: str = "off", seed: int = 0, log_dir: str | Path | None = None,
             workdir: str | Path | None = None, options: HilOptions | None = None,
             ready_timeout: float = 60.0, greedy: bool = True,
+            config_overrides: dict[str, Any] | None = None,
             on_started: Callable[[HilSimulator, Any], None] | None = None) -> HilResult:
     """Run ``scenario`` end to end through the real stack: emulated devices, one CAN bus per
     robot, one daemon per robot (in this process, or ``processes=True``: one ``locirl run``
@@ -977,7 +963,8 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
     logs the ground truth, every daemon its own view, all under one recording id.  With
     ``save:PATH`` in-process daemons log into the simulator's file, processes write
     ``PATH.robot<id>.rrd`` files beside it.  ``on_started(sim, daemons)`` is called once the
-    daemons are up (tests use it to inject faults).  The summary gets a ``controller`` entry
+    daemons are up (tests use it to inject faults).  ``config_overrides`` replaces fields
+    of every robot's :class:`~locirl_hw.runtime.RobotConfig` (e.g. ``align_to_locis``).  The summary gets a ``controller`` entry
     and, under ``daemons``, each daemon's final counters (in-process runs).
     """
     import tempfile
@@ -1008,11 +995,13 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                 configs = robot_configs(scenario, sim, controller=controller, tables=tables,
                                         seed=seed, telemetry=str(spec), recording_id=recording_id,
                                         log=str(Path(workdir) / "daemons.log"), greedy=greedy)
+                configs = _override(configs, config_overrides)
                 daemons = ProcessDaemons(configs, workdir)
             else:
                 configs = robot_configs(scenario, sim, controller=controller, tables=tables,
                                         seed=seed, recording_id=recording_id, log=None,
                                         greedy=greedy)
+                configs = _override(configs, config_overrides)
                 daemons = InProcessDaemons(configs, telemetry=tel)
             daemons.start()
             sim.wait_ready(ready_timeout, alive=daemons.alive)

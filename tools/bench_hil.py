@@ -1,0 +1,226 @@
+"""Benchmark of the hardware-in-the-loop stack: real-time timing, lock-step speed-up, real-time capacity.
+
+Everything runs through the real stack: emulated LOCISS boards and bases
+(sim_bus.emulators), one python-can bus per robot, one RobotDaemon per robot
+(in this process unless said otherwise).  The machine is shared with other
+work, so every figure is one measured run, printed with the load average;
+timings are never asserted by the tests.
+
+1. Real time, 4 robots (paper Fig. 16), twice: runtimes whose timer aligns to the
+   LOCISS windows (``align_to_locis``, the default: each cycle runs about 2 ms
+   after a window) and runtimes on a free timer (the phase between a window and
+   the cycle that uses it is whatever the start-up left).  The LOCISS boards report
+   on the simulator's own 200 ms clock.
+   * cycle period jitter: |period - 200 ms| of each daemon's cycle starts, as the
+     daemon measures it (p50 / p99 pooled over all robots' cycles); beside it the
+     same seen from the simulator (heartbeat arrival intervals);
+   * frame-to-command latency: the newest LOCISS window's arrival at the daemon ->
+     the wheel command it sends (the daemon's own measure, each robot's first
+     STARTUP_CYCLES decisions left out), and, seen from the simulator, LOCISS window
+     sent -> wheel command received (after the start);
+   * missed deadlines: daemon cycles that started more than 10 % of the period
+     late (or skipped), heartbeats more than 1.5 periods apart, simulator ticks more
+     than 20 % of a tick late.
+2. Lock-step speed-up (simulated s per wall s): 4 robots (Fig. 16) and 16 robots
+   (circle swap), in-process daemons over virtual buses; 4 robots also as
+   ``locirl run`` processes over the socketcand gateway.
+3. Real-time capacity: circle swaps of N robots for 10 simulated s, N = 4, 8, 16,
+   24, 32, 40, 48 (aligned runtimes); a run passes with <= 1 % missed deadlines
+   (all three kinds over all cycles and ticks).
+
+Usage: ``python tools/bench_hil.py [--quick] [--controller rules|layered] [--out PATH]``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from sim_bus.families import circle_swap  # noqa: E402
+from sim_bus.hil import run_hil  # noqa: E402
+from sim_bus.scenario import load_scenario, resolve_scenario  # noqa: E402
+
+#: latency samples of each robot's first decisions are dropped: the timer is still aligning
+STARTUP_CYCLES = 3
+TARGETS = {"rt4_jitter_p99_ms": 5.0, "rt4_latency_p99_ms": 2.0, "ls4_speedup": 20.0,
+           "rt_capacity": 32}
+
+
+def _controller(name: str | None) -> tuple[str, str | None]:
+    tables = Path(__file__).resolve().parents[1] / "tables" / "default.lcrt"
+    if name is None:
+        name = "layered" if tables.exists() else "rules"
+    return name, (str(tables) if name == "layered" else None)
+
+
+def _pooled(daemons, name: str, skip: int = 0) -> np.ndarray:
+    """Every robot's samples of one daemon timing series (s), the first ``skip`` of each dropped."""
+    out = []
+    for d in daemons:
+        out.extend(list(getattr(d.stats, name)._recent)[skip:])  # RunningStats keeps the last 1024
+    return np.asarray(out)
+
+
+def _pct(a: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(a, q) * 1e3) if a.size else None
+
+
+def realtime(scenario, controller, tables, align=True):
+    """One real-time run; deadlines: a daemon cycle starting > 10 % of its period late, a
+    simulator tick > 20 % of a tick late, or heartbeats more than 1.5 periods apart."""
+    held = {}
+    res = run_hil(scenario, controller=controller, tables=tables, time_mode="realtime",
+                  config_overrides={"align_to_locis": align},
+                  on_started=lambda sim, daemons: held.setdefault("d", daemons.daemons))
+    daemons = held["d"]
+    t = res.timing
+    period = scenario.params.cycle
+    late = _pooled(daemons, "lateness")
+    jitter = _pooled(daemons, "period_jitter")
+    latency = _pooled(daemons, "latency", skip=STARTUP_CYCLES)
+    cost = _pooled(daemons, "cycle_cost")
+    ticks_late = np.asarray(t.tick_lateness.values)
+    missed_daemon = int((late > 0.1 * period).sum()) + sum(d.stats.missed_deadlines for d in daemons)
+    missed_ticks = int((ticks_late > 0.2 * 0.05).sum())
+    cycles = late.size
+    total = cycles + ticks_late.size
+    missed = missed_daemon + missed_ticks + t.missed_cycles
+    return {
+        "robots": len(scenario.robots), "sim_s": res.summary["sim_time"],
+        "jitter_p50_ms": _pct(jitter, 50), "jitter_p99_ms": _pct(jitter, 99),
+        "sim_jitter": t.period_jitter.summary(),
+        "latency_p50_ms": _pct(latency, 50), "latency_p99_ms": _pct(latency, 99),
+        "sim_latency": t.report_to_command.summary(),
+        "cycle_cost_p99_ms": _pct(cost, 99),
+        "tick_lateness": t.tick_lateness.summary(),
+        "missed_daemon": missed_daemon, "missed_hb": t.missed_cycles, "late_ticks": missed_ticks,
+        "missed_fraction": missed / total if total else None, "cycles": cycles, "ticks": int(ticks_late.size),
+        "success": res.summary["success"], "collisions": res.summary["collisions"],
+    }
+
+
+def lockstep(scenario, controller, tables, **kw):
+    res = run_hil(scenario, controller=controller, tables=tables, **kw)
+    s = res.summary
+    wall = s["wall_time"]
+    return {"robots": len(scenario.robots), "sim_s": s["sim_time"], "wall_s": wall,
+            "speedup": s["sim_time"] / wall if wall else None,
+            "step_response": res.timing.step_response.summary(), "success": s["success"],
+            "collisions": s["collisions"], "timeouts": s["hil"]["timeouts"]}
+
+
+def _f(v, fmt="{:.2f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short runs (a smoke test of the tool)")
+    ap.add_argument("--controller", choices=("rules", "layered"))
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "bench_hil.txt"))
+    args = ap.parse_args(argv)
+    controller, tables = _controller(args.controller)
+    fig16 = load_scenario(resolve_scenario("fig16"))
+    quick = args.quick
+    t_start = time.time()
+    lines: list[str] = []
+
+    def out(s=""):
+        print(s, flush=True)
+        lines.append(s)
+
+    out(f"bench_hil  {time.strftime('%Y-%m-%d %H:%M:%S')}  python {platform.python_version()}  "
+        f"{os.cpu_count()} CPUs  load {os.getloadavg()[0]:.2f}  controller {controller}")
+    out()
+
+    # 1. real time, 4 robots
+    rt_sc = dataclasses.replace(fig16, duration=4.0) if quick else fig16
+    rt = {"aligned to LOCISS": realtime(rt_sc, controller, tables, True),
+          "free timer": realtime(rt_sc, controller, tables, False)}
+    out("1. real time, 4 robots (Fig. 16), in-process daemons, virtual buses")
+    out(f"   {'runtime timer':<30} {'jitter p50/p99 ms':>18} {'latency p50/p99 ms':>19} "
+        f"{'sim-side latency p50/p99':>25} {'missed (daemon/hb/tick)':>24} {'cycle cost p99':>15}")
+    for name, r in rt.items():
+        sl = r["sim_latency"]
+        out(f"   {name:<30} {_f(r['jitter_p50_ms']):>8} / {_f(r['jitter_p99_ms']):<7} "
+            f"{_f(r['latency_p50_ms']):>8} / {_f(r['latency_p99_ms']):<8} "
+            f"{_f(sl['p50_ms']):>12} / {_f(sl['p99_ms']):<10} "
+            f"{r['missed_daemon']:>6}/{r['missed_hb']}/{r['late_ticks']} of {r['cycles']}+{r['ticks']:<5} "
+            f"{_f(r['cycle_cost_p99_ms']):>10} ms")
+    sj = rt["aligned to LOCISS"]["sim_jitter"]
+    out(f"   simulator-side period jitter (heartbeat intervals, aligned): p50 {_f(sj['p50_ms'])} ms, "
+        f"p99 {_f(sj['p99_ms'])} ms")
+    out()
+
+    # 2. lock-step speed-up
+    c16 = circle_swap(16)
+    if quick:
+        c16 = dataclasses.replace(c16, duration=10.0)
+    ls = [("4 robots, in-process", lockstep(fig16, controller, tables)),
+          ("16 robots, in-process", lockstep(c16, controller, tables)),
+          ("4 robots, processes/socketcand", lockstep(fig16, controller, tables, bus="socketcand",
+                                                      processes=True))]
+    out("2. lock-step speed-up (simulated s per wall s)")
+    out(f"   {'case':<32} {'sim s':>7} {'wall s':>7} {'speed-up':>9} {'step response p50/p99 ms':>26} {'timeouts':>9}")
+    for name, r in ls:
+        sr = r["step_response"]
+        out(f"   {name:<32} {r['sim_s']:>7.1f} {r['wall_s']:>7.2f} {r['speedup']:>8.1f}x "
+            f"{_f(sr['p50_ms']):>12} / {_f(sr['p99_ms']):<11} {r['timeouts']:>9}")
+    out()
+
+    # 3. real-time capacity
+    sizes = (4, 16, 32) if quick else (4, 8, 16, 24, 32, 40, 48)
+    out(f"3. real-time capacity: circle swaps, {4 if quick else 10} simulated s each, aligned runtimes; "
+        "pass = <= 1 % missed deadlines")
+    out(f"   {'robots':>6} {'missed %':>9} {'daemon/hb/tick':>15} {'jitter p99 ms':>14} {'latency p99 ms':>15} "
+        f"{'tick late p99 ms':>17} {'pass':>5}")
+    best = 0
+    cap = []
+    for n in sizes:
+        sc = dataclasses.replace(circle_swap(n), duration=4.0 if quick else 10.0)
+        r = realtime(sc, controller, tables, True)
+        ok = r["missed_fraction"] is not None and r["missed_fraction"] <= 0.01
+        cap.append((n, r, ok))
+        if ok:
+            best = n
+        out(f"   {n:>6} {100 * r['missed_fraction']:>8.2f}% {r['missed_daemon']:>7}/{r['missed_hb']}/{r['late_ticks']:<5} "
+            f"{_f(r['jitter_p99_ms']):>14} {_f(r['latency_p99_ms']):>15} {_f(r['tick_lateness']['p99_ms']):>17} "
+            f"{'yes' if ok else 'no':>5}")
+        if not ok:
+            break
+    out(f"   most robots in real time with <= 1 % missed deadlines: {best}"
+        + ("" if best < sizes[-1] else f" (the largest size tried)"))
+    out()
+
+    al = rt["aligned to LOCISS"]
+    figures = {"rt4_jitter_p99_ms": al["jitter_p99_ms"],
+               "rt4_latency_p99_ms": al["latency_p99_ms"],
+               "ls4_speedup": ls[0][1]["speedup"], "rt_capacity": best}
+    out("targets                               measured   target")
+    out(f"   real time 4 robots jitter p99      {_f(figures['rt4_jitter_p99_ms']):>8} ms   <= 5 ms")
+    out(f"   real time 4 robots latency p99     {_f(figures['rt4_latency_p99_ms']):>8} ms   <= 2 ms "
+        f"(aligned; free timer: {_f(rt['free timer']['latency_p99_ms'])} ms)")
+    out(f"   lock-step speed-up, 4 robots       {_f(figures['ls4_speedup'], '{:.1f}'):>8} x    >= 20 x")
+    out(f"   robots in real time                {best:>8}      >= 32")
+    out(f"(total bench time {time.time() - t_start:.0f} s, load average now {os.getloadavg()[0]:.2f})")
+    if not quick:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text("\n".join(lines) + "\n")
+        Path(args.out).with_suffix(".json").write_text(json.dumps(
+            {"realtime4": rt, "lockstep": dict(ls), "capacity": [(n, r) for n, r, _ in cap],
+             "figures": figures}, indent=1, default=str) + "\n")
+        print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
