@@ -61,12 +61,17 @@ def test_deadline_timer_aligns_its_phase_to_an_event():
     stats = LoopStats()
     timer = DeadlineTimer(0.2, 10.0, stats)
     timer.begin_cycle(10.0)  # next deadline 10.2
-    # an event just after the cycle that ran at 10.0: the next deadline moves 10 ms later
-    assert timer.align(10.01, now=10.005) == pytest.approx(0.01) and timer.deadline == pytest.approx(10.21)
+    # an event just after the cycle that ran at 10.0: the next deadline moves so that the next
+    # event (at 10.208) comes 2 ms before it
+    assert timer.align(10.008, now=10.009, margin=0.002, max_lead=0.02) == pytest.approx(0.01)
+    assert timer.deadline == pytest.approx(10.21)
     timer.begin_cycle(10.21)  # next 10.41
-    # an event 150 ms after the cycle: nearer to the next deadline, which moves 60 ms earlier
-    assert timer.align(10.36, now=10.359) == pytest.approx(-0.05) and timer.deadline == pytest.approx(10.36)
-    assert timer.align(10.3605, now=10.36) == 0.0  # within the dead band
+    # an event 150 ms after the cycle: nearer to the next deadline, which moves 58 ms earlier
+    assert timer.align(10.36, now=10.36, margin=0.002, max_lead=0.02) == pytest.approx(-0.048)
+    assert timer.deadline == pytest.approx(10.362)
+    timer.begin_cycle(10.362)  # next 10.562
+    # an event 3 ms before the deadline is fresh enough: left alone (no chasing a synchronised peer)
+    assert timer.align(10.559, now=10.559, margin=0.002, max_lead=0.02) == 0.0
     assert stats.phase_corrections == 2
 
 

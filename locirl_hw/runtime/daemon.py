@@ -95,7 +95,10 @@ _IDLE_WAKE = 0.05
 _MAX_PENDING = 4096
 _EPS = 1e-6
 #: real time: a cycle runs this long after the LOCISS window it is aligned to
-_ALIGN_MARGIN = 0.002
+_ALIGN_MARGIN = 0.005
+#: real time: a window that arrives at most this fraction of a cycle before the cycle is fresh
+#: enough; the phase is left alone (see DeadlineTimer.align)
+_ALIGN_MAX_LEAD = 0.1
 
 
 # --- controllers ------------------------------------------------------------------------------
@@ -435,7 +438,7 @@ class RobotDaemon:
                 arrival = self.hw.window_arrival(t)
                 if arrival is not None and arrival - last_aligned > 0.75 * cfg.cycle:
                     last_aligned = arrival
-                    timer.align(arrival + _ALIGN_MARGIN, t)
+                    timer.align(arrival, t, _ALIGN_MARGIN, _ALIGN_MAX_LEAD * cfg.cycle)
             self.hw.poll(t)
 
     def _run_lockstep(self, stop: threading.Event) -> None:

@@ -234,7 +234,7 @@ class RobotHardware:
         reading: LocissReading = self.locis.read(now)
         newest_age = min(c.age for c in reading.channels)
         if reading.valid:
-            arrival = now - max(c.age for c in reading.channels)
+            arrival = now - newest_age  # the window's later half: its newest report
             if arrival > self._locis_time:
                 self._locis_time = arrival
                 self._locis_reports = reading.reports()
@@ -254,12 +254,14 @@ class RobotHardware:
             wheel_count_mismatch=base.wheel_count_mismatch, link=self.supervisor.state)
 
     def window_arrival(self, now: float) -> float | None:
-        """When the newest complete, verified LOCISS window was complete (its later half's
-        arrival), or None."""
+        """When the newest complete LOCISS window (two halves that passed their CRC and
+        counter checks) was complete, i.e. its later half's arrival; None if there is none.
+
+        For the timer's phase only, so it does not wait for the E2E window to be VALID."""
         reading = self.locis.read(now)
-        if not reading.valid:
+        if reading.cycle is None:
             return None
-        return now - max(c.age for c in reading.channels)
+        return now - min(c.age for c in reading.channels)
 
     @staticmethod
     def base_faulted(status: StatusReading | None) -> bool:

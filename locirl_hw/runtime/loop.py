@@ -88,7 +88,8 @@ class LoopStats:
 
     cycles: int = 0
     missed_deadlines: int = 0
-    #: |actual period - nominal period| between two consecutive cycle starts, s
+    #: |actual period - scheduled period| between two consecutive cycle starts, s (the schedule
+    #: is the nominal period plus any deliberate phase correction, counted apart below)
     period_jitter: RunningStats = field(default_factory=RunningStats)
     #: cycle start minus its deadline, s
     lateness: RunningStats = field(default_factory=RunningStats)
@@ -128,6 +129,7 @@ class DeadlineTimer:
         self.deadline = start
         self.stats = stats
         self._last_start: float | None = None
+        self._last_deadline = start
 
     def due(self, now: float) -> bool:
         return now >= self.deadline
@@ -147,15 +149,29 @@ class DeadlineTimer:
             deadline += missed * self.period
         stats.lateness.add(now - deadline)
         if self._last_start is not None:
-            stats.period_jitter.add(abs((now - self._last_start) - self.period))
+            # against the schedule: a deliberate phase shift (align) is not jitter
+            stats.period_jitter.add(abs((now - self._last_start) - (deadline - self._last_deadline)))
         self._last_start = now
+        self._last_deadline = deadline
         self.deadline = deadline + self.period
         return deadline
 
-    def align(self, target: float, now: float) -> float:
-        """Shift the timer's phase so that a deadline falls on ``target`` (a LOCISS window's
-        arrival plus a margin): the nearer of the previous and the next deadline moves onto it,
-        which changes one period by at most half a period.  Returns the correction (s)."""
+    def align(self, arrival: float, now: float, margin: float, max_lead: float) -> float:
+        """Follow a periodic event (the LOCISS board's window, arriving at ``arrival``).
+
+        If the event came at most ``max_lead`` before the upcoming deadline, the
+        phase is left alone (the cycle will use data that fresh).  Otherwise the
+        upcoming deadline moves by the distance from ``arrival + margin`` to the
+        nearer of the previous and the upcoming deadline, so that the *next* event
+        arrives ``margin`` before a deadline: one period changes by at most half
+        a period.  Never chasing an event that is already in the band keeps this
+        stable against a peer that aligns itself to the daemon's cycle (the HIL
+        simulator's ``locis_lead``).  Returns the correction (s).
+        """
+        lead = self.deadline - arrival
+        if 0.0 < lead <= max_lead:
+            return 0.0
+        target = arrival + margin
         previous = self.deadline - self.period
         error = target - previous if abs(target - previous) < abs(target - self.deadline) \
             else target - self.deadline
