@@ -65,6 +65,9 @@ class TrainConfig:
     robot_credit: str = "own"
     #: probability that the trained layer tries a uniformly random behaviour instead of roulette
     epsilon: float = 0.05
+    #: last fraction of each layer's steps selected greedily (argmax of the live scores, plus
+    #: epsilon): the behaviours the deployed controller will pick are the ones tried and disabled
+    polish: float = 0.3
     #: a situation counts as visited (is trusted by the deployed controller) after this many updates
     min_visits: int = 1
 
@@ -130,7 +133,9 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     p_dr = np.zeros(shape)
     p_dg = np.zeros(shape)
     tick = 0
+    polish_from = int(steps * (1.0 - cfg.polish))
     while stats.steps < steps:
+        policy.explore_greedy = stats.steps >= polish_from
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)

@@ -69,6 +69,8 @@ class BatchPolicy:
         self.usable_layers = usable_layers
         self.explore_layer = explore_layer
         self.epsilon = epsilon
+        #: the explored layer selects by roulette (learning) or by argmax of the live scores (polishing)
+        self.explore_greedy = False
         self.choice = np.argmax(scores, axis=1)  # frozen layers: greedy, computed once
 
     def _pick(self, layer: int, rows: np.ndarray, fallback: np.ndarray,
@@ -76,7 +78,8 @@ class BatchPolicy:
         if layer >= self.usable_layers:
             return fallback
         if layer == self.explore_layer:
-            b = roulette(self.scores[rows], rng)
+            live = self.scores[rows]
+            b = np.argmax(live, axis=1) if self.explore_greedy else roulette(live, rng)
             if self.epsilon > 0:
                 # a disabled (zero-score) behaviour is never drawn by roulette again; trying a
                 # random one now and then lets it earn its score back if it was disabled by bad luck
