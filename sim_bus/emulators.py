@@ -68,11 +68,10 @@ from drivers.e2e import E2EState
 from drivers.endpoint import FrameReceiver, FrameSender, FrameSink
 from drivers.kinematics import OmniGeometry
 from drivers.messages import (
-    MAX_WHEELS, BaseFault, BaseState, BaseStatus, EmcyCode, EncoderSample, ErrorRegister,
-    LocissConfig, LocissReport, WheelCommand, WheelMode,
+    BaseFault, BaseState, BaseStatus, EmcyCode, EncoderSample, ErrorRegister, LocissConfig,
+    LocissReport, NodeId, WheelCommand, WheelMode,
 )
 from drivers.node import EmergencyProducer
-from drivers.messages import NodeId
 from locirl_hw.observation import ChannelReport
 from locirl_hw.params import PhysicalParams
 

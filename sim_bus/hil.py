@@ -85,7 +85,7 @@ import numpy as np
 
 from drivers.codec import Codec
 from drivers.endpoint import FrameReceiver
-from drivers.messages import Heartbeat, LocissConfig, RuntimeState
+from drivers.messages import Heartbeat, RuntimeState
 from drivers.node import GoalSender, SyncProducer
 from locirl_hw import encoding as enc
 from locirl_hw.observation import ChannelReport, Reception
@@ -984,7 +984,6 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
     tel = open_telemetry(spec, recording_id=recording_id) if spec.enabled else None
     opts.telemetry = tel
     tmp = None
-    daemons: Any = None
     try:
         with HilSimulator(scenario, opts) as sim:
             sim.metrics.controller = controller
@@ -1003,23 +1002,29 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                                         greedy=greedy)
                 configs = _override(configs, config_overrides)
                 daemons = InProcessDaemons(configs, telemetry=tel)
-            daemons.start()
-            sim.wait_ready(ready_timeout, alive=daemons.alive)
-            sim.send_goals()
-            if on_started is not None:
-                on_started(sim, daemons)
-            result = sim.run()
-            if isinstance(daemons, InProcessDaemons):
-                result.summary["daemons"] = [
-                    {"robot": d.config.robot_id, "state": s["state"], "decisions": s["decisions"],
-                     "timing": s["timing"], "odometry": s["odometry"]}
-                    for d, s in zip(daemons.daemons, daemons.summaries())]
-            daemons.stop()
-            daemons = None
-            return result
+            try:
+                daemons.start()
+                try:
+                    sim.wait_ready(ready_timeout, alive=daemons.alive)
+                except (RuntimeError, TimeoutError) as exc:
+                    if isinstance(daemons, ProcessDaemons):
+                        tails = "\n".join(f"--- robot {c.robot_id}:\n{daemons.stderr(i)[-2000:]}"
+                                          for i, c in enumerate(daemons.configs))
+                        raise RuntimeError(f"{exc}; daemon output:\n{tails}") from exc
+                    raise
+                sim.send_goals()
+                if on_started is not None:
+                    on_started(sim, daemons)
+                result = sim.run()
+                if isinstance(daemons, InProcessDaemons):
+                    result.summary["daemons"] = [
+                        {"robot": d.config.robot_id, "state": s["state"], "decisions": s["decisions"],
+                         "timing": s["timing"], "odometry": s["odometry"]}
+                        for d, s in zip(daemons.daemons, daemons.summaries())]
+                return result
+            finally:
+                daemons.stop()  # while their buses are still there
     finally:
-        if daemons is not None:
-            daemons.stop()
         if tel is not None:
             tel.close()
         if tmp is not None:
