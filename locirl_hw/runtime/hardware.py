@@ -183,6 +183,13 @@ class RobotHardware:
         for driver in (self.base, self.locis):
             driver.shutdown()
         if self.owns_bus:
+            # a TCP-based bus (socketcand) closed with unread frames in its receive buffer
+            # resets the connection, and the peer may lose the last frames sent (the BRAKE
+            # command, the final heartbeat): read what is waiting, then close at once
+            time.sleep(0.02)
+            for _ in range(64):
+                if not self.supervisor.receive():
+                    break
             self.supervisor.close()
 
     @property
