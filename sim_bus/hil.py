@@ -245,6 +245,7 @@ class HilSimulator:
         self.options = options or HilOptions()
         self.params = scenario.params
         self.world = world_from_scenario(scenario, seed=self.options.seed)
+        self._rng_state: dict | None = None
         self.n = len(scenario.robots)
         self.codec = Codec()
         self.links: list[_Link] = []
@@ -465,7 +466,12 @@ class HilSimulator:
     def _sense(self) -> np.ndarray:
         """Sense the world now (each link keeps its window to send); returns sender ids (R, 8)."""
         self._apply_broadcast()
-        sensing = self.world.sense()
+        w = self.world
+        # power-on phase: remember the generator, so that a step that turns out not to be the
+        # world's first cycle can take its IR-loss draw back (_rewind_warmup): the world's
+        # draws (params.ir_loss) then start with its first cycle, as in the direct runner
+        self._rng_state = None if self._started else w.rng.bit_generator.state
+        sensing = w.sense()
         kind = sensing.kind[0].tolist()
         sid = sensing.sender_id[0].tolist()
         code = sensing.code[0].tolist()
@@ -578,6 +584,8 @@ class HilSimulator:
         if any(lk.heartbeat is not None and lk.heartbeat.state == RuntimeState.ACTIVE
                for lk in self.links) or self.warmup_steps >= self.options.max_warmup_steps:
             self._started = True
+        elif self._rng_state is not None:
+            self.world.rng.bit_generator.state = self._rng_state  # see _sense
 
     def _send_device_status(self, encoders: list[list], statuses: list[list]) -> None:
         for link in self.links:

@@ -79,6 +79,20 @@ def test_lockstep_ideal_drive_equals_the_direct_run(fig16, tables, controller):
         assert dev["frames_unhandled"] == {}
 
 
+def test_lockstep_equals_the_direct_run_with_ir_loss(fig16):
+    """``ir_loss`` comes from the world's params and its seeded generator: with losses the
+    CAN run is still the direct run (the power-on phase draws from a generator of its own)."""
+    import dataclasses
+
+    lossy = dataclasses.replace(fig16, params=fig16.params.with_overrides({"ir_loss": 0.3}))
+    hil = run_hil(lossy, controller="rules", options=_ideal(), seed=5)
+    factory, name = _controller_factory("rules", None)
+    direct = run_direct(lossy, factory, name, seed=5)
+    np.testing.assert_array_equal(np.array(hil.recording.receptions), np.array(direct.recording.receptions))
+    np.testing.assert_array_equal(np.array(hil.recording.positions), np.array(direct.recording.positions))
+    assert _same_outcome(hil.summary, {}) == _same_outcome(direct.summary, {})
+
+
 def _path_deviation(a: np.ndarray, b: np.ndarray) -> float:
     """Largest distance of a point of trajectory a (T, R, 2) from trajectory b's polyline, per robot."""
     worst = 0.0
