@@ -641,6 +641,8 @@ class HilSimulator:
                         "emcy_sent": c.emcy_sent, "base_state": base.state.name,
                         "heartbeat_goal_id": None if link.heartbeat is None else link.heartbeat.goal_id,
                         "heartbeat_state": None if link.heartbeat is None else link.heartbeat.state.name,
+                        "heartbeat_goal_state": None if link.heartbeat is None
+                        else link.heartbeat.goal_state.name,
                         "frames_unhandled": {f"0x{k:03X}": v for k, v in c.frames_unhandled.items()}})
         return out
 

@@ -248,3 +248,34 @@ def test_demo_writes_every_output(tmp_path, capsys):
     csv = (out / "fig16_commlog.csv").read_text().splitlines()
     assert csv[0] == "robot,received,kind,start_s,end_s,cycles"
     assert any(line.startswith("1,2,robot,") for line in csv)  # robots 1 and 2 meet head on
+
+
+def test_wheel_slip_fools_dead_reckoning_not_the_world(fig16):
+    """The daemons dead-reckon from the emulated encoders, never from the simulator's truth:
+    with 20 % slip each believes it has arrived when it has covered about 80 % of the way."""
+    import dataclasses
+
+    from drivers.messages import GoalState
+
+    slippery = dataclasses.replace(fig16, duration=25.0,
+                                   params=fig16.params.with_overrides({"wheel_slip": 0.2}))
+    res = run_hil(slippery, controller="rules", options=_ideal())
+    assert not res.summary["success"] and res.summary["reached"] == 0
+    assert len(res.devices) == len(fig16.robots) == 4
+    for i, (dev, spec) in enumerate(zip(res.devices, fig16.robots)):
+        assert dev["heartbeat_goal_state"] == GoalState.REACHED.name  # what robot i believes
+        travelled = np.linalg.norm(np.array(res.recording.positions[-1][i]) - spec.start)
+        believed = np.linalg.norm(np.array(spec.goal) - spec.start) - fig16.params.goal_tolerance
+        assert travelled == pytest.approx(0.8 * believed, abs=0.08)
+
+
+def test_realtime_processes_over_socketcand_short_run(fig16, tmp_path):
+    import dataclasses
+
+    short = dataclasses.replace(fig16, duration=2.0)
+    res = run_hil(short, controller="rules", bus="socketcand", processes=True, time_mode="realtime",
+                  workdir=tmp_path)
+    start = np.array([r.start for r in fig16.robots])
+    moved = np.linalg.norm(np.array(res.recording.positions[-1]) - start, axis=1)
+    assert (moved > 0.2).all()
+    assert all(d["commands_rejected"] == 0 and d["heartbeat_state"] == "ACTIVE" for d in res.devices)
