@@ -53,8 +53,8 @@ E2E_COUNTER_SIGNAL = "E2E_Counter"
 
 
 def default_dbc_path() -> Path:
-    """Path of the shipped ``robot.dbc``."""
-    return Path(str(resources.files(__package__).joinpath("robot.dbc")))
+    """Path of the shipped ``robot.dbc`` (beside this module, whatever ``drivers`` resolves to on sys.path)."""
+    return Path(__file__).with_name("robot.dbc")
 
 
 @dataclass(frozen=True)
