@@ -238,30 +238,53 @@ class World:
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
         self._i_rw = (np.arange(R) * R * W)[:, None, None]  # (R, 1, 1): row i of an (R, R, W) array
         self._heading_cache = (None, None, None)  # heading, exp(1j heading), conj edges
-        self._wall_cache = None
+        self._cache = None  # see _derived
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
 
     # --- helpers ---------------------------------------------------------------
 
-    def _pair_add(self) -> np.ndarray:
-        """(R, R, W): 0 for pairs of distinct active robots, inf otherwise."""
+    def _derived(self) -> dict:
+        """Arrays derived from the active flags, the walls, the masks and the obstacle radii.
+
+        Recomputed whenever any of those inputs differs (byte for byte) from the last
+        call, so direct writes to the public arrays are always seen:
+
+        ``pair_add`` (R, R, W) 0 for pairs of distinct active robots, inf otherwise;
+        ``pair_valid`` the same as 1.0 / 0.0; ``act`` (R, W) 1.0 / 0.0; ``walls`` (a, ab,
+        1/|ab|^2, 0/inf mask), (NW, W) each, or None; ``statics`` the tuple of
+        :meth:`_clearance` or None; ``rad2`` (B, W) squared radii of the bodies that can
+        block a line of sight (0: cannot).
+        """
+        key = b"".join((self._active.tobytes(), self._wall_mask.tobytes(),
+                        self._walls_z.tobytes(), self._obstacle_mask.tobytes(),
+                        self._obstacle_radius.tobytes()))
+        cache = self._cache
+        if cache is not None and cache[0] == key:
+            return cache[1]
+        p = self.params
         act = self._active
         ok = act[:, None, :] & act[None, :, :]
         ok &= self._not_eye
-        return np.where(ok, 0.0, _INF)
-
-    def _statics(self):
-        """Static objects prepared for distance queries, or None when the world has none."""
-        if self.n_walls == 0 and self.n_obstacles == 0:
-            return None
-        a, ab, inv_l2, _ = self._wall_prep() if self.n_walls else (None, None, None, None)
-        if self.n_walls and self.n_obstacles:
+        out = {"pair_add": np.where(ok, 0.0, _INF), "pair_valid": ok.astype(np.float64),
+               "act": act.astype(np.float64), "walls": None, "statics": None}
+        if self.n_walls:
+            a = self._walls_z[:, 0, :].copy()
+            ab = self._walls_z[:, 1, :] - a
+            out["walls"] = (a, ab, geo.inverse_square_length(ab),
+                            np.where(self._wall_mask, 0.0, _INF))
+        if self.n_walls or self.n_obstacles:
             mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
-        else:
-            mask = self._wall_mask if self.n_walls else self._obstacle_mask
-        add = np.where(self._active[:, None, :] & mask[None, :, :], 0.0, _INF)  # (R, NS, W)
-        return a, ab, inv_l2, self._obstacle_z, self._obstacle_radius, add
+            add = np.where(act[:, None, :] & mask[None, :, :], 0.0, _INF)  # (R, NS, W)
+            wp = out["walls"] or (None, None, None, None)
+            out["statics"] = (wp[0], wp[1], wp[2], self._obstacle_z, self._obstacle_radius, add)
+        rad2 = np.where(act, p.robot_radius ** 2, 0.0)
+        if self.n_obstacles:
+            rad2 = np.concatenate(
+                [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
+        out["rad2"] = rad2
+        self._cache = (key, out)
+        return out
 
     def _clearance(self, z: np.ndarray, st) -> np.ndarray:
         """(..., R, NS, W): distance from each centre z (..., R, W) to each wall / disc edge."""
@@ -285,26 +308,14 @@ class World:
         d += pair_add
         return d
 
-    def _wall_prep(self):
-        """(a, ab, 1/|ab|^2, 0/inf mask) of the walls, (NW, W) each; cached while the walls
-        and their mask do not change (compared element by element on every call)."""
-        c = self._wall_cache
-        if c is None or not (np.array_equal(c[0], self._walls_z)
-                             and np.array_equal(c[1], self._wall_mask)):
-            a = self._walls_z[:, 0, :]
-            ab = self._walls_z[:, 1, :] - a
-            prep = (a.copy(), ab, geo.inverse_square_length(ab),
-                    np.where(self._wall_mask, 0.0, _INF))
-            c = self._wall_cache = (self._walls_z.copy(), self._wall_mask.copy(), prep)
-        return c[2]
-
     def _edges(self) -> np.ndarray:
         """(R, 9, 1, W) conjugated world-frame unit vectors of every robot's edge rays
         (cached while ``heading`` does not change)."""
         h, eh, ce = self._heading_cache
-        if h is None or not np.array_equal(h, self._heading):
-            h = self._heading.copy()
-            eh = np.exp(1j * h)
+        key = self._heading.tobytes()
+        if h != key:
+            h = key
+            eh = np.exp(1j * self._heading)
             ce = (np.conj(eh)[:, None, :] * self._e9)[:, :, None, :]
             self._heading_cache = (h, eh, ce)
         return ce
@@ -332,7 +343,7 @@ class World:
         ok &= self._not_eye
         in_range = ok.any()
         if NW:
-            a, ab, inv_l2, wall_add = self._wall_prep()  # (NW, W)
+            a, ab, inv_l2, wall_add = self._derived()["walls"]  # (NW, W)
             ra = a - z[:, None, :]  # (R, NW, W): wall start relative to robot
             # |ab| x (signed distance of each robot from each wall line); 0 for masked walls
             side = (np.conj(ab) * ra).imag
@@ -348,7 +359,7 @@ class World:
             if R > 2 or NO:
                 # occlusion of i-j by third bodies l: perpendicular distance < the body's radius
                 # (radius 0 for excluded bodies), foot of the perpendicular strictly inside i-j
-                rad2 = self._body_radii2()
+                rad2 = self._derived()["rad2"]
                 q = rel[:, None, :, :] * cdz  # (R, R, B, W): real along i->j (x |dz|), imag across
                 along = q.real
                 across = q.imag
@@ -458,14 +469,6 @@ class World:
         return Sensing(kind.transpose(t), sender.transpose(t), sender_id.transpose(t),
                        code.transpose(t), speed.transpose(t), distance.transpose(t))
 
-    def _body_radii2(self) -> np.ndarray:
-        """(B, W) squared radii of the bodies that can block a line of sight (0: cannot)."""
-        rad2 = np.where(self._active, self.params.robot_radius ** 2, 0.0)
-        if self.n_obstacles:
-            rad2 = np.concatenate(
-                [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
-        return rad2
-
     def _receive_sparse(self, rel, dist, ok, side, ra, ab):
         """The robot receptions of :meth:`sense` for the candidate pairs only (large batches).
 
@@ -499,7 +502,7 @@ class World:
             across *= across
             d2 = dp * dp
             d2e = d2[:, None]
-            rad = self._third[i_, j_, :, 0] * self._body_radii2().T.take(w_, axis=0)
+            rad = self._third[i_, j_, :, 0] * self._derived()["rad2"].T.take(w_, axis=0)
             blocked = across < rad * d2e
             along *= d2e - along
             blocked &= along > 0
@@ -652,7 +655,8 @@ class World:
         acap = cap
         # static objects: they do not move, so a robot blocked by one at trajectory point n
         # stays blocked there for the rest of the cycle: a cap on its moves, exactly
-        st = self._statics()
+        derived = self._derived()
+        st = derived["statics"]
         sblock = None
         if st is not None:
             c = self._clearance(zs, st)  # (S+1, R, NS, W)
@@ -664,7 +668,7 @@ class World:
                 zs = capped(cap)
                 c = self._clearance(zs, st)
             cm = c.min(axis=2)  # (S+1, R, W)
-        pair_add = self._pair_add()
+        pair_add = derived["pair_add"]
         d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
         # robot pairs: free motion (with the caps) is exact unless some move creates a new
         # or deeper overlap; only the worlds where one does are resolved substep by substep
@@ -818,16 +822,15 @@ class World:
         """
         p = self.params
         z = self._z
-        act = self._active.astype(np.float64)  # (R, W) 1.0 / 0.0
+        derived = self._derived()
+        act = derived["act"]  # (R, W) 1.0 / 0.0
         d = np.abs(z[None, :, :] - z[:, None, :])  # (R, R, W)
         np.minimum(d, p.comm_range, out=d)
-        valid = act[:, None, :] * act[None, :, :]
-        valid *= self._not_eye
-        d *= valid
+        d *= derived["pair_valid"]
         d_r = d.sum(axis=1)
         d_w = np.zeros(z.shape)
         if self.n_walls:
-            a, ab, inv_l2, _ = self._wall_prep()
+            a, ab, inv_l2, _ = derived["walls"]
             c = geo.segment_distance(a - z[:, None, :], ab, inv_l2)
             np.minimum(c, p.obstacle_range, out=c)
             c *= self._wall_mask

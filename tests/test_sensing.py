@@ -344,3 +344,13 @@ def test_moving_a_wall_after_sensing_is_seen():
     w.walls[0, 0] = ((-2.0, 0.25), (2.0, 0.25))
     res = w.step(np.array([[enc.behaviour_index(2, 3)]]))
     assert res.new_static_contacts[0, 0]
+
+
+def test_changing_an_obstacle_radius_after_sensing_is_seen():
+    w = make([(0, 0), (1.1, 0.0)], obstacles=[((0.55, 0.15), 0.1)])
+    assert w.sense().kind[0, 0, 0] == ROBOT
+    w.obstacle_radius[0, 0] = 0.2  # now it hides robot 1
+    s = w.sense()
+    assert s.kind[0, 0, 0] == OBSTACLE
+    w.obstacle_mask[0, 0] = False
+    assert w.sense().kind[0, 0, 0] == ROBOT
