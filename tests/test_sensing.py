@@ -354,3 +354,11 @@ def test_changing_an_obstacle_radius_after_sensing_is_seen():
     assert s.kind[0, 0, 0] == OBSTACLE
     w.obstacle_mask[0, 0] = False
     assert w.sense().kind[0, 0, 0] == ROBOT
+
+
+def test_changing_the_heading_after_sensing_is_seen():
+    w = make([(0, 0)], walls=[((-2.0, -0.5), (2.0, -0.5))])
+    assert w.sense().kind[0, 0, 6] == OBSTACLE  # the wall is below: channel 6
+    w.heading[0, 0] = math.pi / 2  # body channel 0 now looks north: the wall is on channel 4
+    s = w.sense()
+    assert s.kind[0, 0, 4] == OBSTACLE and s.kind[0, 0, 6] == NONE
