@@ -17,6 +17,10 @@ into the storage.  They are non-contiguous views; public arrays are updated in
 place by :meth:`World.step`, never rebound.  Arrays returned in
 :class:`Sensing` and :class:`StepResult` are (W, ...) views too.
 
+Arrays derived from the walls, masks, obstacle radii, active flags and headings
+are cached between calls and recomputed whenever those inputs differ byte for
+byte from the last call, so direct writes are always seen.
+
 Defaults: robots at the origin, ``robot_id`` 1..R, all active, heading 0,
 motion direction 0, speed 0; walls and obstacles zero-sized with their masks
 **True**: a caller that allocates slots and leaves some unused must clear their
@@ -92,6 +96,9 @@ following a slower one would bump it, fall back to the gap a blocked move
 leaves, catch up and bump again: one physical contact counted as many.
 ``in_contact`` is the contact state at the end of the cycle.  Separating and
 touching again within one control cycle is the same contact.
+
+``min_robot_gap`` / ``min_static_clearance`` are taken over the start of the
+cycle and every substep end (the positions the robots actually occupied).
 
 Goals: a robot not yet arrived whose centre is within ``goal_tolerance``
 (inclusive) of its goal at the start or after any of its moves in the cycle
