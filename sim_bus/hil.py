@@ -48,8 +48,10 @@ robot every tick, base status every second tick, and every fourth tick (one
 cycle) the world integrates the cycle and each LOCISS board sends its window.
 Frames are handed to the devices as they arrive (device time = wall seconds
 since the start).  The daemons run on their own 200 ms timers; no SYNC.  The LOCISS boards
-report on the simulator's own clock, as unsynchronised hardware does (the
-runtime aligns its timer to their windows, ``RobotConfig.align_to_locis``).  For
+report on clocks of their own, as unsynchronised hardware does: the world is
+sensed at every cycle boundary and robot i's board sends that window in tick
+(i mod 4) of the cycle (``spread_locis``; the runtime aligns its timer to its
+board's windows, ``RobotConfig.align_to_locis``).  For
 the run the interpreter's thread switch interval is lowered to
 ``switch_interval`` (1 ms), which in-process daemons need to start on time.
 
@@ -127,6 +129,9 @@ class HilOptions:
     telemetry: Any = None
     #: real time: the interpreter's thread switch interval during the run (s)
     switch_interval: float = 0.001
+    #: real time: the LOCISS boards' clocks are not in phase: robot i's board sends its window
+    #: in tick (i mod 4) of each cycle (False: every board at the cycle boundary)
+    spread_locis: bool = True
 
     def __post_init__(self) -> None:
         if self.bus not in BUS_KINDS:
@@ -776,7 +781,12 @@ class HilSimulator:
                 self._check_start()
                 if not self._world_cycle_due():
                     break
-                sender_ids = self._sense_and_send()
+                sender_ids = self._sense()
+            # each LOCISS board reports on its own clock: robot i's in tick (i mod 4) of a cycle
+            phase = tick % tpc
+            for link in self.links:
+                if (link.index % tpc if self.options.spread_locis else 0) == phase:
+                    self._send_window(link)
             for link in self.links:
                 self._drain_sniffer(link)
             tick += 1

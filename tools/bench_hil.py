@@ -25,7 +25,7 @@ timings are never asserted by the tests.
    (circle swap), in-process daemons over virtual buses; 4 robots also as
    ``locirl run`` processes over the socketcand gateway.
 3. Real-time capacity: circle swaps of N robots for 10 simulated s, N = 4, 8, 16,
-   24, 32, 40, 48 (aligned runtimes); a run passes with <= 1 % missed deadlines
+   24, 32, 40, 48, with aligned and with free runtime timers; a run passes with <= 1 % missed deadlines
    (all three kinds over all cycles and ticks).
 
 Usage: ``python tools/bench_hil.py [--quick] [--controller rules|layered] [--out PATH]``.
@@ -177,46 +177,53 @@ def main(argv=None) -> int:
             f"{_f(sr['p50_ms']):>12} / {_f(sr['p99_ms']):<11} {r['timeouts']:>9}")
     out()
 
-    # 3. real-time capacity
+    # 3. real-time capacity, for both timer modes
     sizes = (4, 16, 32) if quick else (4, 8, 16, 24, 32, 40, 48)
-    out(f"3. real-time capacity: circle swaps, {4 if quick else 10} simulated s each, aligned runtimes; "
+    out(f"3. real-time capacity: circle swaps, {4 if quick else 10} simulated s each; "
         "pass = <= 1 % missed deadlines")
-    out(f"   {'robots':>6} {'missed %':>9} {'daemon/hb/tick':>15} {'jitter p99 ms':>14} {'latency p99 ms':>15} "
-        f"{'tick late p99 ms':>17} {'pass':>5}")
-    best = 0
+    out(f"   {'timer':<8} {'robots':>6} {'missed %':>9} {'daemon/hb/tick':>15} {'jitter p99 ms':>14} "
+        f"{'latency p50/p99 ms':>19} {'tick late p99 ms':>17} {'pass':>5} {'load':>5}")
+    best = {}
     cap = []
-    for n in sizes:
-        sc = dataclasses.replace(circle_swap(n), duration=4.0 if quick else 10.0)
-        r = realtime(sc, controller, tables, True)
-        ok = r["missed_fraction"] is not None and r["missed_fraction"] <= 0.01
-        cap.append((n, r, ok))
-        if ok:
-            best = n
-        out(f"   {n:>6} {100 * r['missed_fraction']:>8.2f}% {r['missed_daemon']:>7}/{r['missed_hb']}/{r['late_ticks']:<5} "
-            f"{_f(r['jitter_p99_ms']):>14} {_f(r['latency_p99_ms']):>15} {_f(r['tick_lateness']['p99_ms']):>17} "
-            f"{'yes' if ok else 'no':>5}")
-        if not ok:
-            break
-    out(f"   most robots in real time with <= 1 % missed deadlines: {best}"
-        + ("" if best < sizes[-1] else f" (the largest size tried)"))
+    for align in (True, False):
+        mode = "aligned" if align else "free"
+        best[mode] = 0
+        for n in sizes:
+            sc = dataclasses.replace(circle_swap(n), duration=4.0 if quick else 10.0)
+            r = realtime(sc, controller, tables, align)
+            ok = r["missed_fraction"] is not None and r["missed_fraction"] <= 0.01
+            cap.append((mode, n, r, ok))
+            if ok:
+                best[mode] = n
+            out(f"   {mode:<8} {n:>6} {100 * r['missed_fraction']:>8.2f}% "
+                f"{r['missed_daemon']:>7}/{r['missed_hb']}/{r['late_ticks']:<5} "
+                f"{_f(r['jitter_p99_ms']):>14} {_f(r['latency_p50_ms']):>9} / {_f(r['latency_p99_ms']):<7} "
+                f"{_f(r['tick_lateness']['p99_ms']):>17} {'yes' if ok else 'no':>5} "
+                f"{os.getloadavg()[0]:>5.2f}")
+            if not ok:
+                break
+    for mode, n in best.items():
+        out(f"   most robots in real time with <= 1 % missed deadlines, {mode} timer: {n}"
+            + (" (the largest size tried)" if n == sizes[-1] else ""))
     out()
 
     al = rt["aligned to LOCISS"]
     figures = {"rt4_jitter_p99_ms": al["jitter_p99_ms"],
                "rt4_latency_p99_ms": al["latency_p99_ms"],
-               "ls4_speedup": ls[0][1]["speedup"], "rt_capacity": best}
+               "ls4_speedup": ls[0][1]["speedup"], "rt_capacity": max(best.values())}
     out("targets                               measured   target")
     out(f"   real time 4 robots jitter p99      {_f(figures['rt4_jitter_p99_ms']):>8} ms   <= 5 ms")
     out(f"   real time 4 robots latency p99     {_f(figures['rt4_latency_p99_ms']):>8} ms   <= 2 ms "
         f"(aligned; free timer: {_f(rt['free timer']['latency_p99_ms'])} ms)")
     out(f"   lock-step speed-up, 4 robots       {_f(figures['ls4_speedup'], '{:.1f}'):>8} x    >= 20 x")
-    out(f"   robots in real time                {best:>8}      >= 32")
+    out(f"   robots in real time                {max(best.values()):>8}      >= 32 "
+        f"(aligned {best['aligned']}, free timer {best['free']})")
     out(f"(total bench time {time.time() - t_start:.0f} s, load average now {os.getloadavg()[0]:.2f})")
     if not quick:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text("\n".join(lines) + "\n")
         Path(args.out).with_suffix(".json").write_text(json.dumps(
-            {"realtime4": rt, "lockstep": dict(ls), "capacity": [(n, r) for n, r, _ in cap],
+            {"realtime4": rt, "lockstep": dict(ls), "capacity": [(m, n, r) for m, n, r, _ in cap],
              "figures": figures}, indent=1, default=str) + "\n")
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
