@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import signal
+from pathlib import Path
 
 import can
 import cantools
@@ -106,16 +107,26 @@ def _path_deviation(a: np.ndarray, b: np.ndarray) -> float:
     return worst
 
 
-def test_lockstep_with_acceleration_limits_is_deterministic_and_close_to_direct(fig16, tables):
+_SHIPPED = Path(__file__).resolve().parents[1] / "tables" / "default.lcrt"
+
+
+@pytest.mark.parametrize("controller", [
+    "rules",
+    pytest.param("layered", marks=pytest.mark.skipif(not _SHIPPED.exists(),
+                                                     reason="no shipped tables/default.lcrt")),
+])
+def test_lockstep_with_acceleration_limits_is_deterministic_and_close_to_direct(fig16, controller):
     """Real wheels need 0.2 s to reach full speed, so every start and turn lags a little and
     the controllers see slightly different situations: the same outcome, paths within 1.5
-    robot radii of each other (0.20 m measured with this table), a little later; and two
-    runs with the same seed are identical."""
-    a = run_hil(fig16, controller="layered", tables=tables)
-    b = run_hil(fig16, controller="layered", tables=tables)
+    robot radii of each other, a little later; and two runs with the same seed are identical.
+    (The layered case uses the shipped tables: a quickly trained table can be fragile enough
+    that the lag turns a clean direct run into a collision.)"""
+    tables = _SHIPPED if controller == "layered" else None
+    a = run_hil(fig16, controller=controller, tables=tables)
+    b = run_hil(fig16, controller=controller, tables=tables)
     np.testing.assert_array_equal(np.array(a.recording.positions), np.array(b.recording.positions))
     assert _same_outcome(a.summary, {}) == _same_outcome(b.summary, {})
-    direct = _direct(fig16, "layered", tables)
+    direct = _direct(fig16, controller, tables)
     for key in ("success", "reached", "collisions"):
         assert a.summary[key] == direct.summary[key]
     assert abs(a.summary["time_to_goal"] - direct.summary["time_to_goal"]) <= 2.0
