@@ -248,6 +248,7 @@ class World:
         self._cache = None  # see _derived
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
+        self._no_robots = np.zeros((R, W), bool)
 
     # --- helpers ---------------------------------------------------------------
 
@@ -654,9 +655,10 @@ class World:
         # arrivals: a robot stops at the first trajectory point within tolerance
         near = np.abs(zs - self._goal_z) <= p.goal_tolerance  # (S+1, R, W)
         near &= live
-        arrives = near.any(axis=0)
         cap = self._all_moves.copy()  # (R, W): moves a robot can make in this cycle
-        if arrives.any():
+        arrives = None
+        if near.any():
+            arrives = near.any(axis=0)
             cap[arrives] = near.argmax(axis=0)[arrives]
             zs = capped(cap)
         acap = cap
@@ -667,8 +669,9 @@ class World:
         sblock = None
         if st is not None:
             c = self._clearance(zs, st)  # (S+1, R, NS, W)
-            bs = (c[1:] < np.minimum(c[:-1], r)).any(axis=2)  # move n -> n+1 blocked (S, R, W)
+            bs = c[1:] < np.minimum(c[:-1], r)  # move n -> n+1 blocked (S, R, NS, W)
             if bs.any():
+                bs = bs.any(axis=2)
                 first = np.where(bs.any(axis=0), bs.argmax(axis=0), S)
                 sblock = first < acap  # robots stopped by a wall/obstacle before any arrival
                 cap = np.minimum(acap, first)
@@ -679,10 +682,14 @@ class World:
         d = self._pair_dist(zs, pair_add)  # (S+1, R, R, W)
         # robot pairs: free motion (with the caps) is exact unless some move creates a new
         # or deeper overlap; only the worlds where one does are resolved substep by substep
-        hits = (d[1:] < np.minimum(d[:-1], two_r)).any(axis=(1, 2))  # (S, W): free move s -> s+1
-        need = hits.any(axis=0)
+        hits = d[1:] < np.minimum(d[:-1], two_r)  # (S, R, R, W): free move s -> s+1
+        if hits.any():
+            hits = hits.any(axis=(1, 2))  # (S, W)
+            need = hits.any(axis=0)
+        else:
+            need = None
         dmin = d.min(axis=0)
-        if self.fast_path and not need.any():
+        if self.fast_path and need is None:
             # free motion with the caps: every robot made all its moves; beyond its cap a
             # trajectory repeats its last point, so the last point is where it ends
             cnt = cap
@@ -694,6 +701,9 @@ class World:
                 cm_end = cm[S]
                 att_s = sblock
         else:
+            if need is None:  # no conflict anywhere (only reached with fast_path False)
+                need = np.ones(W, bool)
+                hits = np.zeros((S, W), bool)
             idx = slice(None) if (not self.fast_path or need.all()) else np.flatnonzero(need)
             cnt = cap.copy()
             att_p = np.zeros((R, R, W), bool)
@@ -734,12 +744,15 @@ class World:
             new_s = np.zeros((R, W), bool)
             self._contact_static[...] = False
             clearance = np.full(W, _INF)
-        reached_now = arrives & (cnt >= acap)
+        reached_now = self._no_robots.copy() if arrives is None else arrives & (cnt >= acap)
         self._reached |= reached_now
         self._speed[reached_now] = 0
         self.time += p.cycle
-        collided = new_p.any(axis=1)
-        collided |= new_s
+        if new_p.any():
+            collided = new_p.any(axis=1)
+            collided |= new_s
+        else:
+            collided = new_s.copy()
         in_contact = self._contact_pair.any(axis=1)
         in_contact |= self._contact_static
         return StepResult(
