@@ -73,7 +73,7 @@ from drivers.messages import (
 )
 from drivers.node import EmergencyProducer
 from locirl_hw.observation import ChannelReport
-from locirl_hw.params import PhysicalParams
+from locirl_hw.params import SPEED_LEVELS, PhysicalParams
 
 __all__ = ["BaseModel", "LocissEmulator", "BaseEmulator", "RobotDevices", "DeviceCounters"]
 
@@ -95,6 +95,11 @@ class BaseModel:
     status_period: float = 0.1
     supply_voltage: float = 24.0
     temperature: int = 30
+    #: ideal drive for exact comparisons: a VELOCITY command within the frame's resolution
+    #: (0.01 rad/s per wheel) of a behaviour's body velocity (SPEC 1: direction 45 m degrees,
+    #: speed level s) is executed as exactly that velocity, so the wheels, the encoders and
+    #: the world all see the behaviour itself (use with ``max_wheel_accel=None``)
+    snap_to_behaviours: bool = False
 
     def wheel_limit(self, params: PhysicalParams) -> float:
         """Largest wheel angular speed (rad/s) the base drives."""
@@ -227,8 +232,10 @@ class BaseEmulator:
                 self.events.append((now, "watchdog_resume"))
             self.state = BaseState.ENABLED
             self.quick_stop = False
-            self.target = np.clip(np.asarray(cmd.speeds[:self.n_wheels], float),
-                                  -self.limit, self.limit)
+            target = np.asarray(cmd.speeds[:self.n_wheels], float)
+            if self.model.snap_to_behaviours:
+                target = self._snapped(target)
+            self.target = np.clip(target, -self.limit, self.limit)
         elif mode == WheelMode.DISABLE:
             self.state = BaseState.DISABLED
             self.target = np.zeros(self.n_wheels)
@@ -238,6 +245,25 @@ class BaseEmulator:
             if self.state != BaseState.WATCHDOG_STOP:
                 self.state = BaseState.ENABLED
             self.target = np.zeros(self.n_wheels)
+
+    def _snapped(self, speeds: np.ndarray) -> np.ndarray:
+        """The wheel speeds of the behaviour velocity ``speeds`` stand for, or ``speeds``."""
+        g = self.model.geometry
+        vx, vy, omega = g.pseudo_inverse @ speeds
+        v = math.hypot(vx, vy)
+        levels = np.abs(np.asarray(SPEED_LEVELS) - v)
+        level = int(levels.argmin())
+        if levels[level] > 2e-3 or abs(omega) > 0.05:
+            return speeds
+        if level == 0:
+            return np.zeros_like(speeds)
+        angle = math.atan2(vy, vx)
+        d = round(angle / (math.pi / 4))
+        if abs(angle - d * math.pi / 4) > 0.02:
+            return speeds
+        a = d * math.pi / 4
+        return g.jacobian @ np.array((SPEED_LEVELS[level] * math.cos(a),
+                                      SPEED_LEVELS[level] * math.sin(a), 0.0))
 
     def check_watchdog(self, now: float) -> bool:
         """Trip the watchdog if no valid command arrived for ``watchdog_timeout``; True on a trip."""

@@ -64,11 +64,14 @@ reached its goal - as :func:`sim_bus.runner.run_direct`, whose
 :class:`~sim_bus.metrics.RunMetrics` and :class:`~sim_bus.runner.Recording` it
 reuses, so both runners' summaries mean the same.
 
-``ideal_drive=True`` (with ``BaseModel(max_wheel_accel=None)``, no slip and no
-noise) moves a robot whose wheel command is a behaviour's velocity (within the
-0.01 rad/s resolution of the command frame) by exactly that behaviour through
-:meth:`~sim_bus.world.World.step`, the direct runner's code: that is the
-configuration in which a lock-step run must equal the direct run.
+``ideal_drive=True`` (with ``BaseModel(max_wheel_accel=None,
+snap_to_behaviours=True)``, no slip and no noise: :func:`ideal_options`) moves a
+robot whose wheels run at a behaviour's velocity by exactly that behaviour
+through :meth:`~sim_bus.world.World.step`, the direct runner's code, and the
+base counts exactly that motion on its encoders: the configuration in which a
+lock-step run must equal the direct run.  It does so as long as the daemons'
+dead reckoning (encoder ticks of 0.05 mm) does not tip a decision the true pose
+would not (a goal bearing within a hair of a sector boundary).
 """
 from __future__ import annotations
 
@@ -98,7 +101,7 @@ from .metrics import RunMetrics
 from .runner import Recording, world_from_scenario
 from .scenario import Scenario
 
-__all__ = ["HilOptions", "HilSimulator", "HilResult", "TimingStats", "BUS_KINDS", "TIME_MODES"]
+__all__ = ["HilOptions", "ideal_options", "HilSimulator", "HilResult", "TimingStats", "BUS_KINDS", "TIME_MODES"]
 
 BUS_KINDS = ("virtual", "socketcand", "socketcan")
 TIME_MODES = ("lockstep", "realtime")
@@ -138,6 +141,13 @@ class HilOptions:
             raise ValueError(f"bus must be one of {', '.join(BUS_KINDS)}, got {self.bus!r}")
         if self.time_mode not in TIME_MODES:
             raise ValueError(f"time_mode must be one of {', '.join(TIME_MODES)}, got {self.time_mode!r}")
+
+
+def ideal_options(**kw: Any) -> HilOptions:
+    """Options of the ideal drive (see the module doc): wheels follow commands at once and
+    execute behaviours exactly; the world moves them by the direct runner's code."""
+    return HilOptions(base_model=BaseModel(max_wheel_accel=None, snap_to_behaviours=True),
+                      ideal_drive=True, **kw)
 
 
 class _Stat:

@@ -249,3 +249,21 @@ def test_encoder_counters_wrap_and_slip_and_noise():
         assert (vx, vy) == pytest.approx((0.75 * vx0, 0.75 * vy0))  # slip: the body moves less
     finally:
         bus.shutdown()
+
+
+def test_ideal_drive_snaps_commands_to_behaviour_velocities():
+    """snap_to_behaviours: a command within the frame's 0.01 rad/s of a behaviour runs exactly it."""
+    from drivers.kinematics import wheel_speeds
+
+    w = Wire(max_wheel_accel=None, snap_to_behaviours=True)
+    try:
+        g = w.devices.base.model.geometry
+        exact = wheel_speeds(g, 0.2 * math.cos(math.radians(135)), 0.2 * math.sin(math.radians(135)), 0.0)
+        w.host.send(WheelCommand(tuple(round(float(x), 2) for x in exact)))
+        w.deliver(0.0)
+        np.testing.assert_allclose(w.devices.base.target, exact, rtol=0, atol=1e-12)
+        w.host.send(WheelCommand((1.0, 2.0, 3.0)))  # no behaviour: executed as commanded
+        w.deliver(0.1)
+        np.testing.assert_allclose(w.devices.base.target, [1.0, 2.0, 3.0])
+    finally:
+        w.close()

@@ -19,10 +19,9 @@ from drivers.codec import Codec, default_dbc_path
 from drivers.endpoint import FrameSender
 from drivers.messages import BaseState, WheelCommand
 from locirl_hw.cli import _controller_factory, main
-from sim_bus.emulators import BaseModel
-from sim_bus.hil import HilOptions, run_hil
+from sim_bus.hil import HilOptions, ideal_options, run_hil
 from sim_bus.runner import run_direct
-from sim_bus.scenario import load_scenario, resolve_scenario
+from sim_bus.scenario import load_scenario, resolve_scenario, shipped_scenarios
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -60,19 +59,38 @@ def _direct(scenario, controller, tables=None):
 
 
 def _ideal() -> HilOptions:
-    return HilOptions(base_model=BaseModel(max_wheel_accel=None), ideal_drive=True)
+    return ideal_options()
 
 
-@pytest.mark.parametrize("controller", ["rules", "layered"])
-def test_lockstep_ideal_drive_equals_the_direct_run(fig16, tables, controller):
-    """With wheels that follow commands at once, the CAN run *is* the direct run, bit for bit."""
-    hil = run_hil(fig16, controller=controller, tables=tables, options=_ideal())
-    direct = _direct(fig16, controller, tables)
+_SHIPPED = Path(__file__).resolve().parents[1] / "tables" / "default.lcrt"
+_CASES = ([pytest.param(name, "rules", id=f"{name}-rules") for name in shipped_scenarios()]
+          + [pytest.param("fig16", "small", id="fig16-layered-small")]
+          + [pytest.param(name, "shipped", id=f"{name}-layered-shipped",
+                          marks=pytest.mark.skipif(not _SHIPPED.exists(),
+                                                   reason="no shipped tables/default.lcrt"))
+             for name in shipped_scenarios()])
+
+
+@pytest.mark.parametrize("name, controller", _CASES)
+def test_lockstep_ideal_drive_equals_the_direct_run(name, controller, tables):
+    """With an ideal drive the CAN run *is* the direct run, bit for bit: every shipped scenario,
+    the rules and the layered controller (a small table trained here, and the shipped one)."""
+    scenario = load_scenario(resolve_scenario(name))
+    tbl = {"rules": None, "small": tables, "shipped": _SHIPPED}[controller]
+    ctl = "rules" if controller == "rules" else "layered"
+    hil = run_hil(scenario, controller=ctl, tables=tbl, options=_ideal())
+    direct = _direct(scenario, ctl, tbl)
     assert _same_outcome(hil.summary, {}) == _same_outcome(direct.summary, {})
-    assert hil.summary["success"]
     np.testing.assert_array_equal(np.array(hil.recording.positions), np.array(direct.recording.positions))
-    np.testing.assert_array_equal(np.array(hil.recording.behaviours), np.array(direct.recording.behaviours))
     np.testing.assert_array_equal(np.array(hil.recording.receptions), np.array(direct.recording.receptions))
+    # the behaviours, as long as a robot is on its way: once the world has it arrived the direct
+    # runner records STOP, while a daemon may need a cycle more to see it from its odometry
+    pos = np.array(direct.recording.positions)
+    goals = np.array([r.goal for r in scenario.robots])
+    on_way = np.ones(pos.shape[:2], bool)
+    on_way[1:] = np.linalg.norm(pos[:-1] - goals, axis=-1) > scenario.params.goal_tolerance + 1e-9
+    np.testing.assert_array_equal(np.array(hil.recording.behaviours)[on_way],
+                                  np.array(direct.recording.behaviours)[on_way])
     assert hil.summary["hil"]["timeouts"] == 0
     for dev in hil.devices:
         assert dev["commands_rejected"] == dev["configs_rejected"] == dev["watchdog_trips"] == 0
@@ -105,9 +123,6 @@ def _path_deviation(a: np.ndarray, b: np.ndarray) -> float:
         near = q0[None] + t[..., None] * d[None]
         worst = max(worst, float(np.linalg.norm(p[:, None] - near, axis=-1).min(axis=1).max()))
     return worst
-
-
-_SHIPPED = Path(__file__).resolve().parents[1] / "tables" / "default.lcrt"
 
 
 @pytest.mark.parametrize("controller", [

@@ -10,8 +10,7 @@ import socket
 import numpy as np
 import pytest
 
-from sim_bus.emulators import BaseModel
-from sim_bus.hil import HilOptions, run_hil
+from sim_bus.hil import HilOptions, ideal_options, run_hil
 from sim_bus.runner import run_direct
 from sim_bus.scenario import load_scenario, resolve_scenario
 
@@ -46,7 +45,7 @@ def fig16():
 
 
 def _ideal() -> HilOptions:
-    return HilOptions(base_model=BaseModel(max_wheel_accel=None), ideal_drive=True)
+    return ideal_options()
 
 
 def test_lockstep_in_process_over_vcan_equals_the_direct_run(fig16, tmp_path):
