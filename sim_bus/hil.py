@@ -826,7 +826,8 @@ def robot_configs(scenario: Scenario, sim: HilSimulator, *, controller: str = "l
     for i, spec in enumerate(scenario.robots):
         out.append(RobotConfig(
             robot_id=spec.id, bus=sim.daemon_bus(i), time_mode=sim.options.time_mode,
-            controller=controller, tables=None if tables is None else str(tables), greedy=greedy,
+            controller=controller, tables=None if tables is None else str(Path(tables).resolve()),
+            greedy=greedy,
             seed=seed, start=(float(spec.start[0]), float(spec.start[1])),
             heading=math.degrees(spec.heading),
             goal=(float(spec.goal[0]), float(spec.goal[1])), goal_tolerance=scenario.params.goal_tolerance,
@@ -1010,6 +1011,8 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
         opts.log_dir = Path(log_dir)
     opts.__post_init__()
     spec = parse_spec(telemetry)
+    if spec.kind == "save":  # the daemons' config files live elsewhere: no relative paths
+        spec = parse_spec(f"save:{Path(spec.target).resolve()}")
     recording_id = new_recording_id()
     tel = open_telemetry(spec, recording_id=recording_id) if spec.enabled else None
     opts.telemetry = tel

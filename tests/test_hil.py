@@ -305,3 +305,19 @@ def test_realtime_processes_over_socketcand_short_run(fig16, tmp_path):
     moved = np.linalg.norm(np.array(res.recording.positions[-1]) - start, axis=1)
     assert (moved > 0.2).all()
     assert all(d["commands_rejected"] == 0 and d["heartbeat_state"] == "ACTIVE" for d in res.devices)
+
+
+def test_daemon_config_files_hold_absolute_paths(fig16, tmp_path, monkeypatch):
+    """A relative --tables or save: path must still name the same file from the config's folder."""
+    from locirl_hw.runtime import load_config
+    from sim_bus.hil import HilSimulator, ProcessDaemons, robot_configs
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "t.lcrt").write_bytes(b"")
+    sim = HilSimulator(fig16, HilOptions(bus="virtual"))
+    configs = robot_configs(fig16, sim, controller="rules", tables="t.lcrt", telemetry="off")
+    pd = ProcessDaemons(configs, tmp_path / "wd")
+    loaded = load_config(pd.paths[0])
+    assert loaded.tables == str(tmp_path / "t.lcrt")
+    assert loaded.bus == sim.daemon_bus(0) and loaded.goal == fig16.robots[0].goal
+    assert loaded.start == fig16.robots[0].start and loaded.sync_producer is False
