@@ -345,6 +345,41 @@ class BaseEmulator:
         self._sender.send(self.status())
 
 
+class _CachingSender(FrameSender):
+    """A :class:`FrameSender` that encodes each distinct status or LOCISS window once.
+
+    Devices send the same content over and over (a standing base's status, a window in
+    which nothing is received); the cached payload only gets the next alive counter and
+    its CRC (:meth:`drivers.e2e.E2ELayout.protect` rewrites both).  Frames are identical
+    to freshly encoded ones (tested).
+    """
+
+    CACHED = (BaseStatus, LocissReport)
+    MAX_ENTRIES = 512
+
+    def __init__(self, codec: Codec, sink: FrameSink) -> None:
+        super().__init__(codec, sink)
+        self._cache: dict = {}
+
+    def frame(self, record):  # type: ignore[override]
+        if type(record) not in self.CACHED:
+            return super().frame(record)
+        hit = self._cache.get(record)
+        if hit is None:
+            msg = super().frame(record)
+            if len(self._cache) >= self.MAX_ENTRIES:
+                self._cache.clear()
+            spec = self.codec.protocol.spec(msg.arbitration_id)
+            self._cache[record] = (msg.arbitration_id, bytes(msg.data), spec.layout,
+                                   self._counters[spec.name])
+            return msg
+        frame_id, data, layout, counter = hit
+        buf = bytearray(data)
+        layout.protect(buf, counter.value)
+        counter.next()
+        return can.Message(arbitration_id=frame_id, data=buf, is_extended_id=False, dlc=len(buf))
+
+
 class RobotDevices:
     """The two device nodes on one robot's bus, sharing one bus connection (``sink``).
 
@@ -361,7 +396,7 @@ class RobotDevices:
                  now: float = 0.0, initial_config: LocissConfig | None = None) -> None:
         self.codec = codec or Codec()
         self.counters = DeviceCounters()
-        self.sender = FrameSender(self.codec, sink)
+        self.sender = _CachingSender(self.codec, sink)
         self.locis = LocissEmulator(self.sender, self.codec, self.counters, now=now,
                                     initial=initial_config)
         self.base = BaseEmulator(self.sender, self.codec, self.counters, model, params,

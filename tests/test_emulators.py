@@ -267,3 +267,27 @@ def test_ideal_drive_snaps_commands_to_behaviour_velocities():
         np.testing.assert_allclose(w.devices.base.target, [1.0, 2.0, 3.0])
     finally:
         w.close()
+
+
+def test_cached_device_frames_equal_freshly_encoded_ones():
+    from drivers.messages import BaseStatus, LocissReport
+    from sim_bus.emulators import _CachingSender
+
+    class Sink:
+        def __init__(self):
+            self.frames = []
+
+        def send(self, msg):
+            self.frames.append(msg)
+
+    a, b = Sink(), Sink()
+    cached, plain = _CachingSender(Codec(), a), FrameSender(Codec(), b)
+    records = [BaseStatus(BaseState.ENABLED, BaseFault.NONE, 3, 24.0, 30, 0),
+               LocissReport(0, 3, (ChannelReport(Reception.ROBOT, 2, 1, 3),) + (ChannelReport(),) * 3),
+               LocissReport(1, 3)] * 20
+    records.insert(7, WheelCommand((1.0, 2.0, 3.0)))
+    for r in records:
+        cached.send(r)
+        plain.send(r)
+    assert [(m.arbitration_id, bytes(m.data)) for m in a.frames] == \
+        [(m.arbitration_id, bytes(m.data)) for m in b.frames]
