@@ -116,11 +116,16 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
         parse_spec(args.telemetry)
     except ValueError as exc:
         raise UsageError(f"--telemetry: {exc}") from None
+    from sim_bus.hil import HilError
+
     out = out or args.out
-    result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
-                     processes=args.processes, time_mode=args.time_mode or "lockstep",
-                     telemetry=args.telemetry, seed=args.seed, log_dir=out,
-                     greedy=not getattr(args, "roulette", False))
+    try:
+        result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
+                         processes=args.processes, time_mode=args.time_mode or "lockstep",
+                         telemetry=args.telemetry, seed=args.seed, log_dir=out,
+                         greedy=not getattr(args, "roulette", False))
+    except HilError as exc:
+        raise UsageError(str(exc)) from None
     if out:
         written = write_outputs(Path(out), scenario, result) + result.logs
         if args.telemetry.startswith("save:"):

@@ -101,7 +101,7 @@ from .metrics import RunMetrics
 from .runner import Recording, world_from_scenario
 from .scenario import Scenario
 
-__all__ = ["HilOptions", "ideal_options", "HilSimulator", "HilResult", "TimingStats", "BUS_KINDS", "TIME_MODES"]
+__all__ = ["HilError", "HilOptions", "ideal_options", "HilSimulator", "HilResult", "TimingStats", "BUS_KINDS", "TIME_MODES"]
 
 BUS_KINDS = ("virtual", "socketcand", "socketcan")
 TIME_MODES = ("lockstep", "realtime")
@@ -148,6 +148,10 @@ def ideal_options(**kw: Any) -> HilOptions:
     execute behaviours exactly; the world moves them by the direct runner's code."""
     return HilOptions(base_model=BaseModel(max_wheel_accel=None, snap_to_behaviours=True),
                       ideal_drive=True, **kw)
+
+
+class HilError(RuntimeError):
+    """The hardware-in-the-loop run could not be set up (a bus, the gateway, a daemon)."""
 
 
 class _Stat:
@@ -208,6 +212,15 @@ class HilResult:
     steps: int
     warmup_steps: int
     logs: list[Path] = field(default_factory=list)
+
+
+def _open(interface: str, channel: str) -> can.BusABC:
+    try:
+        return can.Bus(interface=interface, channel=channel, ignore_config=True)
+    except (OSError, can.CanError, ValueError) as exc:
+        hint = (" (this kernel has no SocketCAN vcan interfaces: use bus 'virtual' or 'socketcand', "
+                "or run inside ../shared/tools/vcan-uml)" if interface == "socketcan" else "")
+        raise HilError(f"cannot open {interface} channel {channel}: {exc}{hint}") from exc
 
 
 class _Link:
@@ -300,10 +313,10 @@ class HilSimulator:
         rngs = np.random.default_rng(opt.seed + 7919).spawn(self.n)
         try:
             for i, (spec, chan) in enumerate(zip(self.scenario.robots, self._channels)):
-                bus = can.Bus(interface=iface, channel=chan, ignore_config=True)
+                bus = _open(iface, chan)
                 sniffer = None
                 if opt.log_dir is not None:
-                    sniffer = can.Bus(interface=iface, channel=chan, ignore_config=True)
+                    sniffer = _open(iface, chan)
                 devices = RobotDevices(bus, self.params, opt.base_model, codec=Codec(self.codec.protocol),
                                        rng=rngs[i])
                 link = _Link(i, spec.id, chan, bus, sniffer, devices, Codec(self.codec.protocol))
@@ -1043,8 +1056,8 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                     if isinstance(daemons, ProcessDaemons):
                         tails = "\n".join(f"--- robot {c.robot_id}:\n{daemons.stderr(i)[-2000:]}"
                                           for i, c in enumerate(daemons.configs))
-                        raise RuntimeError(f"{exc}; daemon output:\n{tails}") from exc
-                    raise
+                        raise HilError(f"{exc}; daemon output:\n{tails}") from exc
+                    raise HilError(str(exc)) from exc
                 sim.send_goals()
                 if on_started is not None:
                     on_started(sim, daemons)
