@@ -166,7 +166,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams(),
                       baseline_rate=args.baseline_rate, window=args.window,
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
-                      polish=args.polish)
+                      polish=args.polish, checkpoints=args.checkpoints)
     tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -317,6 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="probability of trying a random behaviour while learning (0: pure roulette)")
     t.add_argument("--polish", type=float, default=train_defaults.polish,
                    help="last fraction of each layer's steps selected greedily (0: roulette throughout)")
+    t.add_argument("--checkpoints", type=int, default=train_defaults.checkpoints,
+                   help="validation checkpoints per layer, the best is kept (0: keep the last scores)")
     t.add_argument("--min-visits", type=int, default=train_defaults.min_visits,
                    help="updates before a situation is trusted by the deployed controller")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,

@@ -17,6 +17,7 @@ SMALL = (300, 600, 600, 600)
 
 
 def small_cfg(**kw):
+    kw.setdefault("checkpoints", 0)
     return TrainConfig(steps_per_layer=SMALL, n_worlds=16, **kw)
 
 
@@ -41,7 +42,7 @@ def test_each_layer_learns_only_its_own_rows():
 
 
 def test_layer1_learns_to_head_for_the_goal():
-    tables, _ = train(TrainConfig(steps_per_layer=(20000, 1, 1, 1), n_worlds=64, layers=(0,)))
+    tables, _ = train(TrainConfig(steps_per_layer=(20000, 1, 1, 1), n_worlds=64, layers=(0,), checkpoints=0))
     # goal straight ahead in the motion frame, moving at full speed: go straight on at full speed
     row = tables.scores[goal_row(0, 3)]
     assert int(np.argmax(row)) == enc.behaviour_index(0, 3)
@@ -61,6 +62,15 @@ def test_collisions_disable_behaviours():
     single = tables.scores[first:first + n]
     assert (single == 0).any(), "a collision must zero a score"
     assert (single >= 0).all()
+
+
+def test_checkpoints_keep_the_best_validated_scores():
+    tables = ScoreTables.fresh()
+    cfg = TrainConfig(steps_per_layer=SMALL, n_worlds=16, checkpoints=3, validation_episodes=8)
+    st = train_layer(tables, CURRICULA[1], 1500, cfg, np.random.default_rng(0))
+    assert len(st.validation) >= 3
+    best = max(v["score"] for v in st.validation)
+    assert st.kept_step in [v["step"] for v in st.validation if v["score"] == best]
 
 
 def test_robot_distance_sum_counts_range_and_activity():
@@ -91,7 +101,7 @@ def test_initial_ratios_before_learning():
 def test_train_cli_writes_a_loadable_table(tmp_path):
     out = tmp_path / "t.lcrt"
     proc = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "train", "--steps-per-layer", "200",
-                           "--worlds", "8", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300)
+                           "--worlds", "8", "--checkpoints", "2", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     info = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "tables", "info", str(out)],
                           capture_output=True, text=True, timeout=120)

@@ -1,11 +1,27 @@
 """The curriculum trainer (SPEC 3 and 4): the four layers in order, lower layers frozen.
 
 Every robot of a batch of worlds (:class:`sim_bus.world.World`) runs the shared
-tables; after each control cycle the rows of the layer being trained that the
-robot looked up get ``S_b += E(t)`` for the executed behaviour ``b``, with
-``E = alpha*dd_w + beta*dd_r - gamma*dd_g``; a collision sets ``S_b = 0``;
-scores never go below 0.  The layer being trained selects by roulette, the
-frozen layers below greedily, the layers above pass their inputs through.
+tables.  The layer being trained selects by roulette (``P(b) = S_b / sum S``), the
+frozen layers below greedily, the layers above pass their inputs through.  The
+rows of the trained layer that a robot looked up get ``S_b += E`` for the
+executed behaviour ``b``, with ``E = alpha*dd_w + beta*dd_r - gamma*dd_g``
+(alpha = beta = 50, gamma = 100 per metre); a collision sets ``S_b = 0``; scores
+never go below 0.  That is the paper's rule; on top of it, each a
+:class:`TrainConfig` field whose neutral value gives the paper's rule back:
+
+* ``window`` (5): the distances' change is measured over 5 cycles (the paper's
+  Delta t, SPEC 3 reads one cycle), and a collision within those 5 cycles disables
+  the behaviour: with 6 cm per cycle the last cycle before a contact rarely decides it;
+* ``robot_credit`` ("own"): dd_r counts only what the robot's own move changed (the
+  others' move is measured against the robot standing still); otherwise an
+  approaching robot makes every behaviour look bad and all scores decay to 0;
+* ``baseline_rate`` (0.05): reinforcement comparison, ``S_b += E - mean E`` of the
+  situation (running mean), so that what cannot be helped cancels out;
+* ``epsilon`` (0.05): sometimes a uniformly random behaviour, since roulette never
+  draws a disabled (zero) behaviour again and it could never earn its score back;
+* ``average`` (0.5): the layer's deployed scores are its selecting ratios averaged
+  over the second half of its steps (x 1000), not the last snapshot, which depends on
+  whichever behaviour happened to collide last.
 
 A *learning step* is one robot-cycle in which the trained layer decided (at
 least one of its rows was looked up).  The trainer imports the simulator; the
@@ -39,11 +55,14 @@ class LayerStats:
     episodes: int = 0
     reached: int = 0
     seconds: float = 0.0
+    validation: list = field(default_factory=list)
+    kept_step: int | None = None
 
     def as_dict(self) -> dict:
         return {"layer": self.layer + 1, "steps": self.steps, "robot_cycles": self.robot_cycles,
                 "collisions": self.collisions, "episodes": self.episodes, "reached": self.reached,
-                "seconds": round(self.seconds, 2),
+                "seconds": round(self.seconds, 2), "kept_step": self.kept_step,
+                "validation": self.validation,
                 "collisions_per_1000_cycles": round(1000 * self.collisions / max(self.robot_cycles, 1), 3)}
 
 
@@ -67,7 +86,15 @@ class TrainConfig:
     epsilon: float = 0.05
     #: last fraction of each layer's steps selected greedily (argmax of the live scores, plus
     #: epsilon): the behaviours the deployed controller will pick are the ones tried and disabled
-    polish: float = 0.3
+    polish: float = 0.0
+    #: checkpoints per layer: the layer's rows are scored greedily on held-out episodes of its own
+    #: curriculum and the best checkpoint is kept (0: keep the last scores)
+    checkpoints: int = 0
+    validation_episodes: int = 64
+    #: last fraction of each layer's steps over which the selecting ratios are averaged; the
+    #: average (times 1000) becomes the layer's scores, so that the table does not depend on
+    #: whichever behaviour happened to collide last (Polyak averaging; 0: keep the last scores)
+    average: float = 0.5
     #: a situation counts as visited (is trusted by the deployed controller) after this many updates
     min_visits: int = 1
 
@@ -91,6 +118,47 @@ def _no_progress(total: int, desc: str):
         def set_postfix_str(self, s): pass
         def close(self): pass
     return _Null()
+
+
+def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
+             phys: PhysicalParams, seed: int = 0) -> dict:
+    """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
+
+    The score is the share of episodes in which every robot arrived without any
+    collision (what the evaluation calls success), with the share of robots that
+    arrived and the collisions per robot as tie-breakers.
+    """
+    from sim_bus.world import World
+
+    n = len(episodes)
+    world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+    rng = np.random.default_rng(seed)
+    for w, ep in enumerate(episodes):
+        write_episode(world, w, ep, rng, False)
+    world.reset_contacts(np.ones(n, dtype=bool))
+    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1)
+    robots = int(world.active.sum())
+    collisions = 0
+    clean = np.ones(n, dtype=bool)
+    behaviour = np.zeros((n, cur.n_robots), dtype=np.int64)
+    for _ in range(int(cur.episode_cycles * 1.5)):
+        sensing = world.sense()
+        deciding = world.active & ~world.reached
+        if not deciding.any():
+            break
+        idx = np.nonzero(deciding)
+        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+        delta = world.goal[idx] - world.pos[idx]
+        gs = goal_sectors_batch(np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx], world.motion_dir[idx])
+        behaviour[:] = enc.STOP
+        behaviour[idx] = policy.forward(gs, world.speed[idx], objs, rng).behaviour
+        res = world.step(behaviour)
+        collisions += int(np.triu(res.new_robot_contacts, 1).sum() + res.new_static_contacts.sum())
+        clean &= ~res.collided.any(axis=1)
+    reached = int((world.reached & world.active).sum())
+    success = float(((world.reached | ~world.active).all(axis=1) & clean).mean())
+    return {"reached": reached, "robots": robots, "collisions": collisions, "success": success,
+            "score": success + 0.1 * reached / max(robots, 1) - 0.1 * collisions / max(robots, 1)}
 
 
 def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: TrainConfig,
@@ -134,7 +202,43 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     p_dg = np.zeros(shape)
     tick = 0
     polish_from = int(steps * (1.0 - cfg.polish))
+    _, first, n_rows = LAYERS[cur.layer]
+    layer_rows = slice(first, first + n_rows)
+    val_rng = np.random.default_rng(cfg.seed + 7919 * (cur.layer + 1))  # held out: never trained on
+    val_eps = [sample_episode(val_rng, cur, phys.robot_radius) for _ in range(cfg.validation_episodes)]
+    start_check = int(steps * (1.0 - cfg.average)) if cfg.average > 0 else steps // 4
+    next_check = start_check + steps // (2 * max(cfg.checkpoints, 1)) if cfg.checkpoints and cur.layer > 0 \
+        else steps + 1
+    check_every = max(1, (steps - start_check) // max(cfg.checkpoints, 1))
+    best = None  # (score, scores of the layer's rows, visits of the layer's rows)
+
+    def checkpoint() -> None:
+        """Score the layer as it would be deployed now (the running average once averaging)."""
+        nonlocal best
+        vis = tables.visited.copy()
+        vis[layer_rows] = visits[layer_rows] >= max(1, cfg.min_visits)
+        candidate = scores
+        if avg_sum is not None:
+            candidate = scores.copy()
+            candidate[layer_rows] = 1000.0 * avg_sum / avg_n
+        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed)
+        stats.validation.append({"step": stats.steps, **v})
+        if best is None or v["score"] > best[0]:
+            best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
+
+    avg_from = int(steps * (1.0 - cfg.average)) if cfg.average > 0 else steps + 1
+    avg_sum = None
+    avg_n = 0
     while stats.steps < steps:
+        if stats.steps >= avg_from and tick % 10 == 0:
+            layer_scores = scores[layer_rows]
+            tot = layer_scores.sum(axis=1, keepdims=True)
+            ratio = np.divide(layer_scores, tot, out=np.zeros_like(layer_scores), where=tot > 0)
+            avg_sum = ratio if avg_sum is None else avg_sum + ratio
+            avg_n += 1
+        if stats.steps >= next_check:
+            checkpoint()
+            next_check += check_every
         policy.explore_greedy = stats.steps >= polish_from
         sensing = world.sense()
         deciding = world.active & ~world.reached
@@ -211,8 +315,15 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             bar.set_postfix_str(f"{stats.robot_cycles / max(el, 1e-9):,.0f} robot-cycles/s, "
                                 f"collisions {1000 * stats.collisions / stats.robot_cycles:.2f}/1000")
     bar.close()
-    _, first, n_rows = LAYERS[cur.layer]
-    tables.visited[first:first + n_rows] = visits[first:first + n_rows] >= max(1, cfg.min_visits)
+    if best is not None:
+        checkpoint()  # the final scores compete too
+    elif avg_sum is not None:
+        scores[layer_rows] = 1000.0 * avg_sum / avg_n
+    if best is not None:
+        stats.kept_step = next((c["step"] for c in stats.validation if c["score"] == best[0]), stats.steps)
+        scores[layer_rows] = best[1]
+        visits[layer_rows] = best[2]
+    tables.visited[layer_rows] = visits[layer_rows] >= max(1, cfg.min_visits)
     stats.seconds = time.perf_counter() - t0
     return stats
 
