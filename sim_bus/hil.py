@@ -1018,11 +1018,10 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
     if processes and bus == "virtual":
         raise ValueError("daemon processes cannot join in-process virtual buses: use "
                          "bus='socketcand' (or 'socketcan')")
-    opts = options or HilOptions()
-    opts.bus, opts.time_mode, opts.seed = bus, time_mode, seed
-    if log_dir is not None:
-        opts.log_dir = Path(log_dir)
-    opts.__post_init__()
+    import dataclasses
+
+    opts = dataclasses.replace(options or HilOptions(), bus=bus, time_mode=time_mode, seed=seed,
+                               **({} if log_dir is None else {"log_dir": Path(log_dir)}))
     spec = parse_spec(telemetry)
     if spec.kind == "save":  # the daemons' config files live elsewhere: no relative paths
         spec = parse_spec(f"save:{Path(spec.target).resolve()}")
