@@ -784,14 +784,19 @@ class HilSimulator:
             if late >= TICK:
                 self.timing.late_ticks += 1
             self._dev_time = tick * TICK
+            # each LOCISS board reports on its own clock: robot i's in tick (i mod 4) of a
+            # cycle; off the cycle boundary its window (sensed at the boundary) goes out first,
+            # so that the board's timing does not depend on how much else this tick has to do
+            phase = tick % tpc
+            due = [lk for lk in self.links
+                   if (lk.index % tpc if self.options.spread_locis else 0) == phase]
+            if phase != 0:
+                for link in due:
+                    self._send_window(link)
             self._drain()
             if tick > 0:
                 tick_vel.append(self._base_tick((tick - 1) * TICK))
-            for link in self.links:
-                link.devices.base.send_encoders()
-                if tick % 2 == 0:
-                    link.devices.base.send_status()
-            if tick % tpc == 0:
+            if phase == 0:
                 if tick > 0:
                     self.steps += 1
                     self._check_start()  # a runtime that went ACTIVE in this cycle moved already
@@ -805,11 +810,12 @@ class HilSimulator:
                 if not self._world_cycle_due():
                     break
                 sender_ids = self._sense()
-            # each LOCISS board reports on its own clock: robot i's in tick (i mod 4) of a cycle
-            phase = tick % tpc
-            for link in self.links:
-                if (link.index % tpc if self.options.spread_locis else 0) == phase:
+                for link in due:
                     self._send_window(link)
+            for link in self.links:
+                link.devices.base.send_encoders()
+                if tick % 2 == 0:
+                    link.devices.base.send_status()
             for link in self.links:
                 self._drain_sniffer(link)
             tick += 1

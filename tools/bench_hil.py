@@ -49,8 +49,10 @@ from sim_bus.families import circle_swap  # noqa: E402
 from sim_bus.hil import run_hil  # noqa: E402
 from sim_bus.scenario import load_scenario, resolve_scenario  # noqa: E402
 
-#: latency samples of each robot's first decisions are dropped: the timer is still aligning
+#: latency samples of each robot's first decisions are dropped (the timer is still aligning),
+#: and of its last ones (the simulator has stopped, the daemons run on until they are stopped)
 STARTUP_CYCLES = 3
+TEARDOWN_CYCLES = 2
 TARGETS = {"rt4_jitter_p99_ms": 5.0, "rt4_latency_p99_ms": 2.0, "ls4_speedup": 20.0,
            "rt_capacity": 32}
 
@@ -62,11 +64,13 @@ def _controller(name: str | None) -> tuple[str, str | None]:
     return name, (str(tables) if name == "layered" else None)
 
 
-def _pooled(daemons, name: str, skip: int = 0) -> np.ndarray:
-    """Every robot's samples of one daemon timing series (s), the first ``skip`` of each dropped."""
+def _pooled(daemons, name: str, skip: int = 0, tail: int = 0) -> np.ndarray:
+    """Every robot's samples of one daemon timing series (s), the first ``skip`` and the last
+    ``tail`` of each dropped."""
     out = []
     for d in daemons:
-        out.extend(list(getattr(d.stats, name)._recent)[skip:])  # RunningStats keeps the last 1024
+        samples = list(getattr(d.stats, name)._recent)  # RunningStats keeps the last 1024
+        out.extend(samples[skip:len(samples) - tail])
     return np.asarray(out)
 
 
@@ -86,7 +90,7 @@ def realtime(scenario, controller, tables, align=True):
     period = scenario.params.cycle
     late = _pooled(daemons, "lateness")
     jitter = _pooled(daemons, "period_jitter")
-    latency = _pooled(daemons, "latency", skip=STARTUP_CYCLES)
+    latency = _pooled(daemons, "latency", skip=STARTUP_CYCLES, tail=TEARDOWN_CYCLES)
     cost = _pooled(daemons, "cycle_cost")
     ticks_late = np.asarray(t.tick_lateness.values)
     missed_daemon = int((late > 0.1 * period).sum()) + sum(d.stats.missed_deadlines for d in daemons)
