@@ -161,12 +161,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--steps-per-layer: give one positive number, or four (one per layer)")
     if args.worlds <= 0:
         raise UsageError("--worlds must be positive")
-    if args.window < 1 or not 0.0 <= args.baseline_rate <= 1.0 or not 0.0 <= args.epsilon <= 1.0:
-        raise UsageError("--window must be >= 1, --baseline-rate and --epsilon in [0, 1]")
+    if args.window < 1 or args.candidates < 1 or args.validation_episodes < 1 or args.checkpoints < 0:
+        raise UsageError("--window, --candidates and --validation-episodes must be >= 1, --checkpoints >= 0")
+    for name in ("baseline_rate", "epsilon", "polish", "average"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
     cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams(),
                       baseline_rate=args.baseline_rate, window=args.window,
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
-                      polish=args.polish, checkpoints=args.checkpoints)
+                      polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
+                      average=args.average, validation_episodes=args.validation_episodes)
     tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -319,6 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="last fraction of each layer's steps selected greedily (0: roulette throughout)")
     t.add_argument("--checkpoints", type=int, default=train_defaults.checkpoints,
                    help="validation checkpoints per layer, the best is kept (0: keep the last scores)")
+    t.add_argument("--candidates", type=int, default=train_defaults.candidates,
+                   help="independent runs of each layer 2-4, the best on held-out episodes is kept")
+    t.add_argument("--validation-episodes", type=int, default=train_defaults.validation_episodes,
+                   help="held-out curriculum episodes that judge candidates and checkpoints")
+    t.add_argument("--average", type=float, default=train_defaults.average,
+                   help="last fraction of each layer's steps over which selecting ratios are averaged")
     t.add_argument("--min-visits", type=int, default=train_defaults.min_visits,
                    help="updates before a situation is trusted by the deployed controller")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,

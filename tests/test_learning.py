@@ -18,6 +18,7 @@ SMALL = (300, 600, 600, 600)
 
 def small_cfg(**kw):
     kw.setdefault("checkpoints", 0)
+    kw.setdefault("candidates", 1)
     return TrainConfig(steps_per_layer=SMALL, n_worlds=16, **kw)
 
 
@@ -42,7 +43,7 @@ def test_each_layer_learns_only_its_own_rows():
 
 
 def test_layer1_learns_to_head_for_the_goal():
-    tables, _ = train(TrainConfig(steps_per_layer=(20000, 1, 1, 1), n_worlds=64, layers=(0,), checkpoints=0))
+    tables, _ = train(TrainConfig(steps_per_layer=(20000, 1, 1, 1), n_worlds=64, layers=(0,), checkpoints=0, average=0.0))
     # goal straight ahead in the motion frame, moving at full speed: go straight on at full speed
     row = tables.scores[goal_row(0, 3)]
     assert int(np.argmax(row)) == enc.behaviour_index(0, 3)
@@ -73,6 +74,15 @@ def test_checkpoints_keep_the_best_validated_scores():
     assert st.kept_step in [v["step"] for v in st.validation if v["score"] == best]
 
 
+def test_candidates_keep_the_best_on_held_out_episodes():
+    cfg = TrainConfig(steps_per_layer=(300, 400, 1, 1), n_worlds=16, layers=(0, 1), candidates=2,
+                      validation_episodes=6)
+    _, stats = train(cfg)
+    cands = [v for v in stats[1].validation if "candidate" in v]
+    assert len(cands) == 2
+    assert stats[1].kept_candidate == max(cands, key=lambda v: v["score"])["candidate"]
+
+
 def test_robot_distance_sum_counts_range_and_activity():
     p = np.array([[[0.0, 0.0], [0.5, 0.0], [5.0, 0.0]]])
     active = np.array([[True, True, False]])
@@ -101,7 +111,8 @@ def test_initial_ratios_before_learning():
 def test_train_cli_writes_a_loadable_table(tmp_path):
     out = tmp_path / "t.lcrt"
     proc = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "train", "--steps-per-layer", "200",
-                           "--worlds", "8", "--checkpoints", "2", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300)
+                           "--worlds", "8", "--checkpoints", "2", "--candidates", "2",
+                           "--validation-episodes", "6", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     info = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "tables", "info", str(out)],
                           capture_output=True, text=True, timeout=120)

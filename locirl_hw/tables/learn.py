@@ -9,8 +9,8 @@ executed behaviour ``b``, with ``E = alpha*dd_w + beta*dd_r - gamma*dd_g``
 never go below 0.  That is the paper's rule; on top of it, each a
 :class:`TrainConfig` field whose neutral value gives the paper's rule back:
 
-* ``window`` (5): the distances' change is measured over 5 cycles (the paper's
-  Delta t, SPEC 3 reads one cycle), and a collision within those 5 cycles disables
+* ``window`` (3): the distances' change is measured over 3 cycles (the paper's
+  Delta t, SPEC 3 reads one cycle), and a collision within those 3 cycles disables
   the behaviour: with 6 cm per cycle the last cycle before a contact rarely decides it;
 * ``robot_credit`` ("own"): dd_r counts only what the robot's own move changed (the
   others' move is measured against the robot standing still); otherwise an
@@ -19,9 +19,13 @@ never go below 0.  That is the paper's rule; on top of it, each a
   situation (running mean), so that what cannot be helped cancels out;
 * ``epsilon`` (0.05): sometimes a uniformly random behaviour, since roulette never
   draws a disabled (zero) behaviour again and it could never earn its score back;
-* ``average`` (0.5): the layer's deployed scores are its selecting ratios averaged
-  over the second half of its steps (x 1000), not the last snapshot, which depends on
-  whichever behaviour happened to collide last.
+* ``candidates`` (3): each of layers 2-4 is learned three times from the same frozen
+  layers below (independent random streams) and the run whose greedy tables do best
+  on 128 held-out episodes of that layer's curriculum (all robots arrive, no
+  collision) is kept: the outcome of one run varies a lot from seed to seed;
+* optional, off by default: ``average`` (deployed scores = selecting ratios averaged
+  over the last part of the layer), ``polish`` (a greedy last phase),
+  ``checkpoints`` (keep the best validated snapshot within a run).
 
 A *learning step* is one robot-cycle in which the trained layer decided (at
 least one of its rows was looked up).  The trainer imports the simulator; the
@@ -57,11 +61,12 @@ class LayerStats:
     seconds: float = 0.0
     validation: list = field(default_factory=list)
     kept_step: int | None = None
+    kept_candidate: int | None = None
 
     def as_dict(self) -> dict:
         return {"layer": self.layer + 1, "steps": self.steps, "robot_cycles": self.robot_cycles,
                 "collisions": self.collisions, "episodes": self.episodes, "reached": self.reached,
-                "seconds": round(self.seconds, 2), "kept_step": self.kept_step,
+                "seconds": round(self.seconds, 2), "kept_step": self.kept_step, "kept_candidate": self.kept_candidate,
                 "validation": self.validation,
                 "collisions_per_1000_cycles": round(1000 * self.collisions / max(self.robot_cycles, 1), 3)}
 
@@ -78,7 +83,7 @@ class TrainConfig:
     baseline_rate: float = 0.05
     #: evaluation interval dt in cycles: E(t) is the change of the distances over `window` cycles,
     #: and a collision within that interval disables the behaviour (1 = one cycle, SPEC 3 literally)
-    window: int = 5
+    window: int = 3
     #: "total": dd_r is the whole change over the cycle (SPEC 3 literally); "own": only the part
     #: the robot's own move caused (the others' move is measured against the robot standing still)
     robot_credit: str = "own"
@@ -90,11 +95,14 @@ class TrainConfig:
     #: checkpoints per layer: the layer's rows are scored greedily on held-out episodes of its own
     #: curriculum and the best checkpoint is kept (0: keep the last scores)
     checkpoints: int = 0
-    validation_episodes: int = 64
+    #: independent runs of each layer (2..4) from the same frozen layers below; the best on
+    #: held-out episodes of the layer's curriculum is kept (1: a single run)
+    candidates: int = 3
+    validation_episodes: int = 128
     #: last fraction of each layer's steps over which the selecting ratios are averaged; the
     #: average (times 1000) becomes the layer's scores, so that the table does not depend on
     #: whichever behaviour happened to collide last (Polyak averaging; 0: keep the last scores)
-    average: float = 0.5
+    average: float = 0.0
     #: a situation counts as visited (is trusted by the deployed controller) after this many updates
     min_visits: int = 1
 
@@ -331,14 +339,42 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
 def train(cfg: TrainConfig, progress: ProgressFactory = _no_progress,
           tables: ScoreTables | None = None) -> tuple[ScoreTables, list[LayerStats]]:
     """Run the curriculum: each layer in ``cfg.layers`` in order, the ones below frozen."""
-    rng = np.random.default_rng(cfg.seed)
     tables = tables or ScoreTables.fresh()
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
     visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
     for layer in cfg.layers:
-        all_stats.append(train_layer(tables, CURRICULA[layer], cfg.steps_per_layer[layer], cfg, rng,
-                                     progress, baseline, visits))
+        cur = CURRICULA[layer]
+        n_cand = max(1, cfg.candidates) if layer > 0 else 1
+        if n_cand == 1:
+            rng = np.random.default_rng([cfg.seed, layer, 0])
+            all_stats.append(train_layer(tables, cur, cfg.steps_per_layer[layer], cfg, rng,
+                                         progress, baseline, visits))
+            continue
+        # several independent runs of this layer from the same frozen layers below; the one
+        # that does best on held-out episodes of the layer's curriculum is kept
+        val_rng = np.random.default_rng([cfg.seed, layer, 999])
+        val_eps = [sample_episode(val_rng, cur, cfg.physical.robot_radius)
+                   for _ in range(cfg.validation_episodes)]
+        best = None
+        judged = []
+        for k in range(n_cand):
+            cand = ScoreTables(tables.scores.copy(), tables.visited.copy())
+            c_base, c_vis = baseline.copy(), visits.copy()
+            st = train_layer(cand, cur, cfg.steps_per_layer[layer], cfg,
+                             np.random.default_rng([cfg.seed, layer, k]), progress, c_base, c_vis)
+            v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed)
+            judged.append({"candidate": k, **v})
+            if best is None or v["score"] > best[0]:
+                best = (v["score"], k, cand, c_base, c_vis, st)
+        _, k, cand, c_base, c_vis, st = best
+        st.kept_candidate = k
+        st.validation.extend(judged)
+        tables.scores[:] = cand.scores
+        tables.visited[:] = cand.visited
+        baseline[:] = c_base
+        visits[:] = c_vis
+        all_stats.append(st)
     return tables, all_stats
 
 
