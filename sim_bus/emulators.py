@@ -98,7 +98,9 @@ class BaseModel:
     #: ideal drive for exact comparisons: a VELOCITY command within the frame's resolution
     #: (0.01 rad/s per wheel) of a behaviour's body velocity (SPEC 1: direction 45 m degrees,
     #: speed level s) is executed as exactly that velocity, so the wheels, the encoders and
-    #: the world all see the behaviour itself (use with ``max_wheel_accel=None``)
+    #: the world all see the behaviour itself (use with ``max_wheel_accel=None``); a base
+    #: that the world blocks stalls (its encoders count what the body really moved) instead
+    #: of slipping, so that dead reckoning stays what the direct runner's true pose is
     snap_to_behaviours: bool = False
 
     def wheel_limit(self, params: PhysicalParams) -> float:
@@ -330,9 +332,20 @@ class BaseEmulator:
 
     # --- frames out ---------------------------------------------------------------------
 
-    def encoder_sample(self) -> EncoderSample:
-        ticks = np.floor(self.counted * (self.model.ticks_per_rev / TWO_PI)).astype(np.int64) % 4096
+    def encoder_sample(self, counted: np.ndarray | None = None) -> EncoderSample:
+        """The encoder frame for the counted wheel angles (default: the current ones)."""
+        c = self.counted if counted is None else counted
+        ticks = np.floor(c * (self.model.ticks_per_rev / TWO_PI)).astype(np.int64) % 4096
         return EncoderSample(tuple(int(t) for t in ticks), 0)
+
+    def stall(self, dx: float, dy: float) -> np.ndarray:
+        """The body moved (dx, dy) (body frame, m) less than the wheels drove it (it was
+        blocked): the wheels stalled instead of slipping, so take that travel off the wheel
+        angles and the encoder counts.  Returns the correction of the wheel angles (rad)."""
+        c = self.model.geometry.jacobian @ np.array((-dx, -dy, 0.0))
+        self.angle = self.angle + c
+        self.counted = self.counted + c
+        return c
 
     def send_encoders(self) -> None:
         self._sender.send(self.encoder_sample())

@@ -584,6 +584,25 @@ class HilSimulator:
             vel = (np.diff(pts, axis=0) * (T / S))[:, None]
         return w.step_velocity(vel)
 
+    def _stall_blocked(self, before: np.ndarray, tick_vel: list[np.ndarray],
+                       counted: list[list[np.ndarray]]) -> None:
+        """Ideal drive: a base whose body the world blocked stalls (see BaseModel.snap_to_behaviours);
+        the correction goes into the cycle's last encoder sample."""
+        if not self.options.base_model.snap_to_behaviours:
+            return
+        w = self.world
+        driven = np.sum(tick_vel, axis=0) * TICK  # (R, 2) world frame
+        short = w.pos[0] - before - driven
+        for link in self.links:
+            i = link.index
+            dx, dy = short[i]
+            if abs(dx) < 1e-12 and abs(dy) < 1e-12:
+                continue
+            h = w.heading[0, i]
+            c, s = math.cos(h), math.sin(h)
+            corr = link.devices.base.stall(-(c * dx + s * dy), -(-s * dx + c * dy))
+            counted[i][-1] = counted[i][-1] + corr
+
     def _after_cycle(self, res, sender_ids: np.ndarray) -> None:
         w = self.world
         self.metrics.update(w, res)
@@ -730,22 +749,26 @@ class HilSimulator:
                 self._drain_sniffer(link)
             # 3. advance: one cycle of base ticks; the world moves once it has started
             self._check_start()
-            encoders = [[] for _ in self.links]
+            counted: list[list[np.ndarray]] = [[] for _ in self.links]
             statuses = [[] for _ in self.links]
             tick_vel = []
             for j in range(self._ticks_per_cycle):
                 self._dev_time = k * T + j * TICK
                 tick_vel.append(self._base_tick(self._dev_time))
                 for link in self.links:
-                    encoders[link.index].append(link.devices.base.encoder_sample())
+                    counted[link.index].append(link.devices.base.counted.copy())
                     if j % 2 == 1:
                         statuses[link.index].append(link.devices.base.status())
             self.steps += 1
             if self._started:
+                before = self.world.pos[0].copy()
                 res = self._move_world(tick_vel)
+                self._stall_blocked(before, tick_vel, counted)
                 self._after_cycle(res, sender_ids)
             else:
                 self.warmup_steps += 1
+            encoders = [[lk.devices.base.encoder_sample(c) for c in counted[lk.index]]
+                        for lk in self.links]
             k += 1
         self._dev_time = k * T
 

@@ -291,3 +291,17 @@ def test_cached_device_frames_equal_freshly_encoded_ones():
         plain.send(r)
     assert [(m.arbitration_id, bytes(m.data)) for m in a.frames] == \
         [(m.arbitration_id, bytes(m.data)) for m in b.frames]
+
+
+def test_a_blocked_ideal_base_stalls_its_encoders_count_the_real_motion():
+    bus = can.Bus(interface="virtual", channel=f"emu-test-{next(_names)}")
+    try:
+        dev = RobotDevices(bus, PhysicalParams(), BaseModel(max_wheel_accel=None, snap_to_behaviours=True))
+        base = dev.base
+        base.apply(WheelCommand(tuple(base.model.geometry.jacobian @ np.array((0.3, 0.0, 0.0)))), 0.0)
+        base.advance(0.2)  # the wheels drove the body 6 cm forward ...
+        base.stall(0.04, 0.0)  # ... but it was blocked after 2 cm
+        vx, vy, _ = base.model.geometry.pseudo_inverse @ base.counted
+        assert (vx, vy) == pytest.approx((0.02, 0.0), abs=1e-12)
+    finally:
+        bus.shutdown()
