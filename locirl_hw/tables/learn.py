@@ -9,8 +9,8 @@ executed behaviour ``b``, with ``E = alpha*dd_w + beta*dd_r - gamma*dd_g``
 never go below 0.  That is the paper's rule; on top of it, each a
 :class:`TrainConfig` field whose neutral value gives the paper's rule back:
 
-* ``window`` (3): the distances' change is measured over 3 cycles (the paper's
-  Delta t, SPEC 3 reads one cycle), and a collision within those 3 cycles disables
+* ``window`` (5): the distances' change is measured over 5 cycles (the paper's
+  Delta t, SPEC 3 reads one cycle), and a collision within those 5 cycles disables
   the behaviour: with 6 cm per cycle the last cycle before a contact rarely decides it;
 * ``robot_credit`` ("own"): dd_r counts only what the robot's own move changed (the
   others' move is measured against the robot standing still); otherwise an
@@ -19,13 +19,13 @@ never go below 0.  That is the paper's rule; on top of it, each a
   situation (running mean), so that what cannot be helped cancels out;
 * ``epsilon`` (0.05): sometimes a uniformly random behaviour, since roulette never
   draws a disabled (zero) behaviour again and it could never earn its score back;
-* ``candidates`` (3): each of layers 2-4 is learned three times from the same frozen
-  layers below (independent random streams) and the run whose greedy tables do best
-  on 128 held-out episodes of that layer's curriculum (all robots arrive, no
-  collision) is kept: the outcome of one run varies a lot from seed to seed;
-* optional, off by default: ``average`` (deployed scores = selecting ratios averaged
-  over the last part of the layer), ``polish`` (a greedy last phase),
-  ``checkpoints`` (keep the best validated snapshot within a run).
+* ``average`` (0.5): the layer's deployed scores are its selecting ratios averaged
+  over the second half of its steps (x 1000), not the last snapshot, which depends on
+  whichever behaviour happened to collide last (Polyak averaging);
+* optional, off by default (tried, not better in our measurements, see README):
+  ``candidates`` (several runs per layer, the best on held-out episodes of the layer's
+  curriculum kept), ``polish`` (a greedy last phase), ``checkpoints`` (keep the best
+  validated snapshot within a run).
 
 A *learning step* is one robot-cycle in which the trained layer decided (at
 least one of its rows was looked up).  The trainer imports the simulator; the
@@ -83,7 +83,7 @@ class TrainConfig:
     baseline_rate: float = 0.05
     #: evaluation interval dt in cycles: E(t) is the change of the distances over `window` cycles,
     #: and a collision within that interval disables the behaviour (1 = one cycle, SPEC 3 literally)
-    window: int = 3
+    window: int = 5
     #: "total": dd_r is the whole change over the cycle (SPEC 3 literally); "own": only the part
     #: the robot's own move caused (the others' move is measured against the robot standing still)
     robot_credit: str = "own"
@@ -97,12 +97,12 @@ class TrainConfig:
     checkpoints: int = 0
     #: independent runs of each layer (2..4) from the same frozen layers below; the best on
     #: held-out episodes of the layer's curriculum is kept (1: a single run)
-    candidates: int = 3
+    candidates: int = 1
     validation_episodes: int = 128
     #: last fraction of each layer's steps over which the selecting ratios are averaged; the
     #: average (times 1000) becomes the layer's scores, so that the table does not depend on
     #: whichever behaviour happened to collide last (Polyak averaging; 0: keep the last scores)
-    average: float = 0.0
+    average: float = 0.5
     #: a situation counts as visited (is trusted by the deployed controller) after this many updates
     min_visits: int = 1
 
@@ -343,11 +343,11 @@ def train(cfg: TrainConfig, progress: ProgressFactory = _no_progress,
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
     visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
+    rng = np.random.default_rng(cfg.seed)  # one stream through all layers when there is one run each
     for layer in cfg.layers:
         cur = CURRICULA[layer]
         n_cand = max(1, cfg.candidates) if layer > 0 else 1
         if n_cand == 1:
-            rng = np.random.default_rng([cfg.seed, layer, 0])
             all_stats.append(train_layer(tables, cur, cfg.steps_per_layer[layer], cfg, rng,
                                          progress, baseline, visits))
             continue
