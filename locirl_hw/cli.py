@@ -189,7 +189,6 @@ def _quiet_progress(total: int, desc: str):
 
 
 def cmd_tables_info(args: argparse.Namespace) -> int:
-    from . import encoding as enc
     from .tables.format import TableFileError, table_info
 
     try:
@@ -220,7 +219,8 @@ def format_table1(info: dict) -> str:
              "",
              f"format version {h.get('format_version')}, created {h.get('created')}, seed {h.get('seed')}, "
              f"steps per layer {h.get('steps_per_layer')}",
-             f"visited situations: {info['visited']:,} of {total_sit:,}; in memory: {info['bytes_in_memory']:,} bytes",
+             f"visited situations: {info['visited']:,} of {total_sit:,}; deployed in memory: {info['bytes_in_memory']:,} bytes "
+             f"(a byte per score, a bit per situation)",
              f"sha256 {h.get('sha256')}"]
     return "\n".join(lines)
 

@@ -99,9 +99,6 @@ _ALIGN_MARGIN = 0.005
 #: real time: a window that arrives at most this fraction of a cycle before the cycle is fresh
 #: enough; the phase is left alone (see DeadlineTimer.align)
 _ALIGN_MAX_LEAD = 0.1
-#: real time: a complete LOCISS window up to this fraction of a cycle before the deadline
-#: starts the cycle at once (event-triggered cycle, the deadline as fallback)
-_TRIGGER_LEAD = 0.5
 
 
 # --- controllers ------------------------------------------------------------------------------
@@ -441,13 +438,6 @@ class RobotDaemon:
                 arrival = self.hw.window_arrival(t)
                 if arrival is not None and arrival - last_aligned > 0.75 * cfg.cycle:
                     last_aligned = arrival
-                    if t - arrival <= _ALIGN_MARGIN and 0.0 < timer.deadline - t <= _TRIGGER_LEAD * cfg.cycle:
-                        # event-triggered: the window that completes now is this cycle's input;
-                        # deciding at once saves the wait for the timer (the deadline stays the fallback)
-                        self.hw.poll(t)
-                        timer.begin_on_event(t)
-                        self.cycle(t)
-                        continue
                     timer.align(arrival, t, _ALIGN_MARGIN, _ALIGN_MAX_LEAD * cfg.cycle)
             self.hw.poll(t)
 

@@ -156,19 +156,6 @@ class DeadlineTimer:
         self.deadline = deadline + self.period
         return deadline
 
-    def begin_on_event(self, now: float) -> float:
-        """Account for a cycle started early by an event (a complete LOCISS window) before its
-        deadline: the schedule moves onto the event; jitter is the start interval's distance
-        from the period.  Returns the cycle's (new) deadline, ``now``."""
-        stats = self.stats
-        stats.lateness.add(0.0)
-        if self._last_start is not None:
-            stats.period_jitter.add(abs((now - self._last_start) - self.period))
-        self._last_start = now
-        self._last_deadline = now
-        self.deadline = now + self.period
-        return now
-
     def align(self, arrival: float, now: float, margin: float, max_lead: float) -> float:
         """Follow a periodic event (the LOCISS board's window, arriving at ``arrival``).
 

@@ -107,4 +107,5 @@ class ScoreTables:
 
     @property
     def nbytes(self) -> int:
-        return self.scores.nbytes + self.visited.nbytes
+        """Bytes as deployed: the scores and one visited bit per situation."""
+        return self.scores.nbytes + (self.visited.size + 7) // 8
