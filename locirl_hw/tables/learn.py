@@ -128,6 +128,14 @@ def _no_progress(total: int, desc: str):
     return _Null()
 
 
+def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R))."""
+    objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+    delta = world.goal[idx] - world.pos[idx]
+    bearing = np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx]
+    return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
+
+
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
@@ -155,11 +163,8 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
         if not deciding.any():
             break
         idx = np.nonzero(deciding)
-        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
-        delta = world.goal[idx] - world.pos[idx]
-        gs = goal_sectors_batch(np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx], world.motion_dir[idx])
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(gs, world.speed[idx], objs, rng).behaviour
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng).behaviour
         res = world.step(behaviour)
         collisions += int(np.triu(res.new_robot_contacts, 1).sum() + res.new_static_contacts.sum())
         clean &= ~res.collided.any(axis=1)
@@ -251,11 +256,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
-        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
-        delta = world.goal[idx] - world.pos[idx]
-        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx]
-        gs = goal_sectors_batch(bearing, world.motion_dir[idx])
-        fwd = policy.forward(gs, world.speed[idx], objs, rng)
+        fwd = policy.forward(*decision_inputs(world, sensing, idx), rng)
         behaviour[:] = enc.STOP
         behaviour[idx] = fwd.behaviour
 
