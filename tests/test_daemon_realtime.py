@@ -75,6 +75,23 @@ def test_deadline_timer_aligns_its_phase_to_an_event():
     assert stats.phase_corrections == 2
 
 
+def test_event_started_cycles_move_the_schedule_and_keep_the_deadline_as_fallback():
+    stats = LoopStats()
+    timer = DeadlineTimer(0.2, 10.0, stats)
+    timer.begin_cycle(10.0)  # a timer cycle; next deadline 10.2
+    # the window completes 30 ms before the deadline: the cycle starts now, the next deadline is
+    # one period + margin on; this first switch is a phase shift, not jitter
+    assert timer.begin_on_event(10.17, margin=0.005) == pytest.approx(10.17)
+    assert timer.deadline == pytest.approx(10.375)
+    assert stats.period_jitter.count == 0
+    timer.begin_on_event(10.3715, margin=0.005)  # the next window, 1.5 ms early
+    assert stats.period_jitter.count == 1 and stats.period_jitter.maximum == pytest.approx(0.0015)
+    # no window: the deadline runs the cycle, counted against its schedule
+    assert not timer.due(10.576) and timer.due(10.577)
+    timer.begin_cycle(10.577)
+    assert stats.missed_deadlines == 0
+
+
 def test_spread_times_give_each_message_its_period():
     msgs = [can.Message(arbitration_id=i, is_extended_id=False) for i in (0x183, 0x183, 0x182, 0x183,
                                                                          0x183, 0x282)]

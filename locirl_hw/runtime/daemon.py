@@ -99,6 +99,9 @@ _ALIGN_MARGIN = 0.005
 #: real time: a window that arrives at most this fraction of a cycle before the cycle is fresh
 #: enough; the phase is left alone (see DeadlineTimer.align)
 _ALIGN_MAX_LEAD = 0.1
+#: real time: a complete LOCISS window at most this fraction of a cycle before the deadline
+#: starts the cycle at once (event-triggered; the deadline is the fallback)
+_TRIGGER_LEAD = 0.2
 
 
 # --- controllers ------------------------------------------------------------------------------
@@ -438,6 +441,13 @@ class RobotDaemon:
                 arrival = self.hw.window_arrival(t)
                 if arrival is not None and arrival - last_aligned > 0.75 * cfg.cycle:
                     last_aligned = arrival
+                    if t - arrival <= _ALIGN_MARGIN and 0.0 < timer.deadline - t <= _TRIGGER_LEAD * cfg.cycle:
+                        # event-triggered: the window complete now is this cycle's input, so decide
+                        # at once; the deadline (one period + margin on) stays the fallback
+                        self.hw.poll(t)
+                        timer.begin_on_event(t, _ALIGN_MARGIN)
+                        self.cycle(t)
+                        continue
                     timer.align(arrival, t, _ALIGN_MARGIN, _ALIGN_MAX_LEAD * cfg.cycle)
             self.hw.poll(t)
 

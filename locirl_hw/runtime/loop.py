@@ -130,6 +130,7 @@ class DeadlineTimer:
         self.stats = stats
         self._last_start: float | None = None
         self._last_deadline = start
+        self._last_was_event = False
 
     def due(self, now: float) -> bool:
         return now >= self.deadline
@@ -153,8 +154,29 @@ class DeadlineTimer:
             stats.period_jitter.add(abs((now - self._last_start) - (deadline - self._last_deadline)))
         self._last_start = now
         self._last_deadline = deadline
+        self._last_was_event = False
         self.deadline = deadline + self.period
         return deadline
+
+    def begin_on_event(self, now: float, margin: float) -> float:
+        """Account for a cycle started by its input event (a complete LOCISS window).
+
+        The schedule moves onto the event: the next deadline is one period plus
+        ``margin`` later, so that the next window normally comes first and starts the
+        next cycle, and the deadline is the fallback when it does not come.  Jitter is
+        the start interval's distance from the period, between two event-started
+        cycles; the first one after timer-started cycles is a deliberate phase shift
+        (like :meth:`align`), not jitter.  Returns ``now``.
+        """
+        stats = self.stats
+        stats.lateness.add(0.0)
+        if self._last_start is not None and self._last_was_event:
+            stats.period_jitter.add(abs((now - self._last_start) - self.period))
+        self._last_was_event = True
+        self._last_start = now
+        self._last_deadline = now
+        self.deadline = now + self.period + margin
+        return now
 
     def align(self, arrival: float, now: float, margin: float, max_lead: float) -> float:
         """Follow a periodic event (the LOCISS board's window, arriving at ``arrival``).

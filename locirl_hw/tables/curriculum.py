@@ -3,8 +3,9 @@
 Layer 1: one robot, no objects.  Layer 2: one robot and one object, another
 robot on a conflicting course or one obstacle (disc or wall) near the path.
 Layer 3: several objects per sensor group (3-4 robots converging on one area,
-sometimes an obstacle).  Layer 4: several objects all around (4-8 robots
-crossing, with walls and obstacles).
+sometimes an obstacle).  Layer 4: several objects all around (4-8 robots crossing,
+with walls and obstacles).  ``LayerCurriculum.scatter`` (off by default; tried, not
+better) scatters the robots of layers 3-4 over a square instead.
 
 Each sampler writes one fresh episode into world ``w`` of a batch; nothing is
 taken from the shipped scenario files, so the tables generalise instead of
@@ -29,6 +30,8 @@ class LayerCurriculum:
     n_walls: int
     n_obstacles: int
     episode_cycles: int
+    #: layers 3-4: share of episodes with robots scattered over a square instead of converging
+    scatter: float = 0.0
 
 
 CURRICULA = (
@@ -76,6 +79,28 @@ def _place_robots(rng: np.random.Generator, n: int, centre: np.ndarray, walls: l
                 continue
             if not (_clear_of_static(s, walls, obstacles, margin)
                     and _clear_of_static(g, walls, obstacles, margin)):
+                continue
+            starts.append(s)
+            goals.append(g)
+            break
+    return starts, goals
+
+
+def _scatter_robots(rng: np.random.Generator, n: int, centre: np.ndarray, side: float, walls: list,
+                    obstacles: list, radius: float, tries: int = 60):
+    """Starts and goals of ``n`` robots scattered over a square (paths cross anywhere)."""
+    starts: list[np.ndarray] = []
+    goals: list[np.ndarray] = []
+    margin = radius + 0.15
+    for _ in range(n):
+        for _ in range(tries):
+            s = centre + rng.uniform(-side / 2, side / 2, 2)
+            g = centre + rng.uniform(-side / 2, side / 2, 2)
+            if np.linalg.norm(g - s) < 1.0:
+                continue
+            if any(np.linalg.norm(s - o) < 0.8 for o in starts) or any(np.linalg.norm(g - o) < 0.8 for o in goals):
+                continue
+            if not (_clear_of_static(s, walls, obstacles, margin) and _clear_of_static(g, walls, obstacles, margin)):
                 continue
             starts.append(s)
             goals.append(g)
@@ -141,8 +166,12 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
                 c = centre + rng.uniform(1.0, 2.2) * _unit(w_a + math.pi / 2)
                 half = rng.uniform(1.0, 3.0)
                 walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
-        spread = (0.8, 2.0) if cur.layer == 2 else (1.0, 2.6)
-        starts, goals = _place_robots(rng, n, centre, walls, obstacles, radius, spread)
+        if cur.scatter > 0 and rng.random() < cur.scatter:  # no draw when off: streams stay as shipped
+            side = rng.uniform(3.0, 6.0) if cur.layer == 3 else rng.uniform(2.5, 4.0)
+            starts, goals = _scatter_robots(rng, n, centre, side, walls, obstacles, radius)
+        else:
+            spread = (0.8, 2.0) if cur.layer == 2 else (1.0, 2.6)
+            starts, goals = _place_robots(rng, n, centre, walls, obstacles, radius, spread)
     headings = [0.0 if rng.random() < 0.5 else float(rng.uniform(-math.pi, math.pi)) for _ in starts]
     return starts, goals, headings, walls, obstacles
 
