@@ -356,7 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fig10", help="the paper's Fig. 10 learning experiment (one table, head-on)")
     f.add_argument("--steps", type=int, default=1000)
     f.add_argument("--seed", type=int, default=0)
-    f.add_argument("--out", default="fig10")
+    f.add_argument("--out", default="locirl-fig10")
     f.set_defaults(func=cmd_fig10)
 
     r = sub.add_parser("run", help="the on-robot daemon (runtime) of one robot, until SIGTERM/SIGINT")
