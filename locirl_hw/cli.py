@@ -152,7 +152,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from .params import PhysicalParams
     from .tables.format import TableMeta, save_tables
-    from .tables.learn import DEFAULT_STEPS, TrainConfig, tqdm_progress, train
+    from .tables.learn import DEFAULT_STEPS, TrainConfig, no_progress, tqdm_progress, train
 
     steps = tuple(args.steps_per_layer) if args.steps_per_layer else DEFAULT_STEPS
     if len(steps) == 1:
@@ -171,7 +171,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes)
-    tables, stats = train(cfg, progress=_quiet_progress if args.quiet else tqdm_progress)
+    tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
                                                           "n_worlds": cfg.n_worlds})
@@ -180,12 +180,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(json.dumps(st.as_dict()))
     print(f"wrote {out} ({out.stat().st_size:,} bytes)")
     return 0
-
-
-def _quiet_progress(total: int, desc: str):
-    from .tables.learn import _no_progress
-
-    return _no_progress(total, desc)
 
 
 def cmd_tables_info(args: argparse.Namespace) -> int:

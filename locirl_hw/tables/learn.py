@@ -120,7 +120,8 @@ def robot_distance_sum(p_self: np.ndarray, p_other: np.ndarray, active: np.ndarr
     return np.where(mask, d, 0.0).sum(axis=2)
 
 
-def _no_progress(total: int, desc: str):
+def no_progress(total: int, desc: str):
+    """A progress factory that shows nothing."""
     class _Null:
         def update(self, n): pass
         def set_postfix_str(self, s): pass
@@ -175,7 +176,7 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
 
 
 def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: TrainConfig,
-                rng: np.random.Generator, progress: ProgressFactory = _no_progress,
+                rng: np.random.Generator, progress: ProgressFactory = no_progress,
                 baseline: np.ndarray | None = None, visits: np.ndarray | None = None) -> LayerStats:
     """Train one layer in place on ``tables`` (float scores) until ``steps`` learning steps.
 
@@ -319,7 +320,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             cycles[done] = 0
             p_rows[:, done] = -1
             stats.episodes += int(done.sum())
-        if stats.robot_cycles and (stats.robot_cycles // cfg.n_worlds) % 20 == 0:
+        if stats.robot_cycles and tick % 20 == 0:
             el = time.perf_counter() - t0
             bar.set_postfix_str(f"{stats.robot_cycles / max(el, 1e-9):,.0f} robot-cycles/s, "
                                 f"collisions {1000 * stats.collisions / stats.robot_cycles:.2f}/1000")
@@ -337,7 +338,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     return stats
 
 
-def train(cfg: TrainConfig, progress: ProgressFactory = _no_progress,
+def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
           tables: ScoreTables | None = None) -> tuple[ScoreTables, list[LayerStats]]:
     """Run the curriculum: each layer in ``cfg.layers`` in order, the ones below frozen."""
     tables = tables or ScoreTables.fresh()
