@@ -161,8 +161,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError("--steps-per-layer: give one positive number, or four (one per layer)")
     if args.worlds <= 0:
         raise UsageError("--worlds must be positive")
-    if args.window < 1 or args.candidates < 1 or args.validation_episodes < 1 or args.checkpoints < 0:
-        raise UsageError("--window, --candidates and --validation-episodes must be >= 1, --checkpoints >= 0")
+    if args.window < 1 or args.candidates < 1 or args.validation_episodes < 1 or args.checkpoints < 0 \
+            or args.stall_cycles < 0:
+        raise UsageError("--window, --candidates and --validation-episodes must be >= 1, "
+                         "--checkpoints and --stall-cycles >= 0")
     for name in ("baseline_rate", "epsilon", "polish", "average"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
@@ -170,11 +172,13 @@ def cmd_train(args: argparse.Namespace) -> int:
                       baseline_rate=args.baseline_rate, window=args.window,
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
-                      average=args.average, validation_episodes=args.validation_episodes)
+                      average=args.average, validation_episodes=args.validation_episodes,
+                      stall_cycles=args.stall_cycles)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
-                                                          "n_worlds": cfg.n_worlds})
+                                                          "n_worlds": cfg.n_worlds,
+                                                          "config": cfg.options()})
     out = save_tables(args.out, tables, meta)
     for st in stats:
         print(json.dumps(st.as_dict()))
@@ -325,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="last fraction of each layer's steps over which selecting ratios are averaged")
     t.add_argument("--min-visits", type=int, default=train_defaults.min_visits,
                    help="updates before a situation is trusted by the deployed controller")
+    t.add_argument("--stall-cycles", type=int, default=train_defaults.stall_cycles,
+                   help="standing this many cycles short of the goal disables the behaviours like a "
+                        "collision (0: off)")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,
                    help="dd_r from the robot's own move only, or the whole change (SPEC 3 literally)")
     t.set_defaults(func=cmd_train)

@@ -121,3 +121,20 @@ def test_train_cli_writes_a_loadable_table(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "train", "--steps-per-layer", "1", "2"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "steps-per-layer" in bad.stderr
+
+
+@pytest.mark.parametrize("stall_cycles", [0, 3])
+def test_standing_still_too_long_disables_like_a_collision(stall_cycles):
+    # stop is (nearly) the only behaviour roulette draws: it earns E = 0 and, without the
+    # stall rule, keeps its score forever; with it, a robot that stood 3 cycles disables it
+    tables = ScoreTables.fresh()
+    _, first, n = LAYERS[0]
+    tables.scores[first:first + n, enc.STOP] = 1e9
+    cfg = small_cfg(epsilon=0.0, window=1, baseline_rate=0.0, average=0.0, stall_cycles=stall_cycles)
+    train_layer(tables, CURRICULA[0], 400, cfg, np.random.default_rng(0))
+    stop = tables.scores[first:first + n, enc.STOP][tables.visited[first:first + n]]
+    assert stop.size > 0
+    if stall_cycles:
+        assert (stop == 0).any(), "a stall must disable the stop that caused it"
+    else:
+        assert (stop == 1e9).all()

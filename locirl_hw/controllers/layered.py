@@ -16,6 +16,16 @@ C_sC (layer 3) and C_m (layer 4).  The composition rules the paper leaves open:
 Greedy selection (the default for deployment) uses the argmax of every row,
 computed once when the tables are loaded; ``greedy=False`` selects by roulette
 over the stored scores, as during learning.
+
+Stalled robots: a greedy table is a deterministic map from situation to
+behaviour, so two robots that stop face to face see the same situation again
+and stop again, forever (the learning rule cannot see this: standing still earns
+E = 0).  A robot that has stood still for ``unstick_after`` consecutive cycles
+short of its goal therefore selects, in every layer, by roulette among the row's
+``UNSTICK_CHOICES`` best *moving* behaviours (their learned scores as weights; a
+row whose moving behaviours are all disabled still stops), until it moves again.
+Roulette is the paper's own selection rule; the restriction to the best moving
+behaviours keeps the draw away from the ones the table learned to avoid.
 """
 from __future__ import annotations
 
@@ -25,11 +35,13 @@ import numpy as np
 
 from .. import encoding as enc
 from ..observation import Observation, sensor_objects
-from ..tables.scores import ScoreTables, final_row, goal_row, group_row, single_row
+from ..tables.scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
 
 
 UNVISITED = 255
+#: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
+UNSTICK_AFTER = 10
 
 
 def merge_slowest(inputs: list[int]) -> int:
@@ -46,8 +58,13 @@ class LayeredController:
 
     name = "layered"
 
-    def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0) -> None:
+    def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
+                 unstick_after: int = UNSTICK_AFTER) -> None:
+        if unstick_after < 0:
+            raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
+        self.unstick_after = unstick_after
+        self._still = 0
         if greedy:
             # one argmax byte per situation (139,552 bytes): indexing bytes is the cheapest
             # look-up Python has; UNVISITED marks rows that training never reached
@@ -56,6 +73,10 @@ class LayeredController:
             self._choice = choice.tobytes()
             self._scores = None
             self._visited_bits = b""
+            # a stalled robot's draw: the best moving behaviours of each row and their scores
+            top_b, top_s = tables.quantised().top_moving(UNSTICK_CHOICES)
+            self._top_b = top_b.tobytes()
+            self._top_s = top_s.astype(np.uint8).tobytes()
         else:
             # roulette needs the scores themselves (one byte each) and one bit per row
             self._choice = b""
@@ -66,13 +87,33 @@ class LayeredController:
 
     def reset(self) -> None:
         self._rng = random.Random(self._seed)
+        self._still = 0
 
-    def _pick(self, row: int, fallback: int) -> int:
+    def _draw_moving(self, row: int) -> int:
+        """A stalled robot's choice in ``row``: roulette over its best moving behaviours."""
+        if self.greedy:
+            k = UNSTICK_CHOICES
+            choices = self._top_b[k * row:k * row + k]
+            weights = self._top_s[k * row:k * row + k]
+        else:
+            scores = self._scores[row].tolist()
+            moving = sorted((b for b in range(enc.N_BEHAVIOURS) if enc.behaviour_speed(b) > 0),
+                            key=lambda b: -scores[b])[:UNSTICK_CHOICES]  # sorted() is stable
+            choices, weights = moving, [scores[b] for b in moving]
+        if sum(weights) <= 0:
+            return enc.STOP
+        return self._rng.choices(list(choices), weights=list(weights))[0]
+
+    def _pick(self, row: int, fallback: int, stalled: bool = False) -> int:
         if self.greedy:
             b = self._choice[row]
-            return fallback if b == UNVISITED else b
+            if b == UNVISITED:
+                return fallback
+            return self._draw_moving(row) if stalled else b
         if not (self._visited_bits[row >> 3] >> (7 - (row & 7))) & 1:
             return fallback
+        if stalled:
+            return self._draw_moving(row)
         weights = self._scores[row].tolist()
         total = sum(weights)
         if total <= 0:
@@ -80,9 +121,11 @@ class LayeredController:
         return self._rng.choices(range(enc.N_BEHAVIOURS), weights=weights)[0]
 
     def decide(self, obs: Observation) -> Decision:
-        b_goal = self._pick(goal_row(obs.goal_sector, obs.speed), goal_behaviour(obs))
+        self._still = self._still + 1 if obs.speed == 0 else 0
+        st = 0 < self.unstick_after <= self._still
+        b_goal = self._pick(goal_row(obs.goal_sector, obs.speed), goal_behaviour(obs), st)
         objs = sensor_objects(obs)
-        single = [b_goal if o < 0 else self._pick(single_row(n, o, b_goal), b_goal)
+        single = [b_goal if o < 0 else self._pick(single_row(n, o, b_goal), b_goal, st)
                   for n, o in enumerate(objs)]
         groups: list[int] = []
         group_active: list[bool] = []
@@ -93,12 +136,12 @@ class LayeredController:
                 group_active.append(False)
                 continue
             a, b, c = (single[n] for n in sensors)
-            groups.append(self._pick(group_row(g, a, b, c), merge_slowest(active)))
+            groups.append(self._pick(group_row(g, a, b, c), merge_slowest(active), st))
             group_active.append(True)
         if any(group_active):
             fallback = merge_slowest([b for b, on in zip(groups, group_active) if on])
-            final = self._pick(final_row(*groups), fallback)
+            final = self._pick(final_row(*groups), fallback, st)
         else:
             final = b_goal
         return Decision(final, {"goal": b_goal, "single": single, "groups": groups,
-                                "group_active": group_active})
+                                "group_active": group_active, "stalled": st})

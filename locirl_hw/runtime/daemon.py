@@ -143,7 +143,8 @@ def build_controller(config: RobotConfig) -> Controller:
                                f"{exc.strerror or exc}") from None
     except TableFileError as exc:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
-    return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id)
+    return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id,
+                             unstick_after=config.unstick_after)
 
 
 # --- results ------------------------------------------------------------------------------------

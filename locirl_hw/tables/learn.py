@@ -34,7 +34,7 @@ runtime never imports the trainer.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Callable
 
 import numpy as np
@@ -105,6 +105,16 @@ class TrainConfig:
     average: float = 0.5
     #: a situation counts as visited (is trusted by the deployed controller) after this many updates
     min_visits: int = 1
+    #: a robot that has stood still this many cycles short of its goal has stalled: like a
+    #: collision, the stall disables the behaviours still waiting for evaluation (0: off).
+    #: E cannot see a deadlock: two robots that stop face to face both earn exactly 0, forever
+    stall_cycles: int = 0
+
+    def options(self) -> dict:
+        """The trainer's own options (everything but the physical and learning parameters)."""
+        return {f.name: (list(v) if isinstance(v, tuple) else v)
+                for f in fields(self) if f.name not in ("physical", "learning")
+                for v in [getattr(self, f.name)]}
 
 
 ProgressFactory = Callable[[int, str], object]
@@ -215,6 +225,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     p_dr = np.zeros(shape)
     p_dg = np.zeros(shape)
     tick = 0
+    still = np.zeros((cfg.n_worlds, cur.n_robots), dtype=np.int64)  # cycles stood still short of the goal
     polish_from = int(steps * (1.0 - cfg.polish))
     _, first, n_rows = LAYERS[cur.layer]
     layer_rows = slice(first, first + n_rows)
@@ -297,7 +308,12 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
 
         result = world.step(behaviour)
         # a collision disables every behaviour of the robot still waiting for its evaluation
-        hit_w, hit_i = np.nonzero(result.collided & world.active)
+        failed = result.collided & world.active
+        if cfg.stall_cycles > 0:
+            standing = (world.speed == 0) & world.active & ~world.reached
+            still = np.where(standing, still + 1, 0)
+            failed = failed | (still >= cfg.stall_cycles)
+        hit_w, hit_i = np.nonzero(failed)
         if hit_w.size:
             hr = p_rows[:, hit_w, hit_i, :]  # (window, M, k)
             hb = np.broadcast_to(p_b[:, hit_w, hit_i][..., None], hr.shape)
@@ -318,6 +334,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
                 write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
             world.reset_contacts(done)
             cycles[done] = 0
+            still[done] = 0
             p_rows[:, done] = -1
             stats.episodes += int(done.sum())
         if stats.robot_cycles and tick % 20 == 0:

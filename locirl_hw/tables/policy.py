@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
-from .scores import final_row, goal_row, group_row, single_row
+from .scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
 @dataclass
@@ -72,11 +72,27 @@ class BatchPolicy:
         #: the explored layer selects by roulette (learning) or by argmax of the live scores (polishing)
         self.explore_greedy = False
         self.choice = np.argmax(scores, axis=1)  # frozen layers: greedy, computed once
+        self._top: tuple[np.ndarray, np.ndarray] | None = None  # stalled robots' draw, made on first use
+
+    def _draw_moving(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Stalled robots: roulette over each row's best moving behaviours (as the runtime does)."""
+        if self._top is None:
+            self._top = ScoreTables(self.scores, self.visited).quantised().top_moving(UNSTICK_CHOICES)
+        top_b, top_s = self._top
+        pick = roulette(top_s[rows].astype(np.float64), rng)
+        pick = np.minimum(pick, UNSTICK_CHOICES - 1)
+        b = top_b[rows, pick].astype(np.int64)
+        return np.where(top_s[rows].sum(axis=1) > 0, b, enc.STOP)
 
     def _pick(self, layer: int, rows: np.ndarray, fallback: np.ndarray,
-              rng: np.random.Generator) -> np.ndarray:
+              rng: np.random.Generator, stalled: np.ndarray | None = None) -> np.ndarray:
         if layer >= self.usable_layers:
             return fallback
+        if stalled is not None and stalled.any() and layer != self.explore_layer:
+            b = np.where(self.visited[rows], self.choice[rows], fallback)
+            b[stalled] = np.where(self.visited[rows[stalled]], self._draw_moving(rows[stalled], rng),
+                                  fallback[stalled])
+            return b
         if layer == self.explore_layer:
             live = self.scores[rows]
             b = np.argmax(live, axis=1) if self.explore_greedy else roulette(live, rng)
@@ -89,12 +105,17 @@ class BatchPolicy:
         return np.where(self.visited[rows], self.choice[rows], fallback)
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
-                rng: np.random.Generator) -> Forward:
-        """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8)."""
+                rng: np.random.Generator, stalled: np.ndarray | None = None) -> Forward:
+        """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8).
+
+        ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
+        draw among each row's best moving behaviours (see :mod:`locirl_hw.controllers.layered`).
+        """
         n_rob = goal_sector.shape[0]
         head = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
         g_rows = goal_row(goal_sector, speed)
-        b_goal = self._pick(0, g_rows, head, rng)
+        st = stalled if stalled is not None and stalled.any() else None
+        b_goal = self._pick(0, g_rows, head, rng, st)
 
         seen = objs >= 0
         s_rows = np.where(seen, single_row(np.arange(enc.N_DIRECTIONS), np.maximum(objs, 0),
@@ -102,7 +123,8 @@ class BatchPolicy:
         single_b = np.repeat(b_goal[:, None], enc.N_DIRECTIONS, axis=1)
         if seen.any():
             idx = np.nonzero(seen)
-            single_b[idx] = self._pick(1, s_rows[idx], b_goal[idx[0]], rng)
+            single_b[idx] = self._pick(1, s_rows[idx], b_goal[idx[0]], rng,
+                                       None if st is None else st[idx[0]])
 
         grp_rows = np.full((n_rob, 3), -1, dtype=np.int64)
         grp_b = np.repeat(b_goal[:, None], 3, axis=1)
@@ -116,7 +138,8 @@ class BatchPolicy:
             ins = single_b[on][:, sens]
             rows = group_row(g, ins[:, 0], ins[:, 1], ins[:, 2])
             grp_rows[on, g] = rows
-            grp_b[on, g] = self._pick(2, rows, merge_slowest(ins, act[on]), rng)
+            grp_b[on, g] = self._pick(2, rows, merge_slowest(ins, act[on]), rng,
+                                      None if st is None else st[on])
             grp_active[:, g] = on
 
         fin_rows = np.full(n_rob, -1, dtype=np.int64)
@@ -126,5 +149,6 @@ class BatchPolicy:
             ins = grp_b[on]
             rows = final_row(ins[:, 0], ins[:, 1], ins[:, 2])
             fin_rows[on] = rows
-            behaviour[on] = self._pick(3, rows, merge_slowest(ins, grp_active[on]), rng)
+            behaviour[on] = self._pick(3, rows, merge_slowest(ins, grp_active[on]), rng,
+                                       None if st is None else st[on])
         return Forward(behaviour, b_goal, g_rows, s_rows, single_b, grp_rows, grp_b, fin_rows)

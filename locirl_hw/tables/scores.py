@@ -24,6 +24,8 @@ import numpy as np
 from .. import encoding as enc
 
 INITIAL_SCORE = 10.0
+#: how many of a row's best moving behaviours a stalled robot draws from
+UNSTICK_CHOICES = 3
 
 GOAL_OFFSET = 0
 SINGLE_OFFSET = GOAL_OFFSET + enc.GOAL_SITUATIONS  # 32
@@ -104,6 +106,19 @@ class ScoreTables:
     def greedy_choices(self) -> np.ndarray:
         """Argmax behaviour of every row (ties: the lowest index; all-zero rows: STOP)."""
         return np.argmax(self.scores, axis=1).astype(np.uint8)
+
+    def top_moving(self, k: int = UNSTICK_CHOICES) -> tuple[np.ndarray, np.ndarray]:
+        """Per row the ``k`` best behaviours with a speed above 0 and their scores, best first.
+
+        (choices (N, k) uint8, scores (N, k) of the table's dtype); a zero score means the
+        behaviour is disabled.  This is what a stalled robot draws from (see
+        :class:`locirl_hw.controllers.layered.LayeredController`).
+        """
+        moving = enc.behaviour_speed(np.arange(enc.N_BEHAVIOURS)) > 0
+        cand = np.flatnonzero(moving)
+        sc = self.scores[:, cand]
+        order = np.argsort(-sc.astype(np.float64), axis=1, kind="stable")[:, :k]
+        return cand[order].astype(np.uint8), np.take_along_axis(sc, order, axis=1)
 
     @property
     def nbytes(self) -> int:

@@ -1,0 +1,105 @@
+"""Many scenarios of one shape at once: the layered tables over a batch of worlds.
+
+``locirl eval`` runs every scenario through the runtime's controller, one robot
+at a time, which is what a robot does but slow for the hundreds of instances a
+researcher needs to tell two tables apart (20 random instances cannot separate
+25 % from 35 %).  This runs the same composition vectorised
+(:class:`locirl_hw.tables.policy.BatchPolicy`, greedy, with the runtime's
+stalled-robot rule) over one world per scenario; a test checks that it agrees
+with ``locirl eval``'s path scenario by scenario when no robot stalls.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from locirl_hw import encoding as enc
+from locirl_hw.controllers.layered import UNSTICK_AFTER
+from locirl_hw.observation import goal_sectors_batch, sensor_objects_batch
+from locirl_hw.tables.policy import BatchPolicy
+from locirl_hw.tables.scores import ScoreTables
+
+from .runner import load_scenario_into
+from .scenario import Scenario
+from .world import World
+
+
+@dataclass(frozen=True)
+class BatchOutcome:
+    """One scenario's outcome: ``success`` as in SPEC 6 (every robot reached its goal before
+    ``duration``), contact events, least gap (m); ``clean`` is success without any contact."""
+
+    scenario: str
+    success: bool
+    reached: int
+    robots: int
+    collisions: int
+    min_separation: float
+
+    @property
+    def clean(self) -> bool:
+        return self.success and self.collisions == 0
+
+
+def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: int = UNSTICK_AFTER,
+                seed: int = 0) -> list[BatchOutcome]:
+    """Run every scenario (same robot count and physical parameters) to its end, greedily."""
+    if not scenarios:
+        return []
+    first = scenarios[0]
+    n_rob = len(first.robots)
+    if any(len(s.robots) != n_rob or s.params != first.params for s in scenarios):
+        raise ValueError("run_batched needs scenarios with one robot count and one set of parameters")
+    n = len(scenarios)
+    world = World(first.params, n, n_rob, n_walls=max(len(s.walls) for s in scenarios),
+                  n_obstacles=max(len(s.obstacles) for s in scenarios), seed=seed)
+    for w, s in enumerate(scenarios):
+        load_scenario_into(world, w, s)
+    world.reset_contacts(np.ones(n, dtype=bool))
+    q = tables.quantised()
+    policy = BatchPolicy(q.scores.astype(np.float32), q.visited)
+    rng = np.random.default_rng(seed)
+    still = np.zeros((n, n_rob), dtype=np.int64)
+    collisions = np.zeros(n, dtype=np.int64)
+    gap = np.full(n, np.inf)
+    behaviour = np.zeros((n, n_rob), dtype=np.int64)
+    # every world runs to its own scenario's duration (a finished world just stands)
+    limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
+    for cycle in range(int(limit.max())):
+        running = (cycle < limit)[:, None]
+        deciding = world.active & ~world.reached & running
+        if not deciding.any():
+            break
+        sensing = world.sense()
+        idx = np.nonzero(deciding)
+        # the controller counts the observations in which it stands (own speed 0), this one included
+        still = np.where(world.speed == 0, still + 1, 0)
+        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+        delta = world.goal[idx] - world.pos[idx]
+        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx]
+        stalled = (still[idx] >= unstick_after) if unstick_after > 0 else None
+        fwd = policy.forward(goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs,
+                             rng, stalled)
+        behaviour[:] = enc.STOP
+        behaviour[idx] = fwd.behaviour
+        res = world.step(behaviour)
+        live = running[:, 0]
+        collisions += np.where(live, np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2))
+                               + res.new_static_contacts.sum(axis=1), 0)
+        gap = np.where(live, np.minimum(gap, res.min_robot_gap), gap)
+    done = world.reached | ~world.active
+    return [BatchOutcome(s.name, bool(done[w].all()), int((world.reached[w] & world.active[w]).sum()),
+                         len(s.robots), int(collisions[w]), float(gap[w]))
+            for w, s in enumerate(scenarios)]
+
+
+def summarise(outcomes: list[BatchOutcome]) -> dict:
+    """Success rate (SPEC 6), share of clean successes, collision events and instances with any."""
+    n = max(len(outcomes), 1)
+    return {"scenarios": len(outcomes),
+            "success_rate": sum(o.success for o in outcomes) / n,
+            "clean_rate": sum(o.clean for o in outcomes) / n,
+            "collisions": sum(o.collisions for o in outcomes),
+            "instances_with_collisions": sum(o.collisions > 0 for o in outcomes)}

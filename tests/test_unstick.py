@@ -1,0 +1,104 @@
+"""The stalled-robot rule: greedy until a robot has stood still ``unstick_after`` cycles."""
+import numpy as np
+import pytest
+
+from locirl_hw import encoding as enc
+from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.observation import ChannelReport, Observation, Reception, sensor_objects
+from locirl_hw.tables.policy import BatchPolicy
+from locirl_hw.tables.scores import UNSTICK_CHOICES, ScoreTables, goal_row, single_row
+from sim_bus.batch_eval import run_batched, summarise
+from sim_bus.families import random_instance
+from sim_bus.runner import run_direct
+
+
+def head_on_tables() -> tuple[ScoreTables, int, list[int]]:
+    """Every row stops greedily; the head-on row's best moving behaviours are known."""
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 1.0
+    t.scores[:, enc.STOP] = 200.0
+    # whatever b_g a stalled robot's goal layer draws, the head-on row ranks the same moves
+    rows = single_row(0, enc.robot_object(enc.BACK, 0), np.arange(enc.N_BEHAVIOURS))
+    best = [enc.behaviour_index(enc.RIGHT, 1), enc.behaviour_index(2, 2), enc.behaviour_index(enc.LEFT, 1)]
+    t.scores[np.ix_(rows, best)] = [150.0, 100.0, 50.0]
+    t.scores[rows, enc.behaviour_index(3, 3)] = 40.0  # fourth best: never drawn
+    row = int(rows[enc.STOP])
+    return t.quantised(), row, best
+
+
+def head_on() -> Observation:
+    ch = [ChannelReport()] * 8
+    ch[0] = ChannelReport(Reception.ROBOT, 2, 0, 0)  # robot straight ahead, facing us, standing
+    return Observation(tuple(ch), 0, 0, 0.0, 3.0)
+
+
+def test_greedy_stops_until_stalled_then_draws_among_the_best_moves():
+    t, row, best = head_on_tables()
+    ctl = LayeredController(t, unstick_after=4)
+    assert single_row(0, sensor_objects(head_on())[0], enc.STOP) == row
+    picks = [ctl.decide(head_on()) for _ in range(3)]
+    assert [d.behaviour for d in picks] == [enc.STOP] * 3 and not any(d.trace["stalled"] for d in picks)
+    drawn = [ctl.decide(head_on()) for _ in range(3000)]
+    assert all(d.trace["stalled"] for d in drawn)
+    singles = np.array([d.trace["single"][0] for d in drawn])
+    freq = {b: float(np.mean(singles == b)) for b in best}
+    assert set(singles.tolist()) == set(best), "only the three best moving behaviours are drawn"
+    assert abs(freq[best[0]] - 0.5) < 0.05 and abs(freq[best[2]] - 1 / 6) < 0.04
+
+
+def test_moving_resets_the_count_and_zero_means_never():
+    t, _, _ = head_on_tables()
+    ctl = LayeredController(t, unstick_after=2)
+    moving = Observation(head_on().channels, 0, 1, 0.0, 3.0)
+    for _ in range(5):
+        assert not ctl.decide(head_on()).trace["stalled"]
+        assert not ctl.decide(moving).trace["stalled"]  # a cycle in motion resets the count
+    never = LayeredController(t, unstick_after=0)
+    assert all(never.decide(head_on()).behaviour == enc.STOP for _ in range(50))
+    with pytest.raises(ValueError, match="unstick_after"):
+        LayeredController(t, unstick_after=-1)
+
+
+def test_a_row_with_every_move_disabled_still_stops():
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    t.scores[:, enc.STOP] = 10.0
+    ctl = LayeredController(t.quantised(), unstick_after=1)
+    o = Observation((ChannelReport(),) * 8, 0, 0, 0.0, 3.0)
+    assert goal_row(o.goal_sector, 0) >= 0
+    assert all(ctl.decide(o).behaviour == enc.STOP for _ in range(20))
+
+
+def test_batched_policy_draws_the_same_set():
+    t, row, best = head_on_tables()
+    pol = BatchPolicy(t.scores.astype(np.float32), t.visited)
+    o = head_on()
+    n = 4000
+    objs = np.repeat(np.array([sensor_objects(o)]), n, axis=0)
+    gs, sp = np.full(n, o.goal_sector), np.zeros(n, dtype=np.int64)
+    calm = pol.forward(gs, sp, objs, np.random.default_rng(0))
+    assert (calm.behaviour == enc.STOP).all()
+    stalled = np.zeros(n, dtype=bool)
+    stalled[::2] = True
+    fwd = pol.forward(gs, sp, objs, np.random.default_rng(0), stalled)
+    assert set(fwd.single_b[stalled, 0].tolist()) == set(best)
+    assert (fwd.single_b[~stalled, 0] == enc.STOP).all()
+    top_b, _ = t.top_moving(UNSTICK_CHOICES)
+    assert top_b[row].tolist() == best
+
+
+def test_batched_evaluation_agrees_with_the_runtime_path():
+    """Scenario by scenario, with the rule off (it draws from different random streams)."""
+    from locirl_hw.tables.format import load_tables
+    from locirl_hw.runtime.config import default_tables
+
+    tables = load_tables(default_tables())
+    scens = [random_instance(s) for s in range(900, 906)]
+    batched = run_batched(tables, scens, unstick_after=0)
+    for s, b in zip(scens, batched):
+        d = run_direct(s, lambda spec: LayeredController(tables, seed=spec.id, unstick_after=0), "layered",
+                       record=False).summary
+        assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+    assert summarise(batched)["scenarios"] == 6
