@@ -23,7 +23,8 @@ def _default_tables() -> Path:
     return Path(__file__).resolve().parent.parent / "tables" / "default.lcrt"
 
 
-def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0):
+def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
+                        unstick_after: int | None = None):
     """(factory(robot_spec) -> controller, description) for ``--controller``."""
     if name == "rules":
         from .controllers.rules import RuleController
@@ -33,12 +34,18 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         from .controllers.layered import LayeredController
         from .tables.format import TableFileError, load_tables
 
+        from .controllers.layered import UNSTICK_AFTER
+
+        unstick = UNSTICK_AFTER if unstick_after is None else unstick_after
+        if unstick < 0:
+            raise UsageError(f"--unstick-after must be >= 0 (0: never), got {unstick}")
         path = Path(tables) if tables else _default_tables()
         try:
             tbl = load_tables(path)
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
-        return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id)), "layered"
+        return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
+                                               unstick_after=unstick)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")
 
 
@@ -91,7 +98,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from sim_bus.runner import run_direct
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
-                                        seed=args.seed)
+                                        seed=args.seed, unstick_after=args.unstick_after)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -227,7 +234,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.evaluate import evaluate, format_table
     from sim_bus.families import families
 
-    factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed)
+    factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed,
+                                        unstick_after=args.unstick_after)
     fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
@@ -275,6 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tables", help="table file for --controller layered (default: tables/default.lcrt)")
     s.add_argument("--roulette", action="store_true",
                    help="select behaviours by roulette (the learning rule) instead of greedily")
+    s.add_argument("--unstick-after", type=int, default=None, metavar="N",
+                   help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
     s.add_argument("--json", action="store_true", help="print the summary object as the last line")
     s.add_argument("--out", help="write summary.json and the trajectory PNG to this directory")
     s.add_argument("--seed", type=int, default=0)
@@ -350,6 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--circles", type=int, nargs="*", default=[4, 8, 16], help="circle swap sizes")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--roulette", action="store_true", help="roulette selection instead of greedy")
+    e.add_argument("--unstick-after", type=int, default=None, metavar="N",
+                   help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
     e.add_argument("--json", action="store_true")
     e.add_argument("--verbose", action="store_true", help="print every run's summary")
     e.set_defaults(func=cmd_eval)

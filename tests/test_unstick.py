@@ -6,7 +6,7 @@ from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
 from locirl_hw.observation import ChannelReport, Observation, Reception, sensor_objects
 from locirl_hw.tables.policy import BatchPolicy
-from locirl_hw.tables.scores import UNSTICK_CHOICES, ScoreTables, goal_row, single_row
+from locirl_hw.tables.scores import LAYERS, UNSTICK_CHOICES, ScoreTables, goal_row, single_row
 from sim_bus.batch_eval import run_batched, summarise
 from sim_bus.families import random_instance
 from sim_bus.runner import run_direct
@@ -102,3 +102,25 @@ def test_batched_evaluation_agrees_with_the_runtime_path():
                        record=False).summary
         assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
     assert summarise(batched)["scenarios"] == 6
+
+
+def test_a_stalled_robot_never_starts_towards_what_it_senses():
+    from locirl_hw.controllers.layered import heads_into_objects
+    from locirl_hw.tables.policy import heads_into_objects_batch
+
+    t, _, _ = head_on_tables()
+    _, first, _ = LAYERS[2]
+    t.visited[first:] = False  # layers 3-4 pass layer 2's choice through
+    ctl = LayeredController(t, unstick_after=1)
+    objs = sensor_objects(head_on())
+    finals = [ctl.decide(head_on()).behaviour for _ in range(500)]
+    assert not any(heads_into_objects(b, objs) for b in finals)
+    assert enc.behaviour_index(2, 2) in finals, "the free sideways move is still drawn"
+    bs = np.arange(enc.N_BEHAVIOURS)
+    batch = heads_into_objects_batch(bs, np.repeat(np.array([objs]), bs.size, axis=0))
+    assert batch.tolist() == [heads_into_objects(int(b), objs) for b in bs]
+    pol = BatchPolicy(t.scores.astype(np.float32), t.visited)
+    n = 500
+    fwd = pol.forward(np.full(n, head_on().goal_sector), np.zeros(n, dtype=np.int64),
+                      np.repeat(np.array([objs]), n, axis=0), np.random.default_rng(1), np.ones(n, dtype=bool))
+    assert not heads_into_objects_batch(fwd.behaviour, np.repeat(np.array([objs]), n, axis=0)).any()

@@ -1,7 +1,8 @@
 """One decision of the layered controller on the runtime's code path, beside the rule controller.
 
 Prints the median and p99 of one ``decide()`` (13 look-ups and a selection) for
-greedy and roulette selection and for the rules, measured side by side in one
+greedy and roulette selection, greedy for a stalled robot (every layer draws among
+its row's best moving behaviours), and for the rules, measured side by side in one
 run on the same random observations, and the memory the loaded tables take
 (tracemalloc).  Results: tools/results/bench_controller.txt.
 
@@ -61,11 +62,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=5000)
     args = ap.parse_args()
 
-    def resident(greedy: bool) -> tuple[LayeredController, int]:
+    def resident(greedy: bool, unstick_after: int = 10) -> tuple[LayeredController, int]:
         """A controller built from the file, and the bytes it keeps once the file's tables are dropped."""
         tracemalloc.start()
         t = load_tables(args.tables)
-        ctl = LayeredController(t, greedy=greedy)
+        ctl = LayeredController(t, greedy=greedy, unstick_after=unstick_after)
         del t
         kept = tracemalloc.get_traced_memory()[0]
         tracemalloc.stop()
@@ -73,17 +74,19 @@ def main() -> None:
 
     greedy, greedy_bytes = resident(True)
     roulette, roulette_bytes = resident(False)
+    stalled, _ = resident(True, unstick_after=1)
     tables = load_tables(args.tables)
 
     obs = observations(args.n)
-    ctls = {"layered greedy": greedy, "layered roulette": roulette,
+    standing = [Observation(o.channels, o.motion_dir, 0, o.goal_bearing, o.goal_distance) for o in obs]
+    ctls = {"layered greedy": greedy, "layered roulette": roulette, "greedy, stalled": stalled,
             "rules": RuleController()}
     results = {}
     for name, ctl in ctls.items():  # interleave rounds so drift hits every controller alike
         results[name] = []
     for _ in range(3):
         for name, ctl in ctls.items():
-            results[name] += time_decisions(ctl, obs, repeats=1)
+            results[name] += time_decisions(ctl, standing if ctl is stalled else obs, repeats=1)
     lines = [f"decide() over {args.n} random observations x 3 rounds, interleaved; tables {args.tables}",
              f"{'controller':<18} {'median us':>10} {'p99 us':>10} {'vs rules':>9}"]
     rules_med = statistics.median(results["rules"])
@@ -96,7 +99,7 @@ def main() -> None:
                  f"{'met' if statistics.median(results['layered greedy']) <= 20 else 'NOT met'}")
     lines.append(f"tables in memory (tracemalloc, what the controller keeps): roulette {roulette_bytes / 1e6:.3f} MB "
                  f"(a byte per score + a bit per situation), greedy {greedy_bytes / 1e6:.3f} MB "
-                 f"(an argmax byte per situation); target <= 4.5 MB -> "
+                 f"(an argmax byte per situation + the 3 best moving behaviours and their scores); target <= 4.5 MB -> "
                  f"{'met' if max(roulette_bytes, greedy_bytes) <= 4.5e6 else 'NOT met'}")
     del tables
     text = "\n".join(lines)

@@ -25,7 +25,11 @@ short of its goal therefore selects, in every layer, by roulette among the row's
 ``UNSTICK_CHOICES`` best *moving* behaviours (their learned scores as weights; a
 row whose moving behaviours are all disabled still stops), until it moves again.
 Roulette is the paper's own selection rule; the restriction to the best moving
-behaviours keeps the draw away from the ones the table learned to avoid.
+behaviours keeps the draw away from the ones the table learned to avoid.  A draw
+that would head into a sector that receives something (a robot or a reflection),
+or a sector next to one, is drawn again (``UNSTICK_TRIES`` draws in all); if every
+draw does, the robot stands for another cycle: a restart never starts towards
+what the robot senses.
 """
 from __future__ import annotations
 
@@ -35,13 +39,25 @@ import numpy as np
 
 from .. import encoding as enc
 from ..observation import Observation, sensor_objects
-from ..tables.scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
+from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
 
 
 UNVISITED = 255
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
+
+
+def heads_into_objects(b: int, objs: list[int]) -> bool:
+    """A moving behaviour whose new direction's sensor, or a neighbour of it, receives something.
+
+    ``objs`` by sensor number (relative to the current motion direction, as the behaviour's
+    direction offset is), NO_OBJECT where nothing is received.
+    """
+    if enc.behaviour_speed(b) == 0:
+        return False
+    d = enc.behaviour_offset(b)
+    return any(objs[(d + k) % enc.N_DIRECTIONS] >= 0 for k in (-1, 0, 1))
 
 
 def merge_slowest(inputs: list[int]) -> int:
@@ -120,11 +136,9 @@ class LayeredController:
             return enc.STOP
         return self._rng.choices(range(enc.N_BEHAVIOURS), weights=weights)[0]
 
-    def decide(self, obs: Observation) -> Decision:
-        self._still = self._still + 1 if obs.speed == 0 else 0
-        st = 0 < self.unstick_after <= self._still
+    def _compose(self, obs: Observation, objs: list[int], st: bool) -> tuple[int, dict]:
+        """One pass through the four layers: the final behaviour and what each layer chose."""
         b_goal = self._pick(goal_row(obs.goal_sector, obs.speed), goal_behaviour(obs), st)
-        objs = sensor_objects(obs)
         single = [b_goal if o < 0 else self._pick(single_row(n, o, b_goal), b_goal, st)
                   for n, o in enumerate(objs)]
         groups: list[int] = []
@@ -143,5 +157,20 @@ class LayeredController:
             final = self._pick(final_row(*groups), fallback, st)
         else:
             final = b_goal
-        return Decision(final, {"goal": b_goal, "single": single, "groups": groups,
-                                "group_active": group_active, "stalled": st})
+        return final, {"goal": b_goal, "single": single, "groups": groups, "group_active": group_active}
+
+    def decide(self, obs: Observation) -> Decision:
+        self._still = self._still + 1 if obs.speed == 0 else 0
+        st = 0 < self.unstick_after <= self._still
+        objs = sensor_objects(obs)
+        final, trace = self._compose(obs, objs, st)
+        if st:
+            # a stalled robot never starts towards what it senses: redraw, and stand if every draw does
+            for _ in range(UNSTICK_TRIES - 1):
+                if not heads_into_objects(final, objs):
+                    break
+                final, trace = self._compose(obs, objs, st)
+            if heads_into_objects(final, objs):
+                final = enc.STOP
+        trace["stalled"] = st
+        return Decision(final, trace)

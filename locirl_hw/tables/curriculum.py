@@ -32,6 +32,8 @@ class LayerCurriculum:
     episode_cycles: int
     #: layers 3-4: share of episodes with robots scattered over a square instead of converging
     scatter: float = 0.0
+    #: side range (m) of that square; None: 2.5-4 m for layer 3, 3-6 m for layer 4
+    scatter_side: tuple[float, float] | None = None
 
 
 CURRICULA = (
@@ -167,7 +169,8 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
                 half = rng.uniform(1.0, 3.0)
                 walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
         if cur.scatter > 0 and rng.random() < cur.scatter:  # no draw when off: streams stay as shipped
-            side = rng.uniform(3.0, 6.0) if cur.layer == 3 else rng.uniform(2.5, 4.0)
+            lo, hi = cur.scatter_side or ((3.0, 6.0) if cur.layer == 3 else (2.5, 4.0))
+            side = rng.uniform(lo, hi)
             starts, goals = _scatter_robots(rng, n, centre, side, walls, obstacles, radius)
         else:
             spread = (0.8, 2.0) if cur.layer == 2 else (1.0, 2.6)

@@ -40,6 +40,7 @@ from typing import Callable
 import numpy as np
 
 from .. import encoding as enc
+from ..controllers.layered import UNSTICK_AFTER
 from ..observation import goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -148,8 +149,11 @@ def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
-             phys: PhysicalParams, seed: int = 0) -> dict:
+             phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
+
+    As deployed: a robot that has stood still ``unstick_after`` cycles draws among its
+    rows' best moving behaviours (:mod:`locirl_hw.controllers.layered`; 0: never).
 
     The score is the share of episodes in which every robot arrived without any
     collision (what the evaluation calls success), with the share of robots that
@@ -168,14 +172,17 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     collisions = 0
     clean = np.ones(n, dtype=bool)
     behaviour = np.zeros((n, cur.n_robots), dtype=np.int64)
+    still = np.zeros((n, cur.n_robots), dtype=np.int64)
     for _ in range(int(cur.episode_cycles * 1.5)):
         sensing = world.sense()
         deciding = world.active & ~world.reached
         if not deciding.any():
             break
         idx = np.nonzero(deciding)
+        still = np.where(world.speed == 0, still + 1, 0)
+        stalled = still[idx] >= unstick_after if unstick_after > 0 else None
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng).behaviour
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled).behaviour
         res = world.step(behaviour)
         collisions += int(np.triu(res.new_robot_contacts, 1).sum() + res.new_static_contacts.sum())
         clean &= ~res.collided.any(axis=1)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
-from .scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
+from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
 @dataclass
@@ -44,6 +44,15 @@ def roulette(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     b = (cs <= u[:, None]).sum(axis=1)
     b = np.minimum(b, enc.N_BEHAVIOURS - 1)
     return np.where(total > 0, b, enc.STOP)
+
+
+def heads_into_objects_batch(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`locirl_hw.controllers.layered.heads_into_objects`: (N,), (N, 8) -> (N,)."""
+    d = enc.behaviour_offset(behaviour)
+    n = np.arange(behaviour.shape[0])
+    seen = objs >= 0
+    near = seen[n, d] | seen[n, (d + 1) % enc.N_DIRECTIONS] | seen[n, (d - 1) % enc.N_DIRECTIONS]
+    return near & (enc.behaviour_speed(behaviour) > 0)
 
 
 def merge_slowest(inputs: np.ndarray, active: np.ndarray) -> np.ndarray:
@@ -111,10 +120,29 @@ class BatchPolicy:
         ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
         draw among each row's best moving behaviours (see :mod:`locirl_hw.controllers.layered`).
         """
+        st = stalled if stalled is not None and stalled.any() else None
+        fwd = self._compose(goal_sector, speed, objs, rng, st)
+        if st is None:
+            return fwd
+        # a stalled robot never starts towards what it senses (as the runtime controller)
+        bad = st & heads_into_objects_batch(fwd.behaviour, objs)
+        for _ in range(UNSTICK_TRIES - 1):
+            if not bad.any():
+                break
+            sub = np.flatnonzero(bad)
+            again = self._compose(goal_sector[sub], speed[sub], objs[sub], rng, np.ones(sub.size, dtype=bool))
+            ok = ~heads_into_objects_batch(again.behaviour, objs[sub])
+            fwd.behaviour[sub[ok]] = again.behaviour[ok]
+            bad[sub[ok]] = False
+        fwd.behaviour[bad] = enc.STOP
+        return fwd
+
+    def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
+                 rng: np.random.Generator, st: np.ndarray | None) -> Forward:
+        """One pass through the four layers for N robots."""
         n_rob = goal_sector.shape[0]
         head = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
         g_rows = goal_row(goal_sector, speed)
-        st = stalled if stalled is not None and stalled.any() else None
         b_goal = self._pick(0, g_rows, head, rng, st)
 
         seen = objs >= 0

@@ -26,6 +26,8 @@ from .. import encoding as enc
 INITIAL_SCORE = 10.0
 #: how many of a row's best moving behaviours a stalled robot draws from
 UNSTICK_CHOICES = 3
+#: draws a stalled robot makes before it stands another cycle (a draw towards a sensed object is void)
+UNSTICK_TRIES = 4
 
 GOAL_OFFSET = 0
 SINGLE_OFFSET = GOAL_OFFSET + enc.GOAL_SITUATIONS  # 32
