@@ -24,7 +24,7 @@ def _default_tables() -> Path:
 
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
-                        unstick_after: int | None = None):
+                        unstick_after: int | None = None, shield: bool = True):
     """(factory(robot_spec) -> controller, description) for ``--controller``."""
     if name == "rules":
         from .controllers.rules import RuleController
@@ -45,7 +45,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
-                                               unstick_after=unstick)), "layered"
+                                               unstick_after=unstick, shield=shield)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")
 
 
@@ -98,7 +98,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from sim_bus.runner import run_direct
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
-                                        seed=args.seed, unstick_after=args.unstick_after)
+                                        seed=args.seed, unstick_after=args.unstick_after,
+                                        shield=not args.no_shield)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -180,7 +181,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes,
-                      stall_cycles=args.stall_cycles)
+                      stall_cycles=args.stall_cycles, shield=args.shield)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -235,7 +236,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.families import families
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed,
-                                        unstick_after=args.unstick_after)
+                                        unstick_after=args.unstick_after, shield=not args.no_shield)
     fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
@@ -285,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="select behaviours by roulette (the learning rule) instead of greedily")
     s.add_argument("--unstick-after", type=int, default=None, metavar="N",
                    help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
+    s.add_argument("--no-shield", action="store_true", help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
     s.add_argument("--json", action="store_true", help="print the summary object as the last line")
     s.add_argument("--out", help="write summary.json and the trajectory PNG to this directory")
     s.add_argument("--seed", type=int, default=0)
@@ -342,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--stall-cycles", type=int, default=train_defaults.stall_cycles,
                    help="standing this many cycles short of the goal disables the behaviours like a "
                         "collision (0: off)")
+    t.add_argument("--shield", action="store_true",
+                   help="train behind the deployed shield: a move it forbids is executed as a stop")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,
                    help="dd_r from the robot's own move only, or the whole change (SPEC 3 literally)")
     t.set_defaults(func=cmd_train)
@@ -362,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--roulette", action="store_true", help="roulette selection instead of greedy")
     e.add_argument("--unstick-after", type=int, default=None, metavar="N",
                    help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
+    e.add_argument("--no-shield", action="store_true", help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
     e.add_argument("--json", action="store_true")
     e.add_argument("--verbose", action="store_true", help="print every run's summary")
     e.set_defaults(func=cmd_eval)

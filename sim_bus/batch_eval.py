@@ -5,7 +5,7 @@ at a time, which is what a robot does but slow for the hundreds of instances a
 researcher needs to tell two tables apart (20 random instances cannot separate
 25 % from 35 %).  This runs the same composition vectorised
 (:class:`locirl_hw.tables.policy.BatchPolicy`, greedy, with the runtime's
-stalled-robot rule) over one world per scenario; a test checks that it agrees
+stalled-robot rule and shield) over one world per scenario; a test checks that it agrees
 with ``locirl eval``'s path scenario by scenario when no robot stalls.
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ class BatchOutcome:
 
 
 def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: int = UNSTICK_AFTER,
-                seed: int = 0) -> list[BatchOutcome]:
+                seed: int = 0, shield: bool = True) -> list[BatchOutcome]:
     """Run every scenario (same robot count and physical parameters) to its end, greedily."""
     if not scenarios:
         return []
@@ -59,7 +59,7 @@ def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: i
         load_scenario_into(world, w, s)
     world.reset_contacts(np.ones(n, dtype=bool))
     q = tables.quantised()
-    policy = BatchPolicy(q.scores.astype(np.float32), q.visited)
+    policy = BatchPolicy(q.scores.astype(np.float32), q.visited, shield=shield)
     rng = np.random.default_rng(seed)
     still = np.zeros((n, n_rob), dtype=np.int64)
     collisions = np.zeros(n, dtype=np.int64)

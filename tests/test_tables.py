@@ -102,7 +102,7 @@ def random_observation(rng):
 
 def test_runtime_and_batched_controllers_agree():
     t = random_tables(3).quantised()
-    ctl = LayeredController(t, greedy=True, unstick_after=0)  # the stalled rule draws: see test_unstick
+    ctl = LayeredController(t, greedy=True, unstick_after=0, shield=False)  # those two: test_unstick
     pol = BatchPolicy(t.scores, t.visited, usable_layers=4, explore_layer=None)
     rng = np.random.default_rng(7)
     obs = [random_observation(rng) for _ in range(3000)]
@@ -120,7 +120,7 @@ def test_runtime_and_batched_controllers_agree():
 def test_unvisited_rows_pass_the_slowest_input_through():
     t = ScoreTables.fresh()
     t.visited[:] = False
-    ctl = LayeredController(t.quantised())
+    ctl = LayeredController(t.quantised(), shield=False)  # the robot ahead moves: the shield would stop
     ch = [ChannelReport()] * 8
     ch[0] = ChannelReport(Reception.ROBOT, 2, 0, 3)
     o = Observation(tuple(ch), 0, 3, 0.0, 3.0)

@@ -124,3 +124,42 @@ def test_a_stalled_robot_never_starts_towards_what_it_senses():
     fwd = pol.forward(np.full(n, head_on().goal_sector), np.zeros(n, dtype=np.int64),
                       np.repeat(np.array([objs]), n, axis=0), np.random.default_rng(1), np.ones(n, dtype=bool))
     assert not heads_into_objects_batch(fwd.behaviour, np.repeat(np.array([objs]), n, axis=0)).any()
+
+
+def test_shield_rules_and_both_code_paths_agree():
+    from locirl_hw.controllers.shield import shielded, shielded_batch
+
+    none = [enc.NO_OBJECT] * 8
+    ahead_moving = list(none)
+    ahead_moving[1] = enc.robot_object(enc.BACK, 2)  # front-left, coming
+    assert shielded(enc.behaviour_index(0, 3), ahead_moving) == enc.STOP  # neighbour sector
+    assert shielded(enc.behaviour_index(1, 1), ahead_moving) == enc.STOP
+    assert shielded(enc.behaviour_index(6, 3), ahead_moving) == enc.behaviour_index(6, 3)  # away: allowed
+    standing = list(none)
+    standing[0] = enc.robot_object(enc.BACK, 0)
+    assert shielded(enc.behaviour_index(0, 2), standing) == enc.STOP
+    assert shielded(enc.behaviour_index(0, 1), standing) == enc.behaviour_index(0, 1)  # creep closer
+    assert shielded(enc.behaviour_index(1, 3), standing) == enc.behaviour_index(1, 3)  # pass beside it
+    reflection = list(none)
+    reflection[0] = enc.OBSTACLE_OBJECT
+    assert shielded(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(0, 3)  # tables' business
+    rng = np.random.default_rng(3)
+    objs = rng.integers(-1, enc.N_OBJECTS, (4000, 8))
+    objs[rng.random(objs.shape) < 0.6] = enc.NO_OBJECT
+    bs = rng.integers(0, enc.N_BEHAVIOURS, 4000)
+    assert shielded_batch(bs, objs).tolist() == [shielded(int(b), list(o)) for b, o in zip(bs, objs)]
+
+
+def test_runtime_and_batched_controllers_agree_behind_the_shield():
+    from test_tables import random_observation, random_tables
+
+    t = random_tables(5).quantised()
+    ctl = LayeredController(t, unstick_after=0, shield=True)
+    pol = BatchPolicy(t.scores, t.visited, shield=True)
+    rng = np.random.default_rng(11)
+    obs = [random_observation(rng) for _ in range(3000)]
+    fwd = pol.forward(np.array([o.goal_sector for o in obs]), np.array([o.speed for o in obs]),
+                      np.array([sensor_objects(o) for o in obs]), rng)
+    decisions = [ctl.decide(o) for o in obs]
+    assert [d.behaviour for d in decisions] == fwd.behaviour.tolist()
+    assert any(d.trace["shielded"] for d in decisions)

@@ -4,7 +4,8 @@ The acceptance set of ``locirl eval`` has 20 random instances: too few to tell t
 tables apart.  This runs every table on ``--count`` instances of the random family
 (seeds ``--seed0`` ..; keep them away from the acceptance seeds 0-19) and on the
 circle swaps, through :func:`sim_bus.batch_eval.run_batched` (greedy, the runtime's
-stalled-robot rule unless ``--unstick-after 0``), and prints one markdown row per table.
+stalled-robot rule unless ``--unstick-after 0``, the shield unless ``--no-shield``), and
+prints one markdown row per table.
 
     .venv/bin/python tools/eval_batched.py tables/default.lcrt other.lcrt [--count 500] [--seed0 100000]
 """
@@ -25,9 +26,11 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=500)
     ap.add_argument("--seed0", type=int, default=100_000)
     ap.add_argument("--unstick-after", type=int, default=UNSTICK_AFTER)
+    ap.add_argument("--no-shield", action="store_true", help="no shield (locirl_hw.controllers.shield)")
     args = ap.parse_args()
     randoms = [random_instance(s) for s in range(args.seed0, args.seed0 + args.count)]
-    print(f"random6 seeds {args.seed0}..{args.seed0 + args.count - 1}, unstick_after {args.unstick_after}; "
+    print(f"random6 seeds {args.seed0}..{args.seed0 + args.count - 1}, unstick_after {args.unstick_after}, "
+          f"shield {'off' if args.no_shield else 'on'}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
     print("| table | random6 success | clean | collisions | instances with collisions "
           "| circle4 | circle8 | circle16 | seconds |")
@@ -35,10 +38,10 @@ def main() -> None:
     for path in args.tables:
         t0 = time.perf_counter()
         tables = load_tables(path)
-        r = summarise(run_batched(tables, randoms, args.unstick_after))
+        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield))
         circles = []
         for n in (4, 8, 16):
-            o = run_batched(tables, [circle_swap(n)], args.unstick_after)[0]
+            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield)[0]
             circles.append(f"{'yes' if o.success else 'no'} / {o.collisions}")
         print(f"| {path} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% | {r['collisions']} "
               f"| {r['instances_with_collisions']} | " + " | ".join(circles)

@@ -30,6 +30,10 @@ that would head into a sector that receives something (a robot or a reflection),
 or a sector next to one, is drawn again (``UNSTICK_TRIES`` draws in all); if every
 draw does, the robot stands for another cycle: a restart never starts towards
 what the robot senses.
+
+Every final behaviour then passes the shield (:mod:`locirl_hw.controllers.shield`,
+``shield=True`` by default): no move towards a moving robot, no fast move onto a
+standing one.
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ from .. import encoding as enc
 from ..observation import Observation, sensor_objects
 from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
+from .shield import shielded
 
 
 UNVISITED = 255
@@ -75,11 +80,12 @@ class LayeredController:
     name = "layered"
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
-                 unstick_after: int = UNSTICK_AFTER) -> None:
+                 unstick_after: int = UNSTICK_AFTER, shield: bool = True) -> None:
         if unstick_after < 0:
             raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
         self.unstick_after = unstick_after
+        self.shield = shield
         self._still = 0
         if greedy:
             # one argmax byte per situation (139,552 bytes): indexing bytes is the cheapest
@@ -173,4 +179,7 @@ class LayeredController:
             if heads_into_objects(final, objs):
                 final = enc.STOP
         trace["stalled"] = st
+        if self.shield:
+            chosen, final = final, shielded(final, objs)
+            trace["shielded"] = final != chosen
         return Decision(final, trace)

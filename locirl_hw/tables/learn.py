@@ -110,6 +110,9 @@ class TrainConfig:
     #: collision, the stall disables the behaviours still waiting for evaluation (0: off).
     #: E cannot see a deadlock: two robots that stop face to face both earn exactly 0, forever
     stall_cycles: int = 0
+    #: train behind the deployed shield (:mod:`locirl_hw.controllers.shield`): a move it forbids is
+    #: executed (and credited) as a stop
+    shield: bool = False
 
     def options(self) -> dict:
         """The trainer's own options (everything but the physical and learning parameters)."""
@@ -149,11 +152,13 @@ def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.nda
 
 
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
-             phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER) -> dict:
+             phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
+             shield: bool = True) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
     As deployed: a robot that has stood still ``unstick_after`` cycles draws among its
-    rows' best moving behaviours (:mod:`locirl_hw.controllers.layered`; 0: never).
+    rows' best moving behaviours (:mod:`locirl_hw.controllers.layered`; 0: never), and
+    the shield checks every final behaviour (:mod:`locirl_hw.controllers.shield`).
 
     The score is the share of episodes in which every robot arrived without any
     collision (what the evaluation calls success), with the share of robots that
@@ -167,7 +172,7 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     for w, ep in enumerate(episodes):
         write_episode(world, w, ep, rng, False)
     world.reset_contacts(np.ones(n, dtype=bool))
-    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1)
+    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield)
     robots = int(world.active.sum())
     collisions = 0
     clean = np.ones(n, dtype=bool)
@@ -209,7 +214,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
     policy = BatchPolicy(tables.scores, tables.visited, usable_layers=cur.layer + 1,
-                         explore_layer=cur.layer, epsilon=cfg.epsilon)
+                         explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield)
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
     t0 = time.perf_counter()

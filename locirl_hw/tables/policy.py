@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
+from ..controllers.shield import shielded_batch
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -72,7 +73,9 @@ class BatchPolicy:
     """
 
     def __init__(self, scores: np.ndarray, visited: np.ndarray, usable_layers: int = 4,
-                 explore_layer: int | None = None, epsilon: float = 0.0) -> None:
+                 explore_layer: int | None = None, epsilon: float = 0.0, shield: bool = False) -> None:
+        #: the deployed shield (:mod:`locirl_hw.controllers.shield`) on the final behaviour
+        self.shield = shield
         self.scores = scores
         self.visited = visited
         self.usable_layers = usable_layers
@@ -122,6 +125,8 @@ class BatchPolicy:
         """
         st = stalled if stalled is not None and stalled.any() else None
         fwd = self._compose(goal_sector, speed, objs, rng, st)
+        if self.shield:
+            fwd.behaviour = shielded_batch(fwd.behaviour, objs)
         if st is None:
             return fwd
         # a stalled robot never starts towards what it senses (as the runtime controller)

@@ -1,0 +1,60 @@
+"""The shield: the last check between the layered tables and the wheels.
+
+The LOCISS ring tells a robot *where* another robot is (one of eight sectors), how
+it moves and how fast, but not how far away it is (anything up to ``comm_range``).
+The tables learn what to do about such a situation on average; a collision is the
+one outcome averaging cannot buy back.  So every behaviour the tables choose passes
+one rule that needs nothing but the ring, before it reaches the base:
+
+* no move towards a **moving** robot: a behaviour whose new motion direction's
+  sector, or either neighbouring sector, receives a robot with speed level > 0 is
+  replaced by stop (the other robot is coming, passing or leaving; waiting a cycle
+  costs 0.2 s);
+* no fast move onto a **standing** robot: a behaviour of 20 cm/s or more whose new
+  direction's sector receives a robot at speed 0 is replaced by stop (creeping
+  closer at 10 cm/s stays allowed: a standing robot may be parked on a goal next to
+  this robot's own goal, and the tables must be able to get there).
+
+Reflections (static obstacles) are not shielded: the tables learned those
+(Fig. 15), and goals may lie near walls.  Stopping is always allowed.  Measured on
+500 held-out random instances (``tools/results/eval_batched.md``), with the shipped
+tables the shield cuts the instances with any contact from 168 to 61 and raises
+success from 80 % to 86 %; stricter variants (blocking the neighbours of a standing
+robot too, or any robot) leave robots waiting for ever and success falls to 30-35 %.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import encoding as enc
+
+#: speed level from which a move onto a standing robot is shielded
+FAST = 2
+
+
+def shielded(b: int, objs: list[int]) -> int:
+    """``b``, or stop if the shield forbids it; ``objs`` are layer-2 object codes by sensor number."""
+    speed = enc.behaviour_speed(b)
+    if speed == 0:
+        return b
+    d = enc.behaviour_offset(b)
+    for k in (-1, 0, 1):
+        o = objs[(d + k) % enc.N_DIRECTIONS]
+        if 0 <= o < enc.OBSTACLE_OBJECT:
+            other_speed = o % enc.N_SPEEDS
+            if other_speed > 0 or (k == 0 and speed >= FAST):
+                return enc.STOP
+    return b
+
+
+def shielded_batch(b: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`shielded`: behaviours (N,), object codes (N, 8) -> behaviours (N,)."""
+    d = enc.behaviour_offset(b)
+    speed = enc.behaviour_speed(b)
+    n = np.arange(b.shape[0])
+    robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
+    moving = robot & (objs % enc.N_SPEEDS > 0)
+    standing = robot & ~moving
+    near_moving = moving[n, d] | moving[n, (d + 1) % enc.N_DIRECTIONS] | moving[n, (d - 1) % enc.N_DIRECTIONS]
+    blocked = (speed > 0) & (near_moving | (standing[n, d] & (speed >= FAST)))
+    return np.where(blocked, enc.STOP, b)
