@@ -18,9 +18,10 @@ one rule that needs nothing but the ring, before it reaches the base:
 Reflections (static obstacles) are not shielded: the tables learned those
 (Fig. 15), and goals may lie near walls.  Stopping is always allowed.  Measured on
 500 held-out random instances (``tools/results/eval_batched.md``), with the shipped
-tables the shield cuts the instances with any contact from 168 to 61 and raises
-success from 80 % to 86 %; stricter variants (blocking the neighbours of a standing
-robot too, or any robot) leave robots waiting for ever and success falls to 30-35 %.
+tables the shield cuts the instances with any contact from 168 to 52 and raises
+success from 80 % to 88 % (the shield also keeps robots from starting into each other,
+so fewer stall); stricter variants (blocking the neighbours of a standing robot too, or
+any robot) leave robots waiting for ever and success falls to 30-35 %.
 """
 from __future__ import annotations
 

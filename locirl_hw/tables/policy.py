@@ -125,10 +125,14 @@ class BatchPolicy:
         """
         st = stalled if stalled is not None and stalled.any() else None
         fwd = self._compose(goal_sector, speed, objs, rng, st)
-        if self.shield:
+        if st is not None:
+            self._redraw_stalled(fwd, goal_sector, speed, objs, rng, st)
+        if self.shield:  # last, as in the runtime controller
             fwd.behaviour = shielded_batch(fwd.behaviour, objs)
-        if st is None:
-            return fwd
+        return fwd
+
+    def _redraw_stalled(self, fwd: Forward, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
+                        rng: np.random.Generator, st: np.ndarray) -> None:
         # a stalled robot never starts towards what it senses (as the runtime controller)
         bad = st & heads_into_objects_batch(fwd.behaviour, objs)
         for _ in range(UNSTICK_TRIES - 1):
@@ -140,7 +144,6 @@ class BatchPolicy:
             fwd.behaviour[sub[ok]] = again.behaviour[ok]
             bad[sub[ok]] = False
         fwd.behaviour[bad] = enc.STOP
-        return fwd
 
     def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                  rng: np.random.Generator, st: np.ndarray | None) -> Forward:
