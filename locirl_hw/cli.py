@@ -170,8 +170,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.worlds <= 0:
         raise UsageError("--worlds must be positive")
     if args.window < 1 or args.candidates < 1 or args.validation_episodes < 1 or args.checkpoints < 0 \
-            or args.stall_cycles < 0:
-        raise UsageError("--window, --candidates and --validation-episodes must be >= 1, "
+            or args.stall_cycles < 0 or args.restarts < 1:
+        raise UsageError("--window, --candidates, --validation-episodes and --restarts must be >= 1, "
                          "--checkpoints and --stall-cycles >= 0")
     for name in ("baseline_rate", "epsilon", "polish", "average"):
         if not 0.0 <= getattr(args, name) <= 1.0:
@@ -181,7 +181,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes,
-                      stall_cycles=args.stall_cycles, shield=args.shield)
+                      stall_cycles=args.stall_cycles, shield=args.shield, restarts=args.restarts)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -344,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--stall-cycles", type=int, default=train_defaults.stall_cycles,
                    help="standing this many cycles short of the goal disables the behaviours like a "
                         "collision (0: off)")
+    t.add_argument("--restarts", type=int, default=train_defaults.restarts,
+                   help="whole runs (seeds S, S+1000, ...); the best on held-out scattered crowds is kept")
     t.add_argument("--shield", action="store_true",
                    help="train behind the deployed shield: a move it forbids is executed as a stop")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,

@@ -98,6 +98,9 @@ BEHAVIOUR_SERIES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("final", ("b",)),
 )
 _BEHAVIOUR_NAMES = [name for _, names in BEHAVIOUR_SERIES for name in names]
+#: the layered controller's deployment rules, per cycle 0/1 (``robots/<id>/rules``): the robot
+#: was stalled and drew a move; the shield replaced the tables' choice by stop
+RULE_SERIES = ("stalled", "shielded")
 
 Point = Sequence[float]
 
@@ -205,7 +208,8 @@ class Telemetry(Protocol):
                          cycle: int | None = None) -> None:
         """One daemon cycle: dead-reckoned ``pose (x, y, theta)``, lifecycle ``state``,
         ``behaviours`` per layer (``goal``: b, ``single``: 8, ``groups``: 3, ``final``: b;
-        missing layers or None entries are NaN), E2E counters, timing."""
+        missing layers or None entries are NaN; optional ``stalled`` / ``shielded`` flags go to
+        ``robots/<id>/rules``), E2E counters, timing."""
 
     def close(self) -> None:
         """Flush and release the sink (idempotent)."""
@@ -506,6 +510,12 @@ class RerunTelemetry:
                     rec.log(f"{base}/e2e", rr.SeriesLines(names=list(keys)), static=True)
                 rec.log(f"{base}/e2e", rr.Scalars([float(e2e[k]) for k in keys]))
             rec.log(f"{base}/timing", rr.Scalars([float(cycle_time_s), float(latency_s)]))
+            rules = [behaviours.get(k) for k in RULE_SERIES]
+            if any(v is not None for v in rules):
+                if f"{base}/rules" not in self._static_done:
+                    self._static_done.add(f"{base}/rules")
+                    rec.log(f"{base}/rules", rr.SeriesLines(names=list(RULE_SERIES)), static=True)
+                rec.log(f"{base}/rules", rr.Scalars([math.nan if v is None else float(v) for v in rules]))
             if self._states.get(rid) != state:
                 before = self._states.get(rid)
                 self._states[rid] = state

@@ -388,7 +388,10 @@ def test_layered_controller_in_lockstep_cycle_cost_and_telemetry(rigs, goal_tabl
     rec = tel.cycles[-1]
     assert rec["robot_id"] == 1 and rec["state"] == "ACTIVE" and rec["t"] == pytest.approx(62 * PERIOD)
     b = rec["behaviours"]
-    assert set(b) == {"goal", "single", "groups", "final"} and len(b["single"]) == 8 and len(b["groups"]) == 3
+    assert set(b) == {"goal", "single", "groups", "final", "stalled", "shielded"}
+    assert len(b["single"]) == 8 and len(b["groups"]) == 3
+    assert any(c["behaviours"]["shielded"] for c in tel.cycles), "random robots around: the shield acts"
+    assert {type(c["behaviours"]["stalled"]) for c in tel.cycles} <= {bool, type(None)}  # None: no decision
     assert b["final"] == s.heartbeat.behaviour
     assert rec["e2e"]["locis.ok"] >= 120 and "encoders.error" in rec["e2e"]
     assert rec["pose"][0] > 0 and rec["cycle_time_s"] > 0

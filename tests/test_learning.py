@@ -138,3 +138,16 @@ def test_standing_still_too_long_disables_like_a_collision(stall_cycles):
         assert (stop == 0).any(), "a stall must disable the stop that caused it"
     else:
         assert (stop == 1e9).all()
+
+
+def test_restarts_keep_the_best_whole_run_and_each_run_repeats_on_its_own():
+    from locirl_hw.tables.learn import restart_seed
+
+    cfg = TrainConfig(steps_per_layer=(300, 400, 300, 300), n_worlds=16, restarts=2, restart_validation=6)
+    tables, stats = train(cfg)
+    judged = [v for v in stats[-1].validation if "restart" in v]
+    assert [v["seed"] for v in judged] == [restart_seed(0, 0), restart_seed(0, 1)] == [0, 1000]
+    k = stats[-1].kept_candidate
+    assert judged[k]["score"] == max(v["score"] for v in judged)
+    alone, _ = train(TrainConfig(steps_per_layer=(300, 400, 300, 300), n_worlds=16, seed=judged[k]["seed"]))
+    np.testing.assert_array_equal(alone.scores, tables.scores)

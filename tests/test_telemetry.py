@@ -171,7 +171,8 @@ def run_files(tmp_path):
         senders[1, 4] = 2  # robot 2 sees a reflection on channel 4 (own id)
         sim.log_receptions(t, ids, pos, senders, cycle=k)
         state = "INIT" if k < 2 else "ACTIVE"
-        d1.log_daemon_cycle(t, 1, (0.1 * k + 0.01, 0.02, 0.0), state, BEHAVIOURS,
+        d1.log_daemon_cycle(t, 1, (0.1 * k + 0.01, 0.02, 0.0), state,
+                            {**BEHAVIOURS, "stalled": k >= 8, "shielded": k == 3},
                             {"crc_errors": 0, "lost": k // 5}, 0.2, 0.003, cycle=k)
         d2.log_daemon_cycle(t, 2, (4.0 - 0.1 * k, 0.0, math.pi), "ACTIVE", {"final": 1},
                             {}, 0.2, 0.004)  # no cycle number: no 'cycle' time
@@ -217,11 +218,14 @@ def test_daemon_view_round_trip(run_files):
     assert beh[:3] == [9, 9, 9] and beh[3] == 17 and math.isnan(beh[4]) and beh[-4:] == [17, 9, 9, 17]
     timing = temporal(ch, "/robots/1/timing", "Scalars:scalars")
     assert timing[0][2] == pytest.approx([0.2, 0.003])
+    assert static(ch, "/robots/1/rules", "SeriesLines:names") == ["stalled", "shielded"]
+    rules = [v for _, _, v in temporal(ch, "/robots/1/rules", "Scalars:scalars")]
+    assert rules[3] == [0.0, 1.0] and rules[9] == [1.0, 0.0] and len(rules) == 11
 
     _, ch2 = read_rrd(out / "demo.robot2.rrd")
     beh2 = temporal(ch2, "/robots/2/behaviour", "Scalars:scalars")
     assert all(math.isnan(v) for v in beh2[0][2][:-1]) and beh2[0][2][-1] == 1
-    assert "/robots/2/e2e" not in ch2
+    assert "/robots/2/e2e" not in ch2 and "/robots/2/rules" not in ch2  # no flags given: no series
     assert all(c is None for _, c, _ in temporal(ch2, "/robots/2/pose", "Points2D:positions"))
     assert temporal(ch2, "/robots/2/odometry", "Scalars:scalars")[0][2][2] == pytest.approx(math.pi)
 

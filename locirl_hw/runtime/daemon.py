@@ -712,7 +712,7 @@ class RobotDaemon:
         if groups is not None and "group_active" in trace:
             groups = [b if on else None for b, on in zip(groups, trace["group_active"])]
         behaviours = {"goal": trace.get("goal"), "single": single, "groups": groups,
-                      "final": r.behaviour}
+                      "final": r.behaviour, "stalled": trace.get("stalled"), "shielded": trace.get("shielded")}
         e2e = {f"{g}.{k}": v for g, d in self.hw.e2e_totals().items() for k, v in d.items()}
         try:
             tel.log_daemon_cycle(r.now - (0.0 if self.lockstep else self._t_origin), self.config.robot_id,

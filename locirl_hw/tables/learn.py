@@ -33,6 +33,7 @@ runtime never imports the trainer.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field, fields
 from typing import Callable
@@ -113,6 +114,10 @@ class TrainConfig:
     #: train behind the deployed shield (:mod:`locirl_hw.controllers.shield`): a move it forbids is
     #: executed (and credited) as a stop
     shield: bool = False
+    #: whole runs of the curriculum (seeds seed, seed + 1000, ...); the best on held-out scattered
+    #: crowds is kept (1: a single run)
+    restarts: int = 1
+    restart_validation: int = 256
 
     def options(self) -> dict:
         """The trainer's own options (everything but the physical and learning parameters)."""
@@ -367,9 +372,28 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     return stats
 
 
+#: held-out validation of whole runs (``restarts``): scattered crowds of 4-8 robots over a
+#: 4-6.5 m square, sometimes walls and discs, from the curriculum's own sampler
+RESTART_VALIDATION = dataclasses.replace(CURRICULA[3], scatter=1.0, scatter_side=(4.0, 6.5),
+                                         episode_cycles=300)
+
+
+def restart_seed(seed: int, k: int) -> int:
+    """Seed of whole run ``k`` of ``--restarts``: run k is ``locirl train --seed`` this value."""
+    return seed + 1000 * k
+
+
 def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
           tables: ScoreTables | None = None) -> tuple[ScoreTables, list[LayerStats]]:
-    """Run the curriculum: each layer in ``cfg.layers`` in order, the ones below frozen."""
+    """Run the curriculum: each layer in ``cfg.layers`` in order, the ones below frozen.
+
+    With ``cfg.restarts`` > 1, the whole curriculum runs that many times (run k with seed
+    :func:`restart_seed`, so run 0 is the plain run and each run can be repeated on its own),
+    and the run that does best on held-out scattered crowds (:data:`RESTART_VALIDATION`,
+    deployed rules on) is kept; its last layer's stats list every run's validation.
+    """
+    if cfg.restarts > 1:
+        return _train_restarts(cfg, progress, tables)
     tables = tables or ScoreTables.fresh()
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
@@ -407,6 +431,29 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
         visits[:] = c_vis
         all_stats.append(st)
     return tables, all_stats
+
+
+def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
+                    tables: ScoreTables | None) -> tuple[ScoreTables, list[LayerStats]]:
+    phys = cfg.physical
+    val_rng = np.random.default_rng([cfg.seed, 4242])  # held out: no run trains on these
+    episodes = [sample_episode(val_rng, RESTART_VALIDATION, phys.robot_radius)
+                for _ in range(cfg.restart_validation)]
+    best = None
+    judged = []
+    for k in range(cfg.restarts):
+        run_cfg = dataclasses.replace(cfg, restarts=1, seed=restart_seed(cfg.seed, k))
+        start = None if tables is None else ScoreTables(tables.scores.copy(), tables.visited.copy())
+        t, stats = train(run_cfg, progress, start)
+        q = t.quantised()  # judged as deployed
+        v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed)
+        judged.append({"restart": k, "seed": run_cfg.seed, **v})
+        if best is None or v["score"] > best[0]:
+            best = (v["score"], k, t, stats)
+    _, k, t, stats = best
+    stats[-1].kept_candidate = k
+    stats[-1].validation.extend(judged)
+    return t, stats
 
 
 def tqdm_progress(total: int, desc: str):
