@@ -105,8 +105,7 @@ def test_batched_evaluation_agrees_with_the_runtime_path():
 
 
 def test_a_stalled_robot_never_starts_towards_what_it_senses():
-    from locirl_hw.controllers.layered import heads_into_objects
-    from locirl_hw.tables.policy import heads_into_objects_batch
+    from locirl_hw.controllers.shield import heads_into_objects, heads_into_objects_batch
 
     t, _, _ = head_on_tables()
     _, first, _ = LAYERS[2]

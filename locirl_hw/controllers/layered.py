@@ -45,24 +45,12 @@ from .. import encoding as enc
 from ..observation import Observation, sensor_objects
 from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
-from .shield import shielded
+from .shield import heads_into_objects, shielded
 
 
 UNVISITED = 255
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
-
-
-def heads_into_objects(b: int, objs: list[int]) -> bool:
-    """A moving behaviour whose new direction's sensor, or a neighbour of it, receives something.
-
-    ``objs`` by sensor number (relative to the current motion direction, as the behaviour's
-    direction offset is), NO_OBJECT where nothing is received.
-    """
-    if enc.behaviour_speed(b) == 0:
-        return False
-    d = enc.behaviour_offset(b)
-    return any(objs[(d + k) % enc.N_DIRECTIONS] >= 0 for k in (-1, 0, 1))
 
 
 def merge_slowest(inputs: list[int]) -> int:

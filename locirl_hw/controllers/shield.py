@@ -59,3 +59,26 @@ def shielded_batch(b: np.ndarray, objs: np.ndarray) -> np.ndarray:
     near_moving = moving[n, d] | moving[n, (d + 1) % enc.N_DIRECTIONS] | moving[n, (d - 1) % enc.N_DIRECTIONS]
     blocked = (speed > 0) & (near_moving | (standing[n, d] & (speed >= FAST)))
     return np.where(blocked, enc.STOP, b)
+
+
+# --- the stalled robots' restart check (locirl_hw.controllers.layered) ---------------------------
+
+def heads_into_objects(b: int, objs: list[int]) -> bool:
+    """A moving behaviour whose new direction's sensor, or a neighbour of it, receives something.
+
+    ``objs`` by sensor number (relative to the current motion direction, as the behaviour's
+    direction offset is), NO_OBJECT where nothing is received.
+    """
+    if enc.behaviour_speed(b) == 0:
+        return False
+    d = enc.behaviour_offset(b)
+    return any(objs[(d + k) % enc.N_DIRECTIONS] >= 0 for k in (-1, 0, 1))
+
+
+def heads_into_objects_batch(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`heads_into_objects`: (N,), (N, 8) -> (N,)."""
+    d = enc.behaviour_offset(behaviour)
+    n = np.arange(behaviour.shape[0])
+    seen = objs >= 0
+    near = seen[n, d] | seen[n, (d + 1) % enc.N_DIRECTIONS] | seen[n, (d - 1) % enc.N_DIRECTIONS]
+    return near & (enc.behaviour_speed(behaviour) > 0)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
-from ..controllers.shield import shielded_batch
+from ..controllers.shield import heads_into_objects_batch, shielded_batch
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -45,15 +45,6 @@ def roulette(scores: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     b = (cs <= u[:, None]).sum(axis=1)
     b = np.minimum(b, enc.N_BEHAVIOURS - 1)
     return np.where(total > 0, b, enc.STOP)
-
-
-def heads_into_objects_batch(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`locirl_hw.controllers.layered.heads_into_objects`: (N,), (N, 8) -> (N,)."""
-    d = enc.behaviour_offset(behaviour)
-    n = np.arange(behaviour.shape[0])
-    seen = objs >= 0
-    near = seen[n, d] | seen[n, (d + 1) % enc.N_DIRECTIONS] | seen[n, (d - 1) % enc.N_DIRECTIONS]
-    return near & (enc.behaviour_speed(behaviour) > 0)
 
 
 def merge_slowest(inputs: np.ndarray, active: np.ndarray) -> np.ndarray:
