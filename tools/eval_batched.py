@@ -25,14 +25,17 @@ def main() -> None:
     ap.add_argument("tables", nargs="+")
     ap.add_argument("--count", type=int, default=500)
     ap.add_argument("--seed0", type=int, default=100_000)
+    ap.add_argument("--robots", type=int, default=6, help="robots per random instance (the family: 6)")
+    ap.add_argument("--side", type=float, default=5.0, help="side of the random square, m (the family: 5)")
     ap.add_argument("--unstick-after", type=int, default=UNSTICK_AFTER)
     ap.add_argument("--no-shield", action="store_true", help="no shield (locirl_hw.controllers.shield)")
     args = ap.parse_args()
-    randoms = [random_instance(s) for s in range(args.seed0, args.seed0 + args.count)]
-    print(f"random6 seeds {args.seed0}..{args.seed0 + args.count - 1}, unstick_after {args.unstick_after}, "
+    randoms = [random_instance(s, n=args.robots, side=args.side) for s in range(args.seed0, args.seed0 + args.count)]
+    print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
+          f"unstick_after {args.unstick_after}, "
           f"shield {'off' if args.no_shield else 'on'}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
-    print("| table | random6 success | clean | collisions | instances with collisions "
+    print("| table | random success | clean | collisions | instances with collisions "
           "| circle4 | circle8 | circle16 | seconds |")
     print("|---|---|---|---|---|---|---|---|---|")
     for path in args.tables:
