@@ -25,7 +25,10 @@ never go below 0.  That is the paper's rule; on top of it, each a
 * optional, off by default (tried, not better in our measurements, see README):
   ``candidates`` (several runs per layer, the best on held-out episodes of the layer's
   curriculum kept), ``polish`` (a greedy last phase), ``checkpoints`` (keep the best
-  validated snapshot within a run).
+  validated snapshot within a run), ``stall_cycles`` (standing too long disables like a
+  collision), ``shield`` (train behind the deployed shield);
+* ``restarts``: whole runs with other seeds, the best on held-out scattered crowds kept
+  (the seed matters more than any option above).
 
 A *learning step* is one robot-cycle in which the trained layer decided (at
 least one of its rows was looked up).  The trainer imports the simulator; the
