@@ -349,8 +349,8 @@ def test_connect_streams_of_one_run_merge_live(tmp_path):
                     store, ch = read_rrd(sink)
                 if want <= set(ch):
                     break
-            except (OSError, ValueError, AssertionError):
-                pass
+            except (OSError, ValueError, AssertionError, RuntimeError):
+                pass  # RuntimeError: the reader met a frame the sink has not finished writing
             assert time.monotonic() < deadline + 5, "the live sink never got both streams"
             time.sleep(0.1)
         assert store.recording_id == rid
