@@ -174,6 +174,9 @@ class CycleResult:
 @dataclass
 class _Counters:
     decisions: int = 0
+    #: decisions of a stalled robot (it drew a move) / the shield replaced the tables' choice
+    stalled: int = 0
+    shielded: int = 0
     safe_stop_cycles: int = 0
     state_cycles: dict[str, int] = field(default_factory=dict)
 
@@ -646,6 +649,8 @@ class RobotDaemon:
                 angle = self.motion_dir * enc.SECTOR
                 setpoint = Setpoint(self.motion_dir, self.speed, v * math.cos(angle), v * math.sin(angle))
                 self.counters.decisions += 1
+                self.counters.stalled += bool(decision.trace.get("stalled"))
+                self.counters.shielded += bool(decision.trace.get("shielded"))
             command = self.hw.write(setpoint, now)
             if command is not None and decision is not None and math.isfinite(hs.locis_time):
                 latency = (now if self.lockstep else self._clock()) - hs.locis_time
@@ -732,6 +737,7 @@ class RobotDaemon:
                 "faults": sorted(f.value for f in self.faults),
                 "pose": [round(pose.x, 4), round(pose.y, 4), round(pose.theta, 5)],
                 "goal_state": self.hw.goal_state.name, "decisions": self.counters.decisions,
+                "stalled_decisions": self.counters.stalled, "shielded_decisions": self.counters.shielded,
                 "state_cycles": dict(self.counters.state_cycles),
                 "timing": self.stats.summary(), "e2e": self.hw.e2e_totals(),
                 "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs,
