@@ -1,6 +1,8 @@
 """The stalled-robot rule: greedy until a robot has stood still ``unstick_after`` cycles."""
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
@@ -162,3 +164,28 @@ def test_runtime_and_batched_controllers_agree_behind_the_shield():
     decisions = [ctl.decide(o) for o in obs]
     assert [d.behaviour for d in decisions] == fwd.behaviour.tolist()
     assert any(d.trace["shielded"] for d in decisions)
+
+
+_objs = st.lists(st.integers(enc.NO_OBJECT, enc.N_OBJECTS - 1), min_size=8, max_size=8)
+
+
+@given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, extra=st.integers(0, 7),
+       code=st.integers(0, enc.N_OBJECTS - 1))
+@settings(max_examples=400, deadline=None)
+def test_shield_properties(b, objs, extra, code):
+    from locirl_hw.controllers.shield import shielded
+
+    out = shielded(b, objs)
+    assert out in (b, enc.STOP)
+    if enc.behaviour_speed(b) == 0 or all(o < 0 or o == enc.OBSTACLE_OBJECT for o in objs):
+        assert out == b  # standing, and reflections, are never shielded
+    if out != enc.STOP and enc.behaviour_speed(out) > 0:
+        d = enc.behaviour_offset(out)
+        for k in (-1, 0, 1):
+            o = objs[(d + k) % 8]
+            assert not (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0), "towards a moving robot"
+    # receiving one more thing never lets through a move that was stopped
+    more = list(objs)
+    more[extra] = code
+    if objs[extra] < 0 and out == enc.STOP:
+        assert shielded(b, more) == enc.STOP
