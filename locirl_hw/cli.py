@@ -31,10 +31,8 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
 
         return (lambda spec: RuleController()), "rules"
     if name == "layered":
-        from .controllers.layered import LayeredController
+        from .controllers.layered import UNSTICK_AFTER, LayeredController
         from .tables.format import TableFileError, load_tables
-
-        from .controllers.layered import UNSTICK_AFTER
 
         unstick = UNSTICK_AFTER if unstick_after is None else unstick_after
         if unstick < 0:
@@ -271,6 +269,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
 
 
+def _add_deployment_rules(parser: argparse.ArgumentParser) -> None:
+    """The switches of the layered controller's deployment rules (``sim`` and ``eval``)."""
+    parser.add_argument("--unstick-after", type=int, default=None, metavar="N",
+                        help="cycles a robot stands short of its goal before it draws among its best "
+                             "moves (0: never)")
+    parser.add_argument("--no-shield", action="store_true",
+                        help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .tables.learn import TrainConfig
 
@@ -284,9 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tables", help="table file for --controller layered (default: tables/default.lcrt)")
     s.add_argument("--roulette", action="store_true",
                    help="select behaviours by roulette (the learning rule) instead of greedily")
-    s.add_argument("--unstick-after", type=int, default=None, metavar="N",
-                   help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
-    s.add_argument("--no-shield", action="store_true", help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
+    _add_deployment_rules(s)
     s.add_argument("--json", action="store_true", help="print the summary object as the last line")
     s.add_argument("--out", help="write summary.json and the trajectory PNG to this directory")
     s.add_argument("--seed", type=int, default=0)
@@ -366,9 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--circles", type=int, nargs="*", default=[4, 8, 16], help="circle swap sizes")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--roulette", action="store_true", help="roulette selection instead of greedy")
-    e.add_argument("--unstick-after", type=int, default=None, metavar="N",
-                   help="cycles a robot stands short of its goal before it draws among its best moves (0: never)")
-    e.add_argument("--no-shield", action="store_true", help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
+    _add_deployment_rules(e)
     e.add_argument("--json", action="store_true")
     e.add_argument("--verbose", action="store_true", help="print every run's summary")
     e.set_defaults(func=cmd_eval)

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import UNSTICK_AFTER
-from locirl_hw.observation import goal_sectors_batch, sensor_objects_batch
+from locirl_hw.tables.learn import greedy_rollout
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.scores import ScoreTables
 
@@ -60,35 +59,9 @@ def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: i
     world.reset_contacts(np.ones(n, dtype=bool))
     q = tables.quantised()
     policy = BatchPolicy(q.scores.astype(np.float32), q.visited, shield=shield)
-    rng = np.random.default_rng(seed)
-    still = np.zeros((n, n_rob), dtype=np.int64)
-    collisions = np.zeros(n, dtype=np.int64)
-    gap = np.full(n, np.inf)
-    behaviour = np.zeros((n, n_rob), dtype=np.int64)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
-    for cycle in range(int(limit.max())):
-        running = (cycle < limit)[:, None]
-        deciding = world.active & ~world.reached & running
-        if not deciding.any():
-            break
-        sensing = world.sense()
-        idx = np.nonzero(deciding)
-        # the controller counts the observations in which it stands (own speed 0), this one included
-        still = np.where(world.speed == 0, still + 1, 0)
-        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
-        delta = world.goal[idx] - world.pos[idx]
-        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx]
-        stalled = (still[idx] >= unstick_after) if unstick_after > 0 else None
-        fwd = policy.forward(goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs,
-                             rng, stalled)
-        behaviour[:] = enc.STOP
-        behaviour[idx] = fwd.behaviour
-        res = world.step(behaviour)
-        live = running[:, 0]
-        collisions += np.where(live, np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2))
-                               + res.new_static_contacts.sum(axis=1), 0)
-        gap = np.where(live, np.minimum(gap, res.min_robot_gap), gap)
+    collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), unstick_after)
     done = world.reached | ~world.active
     return [BatchOutcome(s.name, bool(done[w].all()), int((world.reached[w] & world.active[w]).sum()),
                          len(s.robots), int(collisions[w]), float(gap[w]))

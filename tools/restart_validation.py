@@ -14,9 +14,8 @@ import argparse
 import numpy as np
 
 from locirl_hw.params import PhysicalParams
-from locirl_hw.tables.curriculum import sample_episode
 from locirl_hw.tables.format import load_tables
-from locirl_hw.tables.learn import RESTART_VALIDATION, TrainConfig, validate
+from locirl_hw.tables.learn import RESTART_VALIDATION, TrainConfig, restart_episodes, validate
 
 
 def main() -> None:
@@ -25,9 +24,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="the training seed S of --restarts (run 0's seed)")
     args = ap.parse_args()
     phys = PhysicalParams()
-    val_rng = np.random.default_rng([args.seed, 4242])  # as learn._train_restarts draws them
-    episodes = [sample_episode(val_rng, RESTART_VALIDATION, phys.robot_radius)
-                for _ in range(TrainConfig().restart_validation)]
+    episodes = restart_episodes(args.seed, TrainConfig().restart_validation, phys)
     print("| table | validation score | success (clean) | reached | collisions |")
     print("|---|---|---|---|---|")
     for path in args.tables:

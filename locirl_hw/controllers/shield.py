@@ -33,6 +33,12 @@ from .. import encoding as enc
 FAST = 2
 
 
+def _in_or_beside(mask: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N,): ``mask`` (N, 8 sensors) holds in sensor ``d[i]`` or either neighbour of it."""
+    n = np.arange(mask.shape[0])
+    return mask[n, d] | mask[n, (d + 1) % enc.N_DIRECTIONS] | mask[n, (d - 1) % enc.N_DIRECTIONS]
+
+
 def shielded(b: int, objs: list[int]) -> int:
     """``b``, or stop if the shield forbids it; ``objs`` are layer-2 object codes by sensor number."""
     speed = enc.behaviour_speed(b)
@@ -56,8 +62,7 @@ def shielded_batch(b: np.ndarray, objs: np.ndarray) -> np.ndarray:
     robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
     moving = robot & (objs % enc.N_SPEEDS > 0)
     standing = robot & ~moving
-    near_moving = moving[n, d] | moving[n, (d + 1) % enc.N_DIRECTIONS] | moving[n, (d - 1) % enc.N_DIRECTIONS]
-    blocked = (speed > 0) & (near_moving | (standing[n, d] & (speed >= FAST)))
+    blocked = (speed > 0) & (_in_or_beside(moving, d) | (standing[n, d] & (speed >= FAST)))
     return np.where(blocked, enc.STOP, b)
 
 
@@ -78,7 +83,4 @@ def heads_into_objects(b: int, objs: list[int]) -> bool:
 def heads_into_objects_batch(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
     """Vectorised :func:`heads_into_objects`: (N,), (N, 8) -> (N,)."""
     d = enc.behaviour_offset(behaviour)
-    n = np.arange(behaviour.shape[0])
-    seen = objs >= 0
-    near = seen[n, d] | seen[n, (d + 1) % enc.N_DIRECTIONS] | seen[n, (d - 1) % enc.N_DIRECTIONS]
-    return near & (enc.behaviour_speed(behaviour) > 0)
+    return _in_or_beside(objs >= 0, d) & (enc.behaviour_speed(behaviour) > 0)

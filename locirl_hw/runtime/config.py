@@ -63,6 +63,8 @@ from drivers.kinematics import OmniGeometry
 from drivers.messages import MAX_ROBOT_ID, NodeId
 from drivers.transport import parse_bus_config
 
+from ..controllers.layered import UNSTICK_AFTER
+
 __all__ = ["RobotConfig", "RobotConfigError", "load_config", "parse_config", "default_tables",
            "TIME_MODES", "CONTROLLERS", "LOG_LEVELS"]
 
@@ -100,7 +102,7 @@ class RobotConfig:
     tables: str | None = None  # None: default_tables()
     greedy: bool = True
     #: consecutive standing cycles after which a stalled robot draws among its best moves (0: never)
-    unstick_after: int = 10
+    unstick_after: int = UNSTICK_AFTER
     #: the shield between the tables and the wheels (locirl_hw.controllers.shield)
     shield: bool = True
     seed: int = 0

@@ -159,6 +159,38 @@ def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.nda
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
 
+def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.random.Generator,
+                   unstick_after: int = UNSTICK_AFTER) -> tuple[np.ndarray, np.ndarray]:
+    """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
+
+    Robots decide until they reach their goals, as deployed: one that has stood still
+    ``unstick_after`` cycles (its own speed 0 in that many observations, this one included;
+    0: never) counts as stalled.  A world past its cycles just stands.  Returns the contact
+    events per world (robot pairs and static) and the least robot gap per world (m).
+    """
+    n = world.n_worlds
+    still = np.zeros((n, world.n_robots), dtype=np.int64)
+    collisions = np.zeros(n, dtype=np.int64)
+    gap = np.full(n, np.inf)
+    behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
+    for cycle in range(int(cycles.max())):
+        running = cycle < cycles
+        deciding = world.active & ~world.reached & running[:, None]
+        if not deciding.any():
+            break
+        sensing = world.sense()
+        idx = np.nonzero(deciding)
+        still = np.where(world.speed == 0, still + 1, 0)
+        stalled = still[idx] >= unstick_after if unstick_after > 0 else None
+        behaviour[:] = enc.STOP
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled).behaviour
+        res = world.step(behaviour)
+        events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + res.new_static_contacts.sum(axis=1)
+        collisions += np.where(running, events, 0)
+        gap = np.where(running, np.minimum(gap, res.min_robot_gap), gap)
+    return collisions, gap
+
+
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
              shield: bool = True) -> dict:
@@ -182,23 +214,9 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     world.reset_contacts(np.ones(n, dtype=bool))
     policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield)
     robots = int(world.active.sum())
-    collisions = 0
-    clean = np.ones(n, dtype=bool)
-    behaviour = np.zeros((n, cur.n_robots), dtype=np.int64)
-    still = np.zeros((n, cur.n_robots), dtype=np.int64)
-    for _ in range(int(cur.episode_cycles * 1.5)):
-        sensing = world.sense()
-        deciding = world.active & ~world.reached
-        if not deciding.any():
-            break
-        idx = np.nonzero(deciding)
-        still = np.where(world.speed == 0, still + 1, 0)
-        stalled = still[idx] >= unstick_after if unstick_after > 0 else None
-        behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled).behaviour
-        res = world.step(behaviour)
-        collisions += int(np.triu(res.new_robot_contacts, 1).sum() + res.new_static_contacts.sum())
-        clean &= ~res.collided.any(axis=1)
+    per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after)
+    collisions = int(per_world.sum())
+    clean = per_world == 0
     reached = int((world.reached & world.active).sum())
     success = float(((world.reached | ~world.active).all(axis=1) & clean).mean())
     return {"reached": reached, "robots": robots, "collisions": collisions, "success": success,
@@ -386,6 +404,12 @@ def restart_seed(seed: int, k: int) -> int:
     return seed + 1000 * k
 
 
+def restart_episodes(seed: int, n: int, phys: PhysicalParams) -> list:
+    """The held-out episodes ``--restarts`` judges whole runs on (drawn from the training seed)."""
+    val_rng = np.random.default_rng([seed, 4242])  # held out: no run trains on these
+    return [sample_episode(val_rng, RESTART_VALIDATION, phys.robot_radius) for _ in range(n)]
+
+
 def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
           tables: ScoreTables | None = None) -> tuple[ScoreTables, list[LayerStats]]:
     """Run the curriculum: each layer in ``cfg.layers`` in order, the ones below frozen.
@@ -439,9 +463,7 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
 def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
                     tables: ScoreTables | None) -> tuple[ScoreTables, list[LayerStats]]:
     phys = cfg.physical
-    val_rng = np.random.default_rng([cfg.seed, 4242])  # held out: no run trains on these
-    episodes = [sample_episode(val_rng, RESTART_VALIDATION, phys.robot_radius)
-                for _ in range(cfg.restart_validation)]
+    episodes = restart_episodes(cfg.seed, cfg.restart_validation, phys)
     best = None
     judged = []
     for k in range(cfg.restarts):

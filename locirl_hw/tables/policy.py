@@ -91,11 +91,6 @@ class BatchPolicy:
               rng: np.random.Generator, stalled: np.ndarray | None = None) -> np.ndarray:
         if layer >= self.usable_layers:
             return fallback
-        if stalled is not None and stalled.any() and layer != self.explore_layer:
-            b = np.where(self.visited[rows], self.choice[rows], fallback)
-            b[stalled] = np.where(self.visited[rows[stalled]], self._draw_moving(rows[stalled], rng),
-                                  fallback[stalled])
-            return b
         if layer == self.explore_layer:
             live = self.scores[rows]
             b = np.argmax(live, axis=1) if self.explore_greedy else roulette(live, rng)
@@ -105,7 +100,11 @@ class BatchPolicy:
                 wild = rng.random(b.shape[0]) < self.epsilon
                 b[wild] = rng.integers(0, enc.N_BEHAVIOURS, int(wild.sum()))
             return b
-        return np.where(self.visited[rows], self.choice[rows], fallback)
+        b = np.where(self.visited[rows], self.choice[rows], fallback)
+        if stalled is not None and stalled.any():
+            b[stalled] = np.where(self.visited[rows[stalled]], self._draw_moving(rows[stalled], rng),
+                                  fallback[stalled])
+        return b
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                 rng: np.random.Generator, stalled: np.ndarray | None = None) -> Forward:
