@@ -89,6 +89,7 @@ def run_direct(scenario: Scenario, make_controller: ControllerFactory, controlle
     world = world_from_scenario(scenario, seed=seed)
     controllers = [make_controller(r) for r in scenario.robots]
     for c in controllers:
+        c.configure(scenario.params)  # the scenario's ring range and cycle are the platform's
         c.reset()
     metrics = RunMetrics(scenario, controller_name)
     rec = Recording([r.id for r in scenario.robots])

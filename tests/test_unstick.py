@@ -6,6 +6,7 @@ from hypothesis import strategies as st
 
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.controllers.shield import shield_batch, unsafe
 from locirl_hw.observation import ChannelReport, Observation, Reception, sensor_objects
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.scores import LAYERS, UNSTICK_CHOICES, ScoreTables, goal_row, single_row
@@ -106,49 +107,50 @@ def test_batched_evaluation_agrees_with_the_runtime_path():
     assert summarise(batched)["scenarios"] == 6
 
 
-def test_a_stalled_robot_never_starts_towards_what_it_senses():
-    from locirl_hw.controllers.shield import heads_into_objects, heads_into_objects_batch
+def _refused(b, objs) -> bool:
+    """The shield's strict test with no ranging (every standing robot unranged)."""
+    return bool(unsafe(np.array([b]), np.array([objs]), None, strict=True)[0])
 
+
+def test_a_stalled_robot_never_starts_towards_what_it_senses():
     t, _, _ = head_on_tables()
     _, first, _ = LAYERS[2]
     t.visited[first:] = False  # layers 3-4 pass layer 2's choice through
     ctl = LayeredController(t, unstick_after=1)
     objs = sensor_objects(head_on())
+    # the robot ahead stands and has been received from the first cycle on: its range is
+    # unknown, so the strict test refuses its sector and both neighbours
     finals = [ctl.decide(head_on()).behaviour for _ in range(500)]
-    assert not any(heads_into_objects(b, objs) for b in finals)
+    assert not any(_refused(b, objs) for b in finals)
     assert enc.behaviour_index(2, 2) in finals, "the free sideways move is still drawn"
-    bs = np.arange(enc.N_BEHAVIOURS)
-    batch = heads_into_objects_batch(bs, np.repeat(np.array([objs]), bs.size, axis=0))
-    assert batch.tolist() == [heads_into_objects(int(b), objs) for b in bs]
     pol = BatchPolicy(t.scores.astype(np.float32), t.visited)
     n = 500
     fwd = pol.forward(np.full(n, head_on().goal_sector), np.zeros(n, dtype=np.int64),
                       np.repeat(np.array([objs]), n, axis=0), np.random.default_rng(1), np.ones(n, dtype=bool))
-    assert not heads_into_objects_batch(fwd.behaviour, np.repeat(np.array([objs]), n, axis=0)).any()
+    assert not unsafe(fwd.behaviour, np.repeat(np.array([objs]), n, axis=0), None, strict=True).any()
 
 
-def test_shield_rules_and_both_code_paths_agree():
-    from locirl_hw.controllers.shield import shielded, shielded_batch
+def _shield(b, objs, goal_sector=0):
+    return int(shield_batch(np.array([b]), np.array([objs]), np.array([goal_sector]), None)[0])
 
+
+def test_shield_rules_without_ranging():
     none = [enc.NO_OBJECT] * 8
     ahead_moving = list(none)
     ahead_moving[1] = enc.robot_object(enc.BACK, 2)  # front-left, coming
-    assert shielded(enc.behaviour_index(0, 3), ahead_moving) == enc.STOP  # neighbour sector
-    assert shielded(enc.behaviour_index(1, 1), ahead_moving) == enc.STOP
-    assert shielded(enc.behaviour_index(6, 3), ahead_moving) == enc.behaviour_index(6, 3)  # away: allowed
+    # blocked towards it and beside it; the detour: 45 degrees left is blocked too, 45 right is free
+    assert _shield(enc.behaviour_index(0, 3), ahead_moving) == enc.behaviour_index(7, 3)
+    assert _shield(enc.behaviour_index(6, 3), ahead_moving) == enc.behaviour_index(6, 3)  # away: allowed
+    boxed = [enc.robot_object(enc.BACK, 1)] * 8  # moving robots all around: nothing but stop
+    assert _shield(enc.behaviour_index(0, 3), boxed) == enc.STOP
     standing = list(none)
     standing[0] = enc.robot_object(enc.BACK, 0)
-    assert shielded(enc.behaviour_index(0, 2), standing) == enc.STOP
-    assert shielded(enc.behaviour_index(0, 1), standing) == enc.behaviour_index(0, 1)  # creep closer
-    assert shielded(enc.behaviour_index(1, 3), standing) == enc.behaviour_index(1, 3)  # pass beside it
+    assert _shield(enc.behaviour_index(0, 2), standing, goal_sector=0) == enc.behaviour_index(2, 2)
+    assert _shield(enc.behaviour_index(0, 1), standing) == enc.behaviour_index(0, 1)  # creep closer
+    assert _shield(enc.behaviour_index(1, 3), standing) == enc.behaviour_index(1, 3)  # pass beside it
     reflection = list(none)
     reflection[0] = enc.OBSTACLE_OBJECT
-    assert shielded(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(0, 3)  # tables' business
-    rng = np.random.default_rng(3)
-    objs = rng.integers(-1, enc.N_OBJECTS, (4000, 8))
-    objs[rng.random(objs.shape) < 0.6] = enc.NO_OBJECT
-    bs = rng.integers(0, enc.N_BEHAVIOURS, 4000)
-    assert shielded_batch(bs, objs).tolist() == [shielded(int(b), list(o)) for b, o in zip(bs, objs)]
+    assert _shield(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(0, 3)  # tables' business
 
 
 def test_runtime_and_batched_controllers_agree_behind_the_shield():
@@ -161,7 +163,10 @@ def test_runtime_and_batched_controllers_agree_behind_the_shield():
     obs = [random_observation(rng) for _ in range(3000)]
     fwd = pol.forward(np.array([o.goal_sector for o in obs]), np.array([o.speed for o in obs]),
                       np.array([sensor_objects(o) for o in obs]), rng)
-    decisions = [ctl.decide(o) for o in obs]
+    decisions = []
+    for o in obs:
+        ctl.reset()  # unrelated observations: no ranging history, as the batch without a view
+        decisions.append(ctl.decide(o))
     assert [d.behaviour for d in decisions] == fwd.behaviour.tolist()
     assert any(d.trace["shielded"] for d in decisions)
 
@@ -169,23 +174,20 @@ def test_runtime_and_batched_controllers_agree_behind_the_shield():
 _objs = st.lists(st.integers(enc.NO_OBJECT, enc.N_OBJECTS - 1), min_size=8, max_size=8)
 
 
-@given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, extra=st.integers(0, 7),
-       code=st.integers(0, enc.N_OBJECTS - 1))
+@given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, goal=st.integers(0, 7))
 @settings(max_examples=400, deadline=None)
-def test_shield_properties(b, objs, extra, code):
-    from locirl_hw.controllers.shield import shielded
-
-    out = shielded(b, objs)
-    assert out in (b, enc.STOP)
+def test_shield_properties(b, objs, goal):
+    out = _shield(b, objs, goal)
     if enc.behaviour_speed(b) == 0 or all(o < 0 or o == enc.OBSTACLE_OBJECT for o in objs):
         assert out == b  # standing, and reflections, are never shielded
+    if out != b:
+        # stop, or a detour at the same speed next to the blocked direction that the strict
+        # test lets through
+        assert out == enc.STOP or (enc.behaviour_speed(out) == enc.behaviour_speed(b)
+                                   and (enc.behaviour_offset(out) - enc.behaviour_offset(b)) % 8 in (1, 2, 6, 7)
+                                   and not _refused(out, objs))
     if out != enc.STOP and enc.behaviour_speed(out) > 0:
         d = enc.behaviour_offset(out)
         for k in (-1, 0, 1):
             o = objs[(d + k) % 8]
             assert not (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0), "towards a moving robot"
-    # receiving one more thing never lets through a move that was stopped
-    more = list(objs)
-    more[extra] = code
-    if objs[extra] < 0 and out == enc.STOP:
-        assert shielded(b, more) == enc.STOP

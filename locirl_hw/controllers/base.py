@@ -6,6 +6,7 @@ from typing import Protocol
 
 from .. import encoding as enc
 from ..observation import Observation
+from ..params import PhysicalParams
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,9 @@ class Controller(Protocol):
     """One robot's decision maker; stateful controllers keep per-robot memory."""
 
     name: str
+
+    def configure(self, physical: PhysicalParams) -> None:
+        """The platform's physical parameters (ring range, cycle, robot radius)."""
 
     def reset(self) -> None:
         """Forget any memory (a new run or a new goal)."""

@@ -32,8 +32,12 @@ draw does, the robot stands for another cycle: a restart never starts towards
 what the robot senses.
 
 Every final behaviour then passes the shield (:mod:`locirl_hw.controllers.shield`,
-``shield=True`` by default): no move towards a moving robot, no fast move onto a
-standing one.
+``shield=True`` by default): no move towards a moving robot, none that could touch a
+standing one (judged from the ranging of :mod:`locirl_hw.controllers.ranging`), a
+detour next to a blocked move where one is free, else stop.  The restart draws of a
+stalled robot pass the shield's strict test.  The ranging needs the ring's range and
+the cycle: :meth:`LayeredController.configure` gives them (the daemon from its
+configuration, the simulator from the scenario; default :class:`PhysicalParams`).
 """
 from __future__ import annotations
 
@@ -42,15 +46,20 @@ import random
 import numpy as np
 
 from .. import encoding as enc
-from ..observation import Observation, sensor_objects
+from ..observation import Observation, Reception, sensor_objects
+from ..params import PhysicalParams
 from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
-from .shield import heads_into_objects, shielded
+from .ranging import RangingState, RingView, own_position, sender_motion as sender_motion_of
+from .ranging import update as update_ranging
+from .shield import shield_batch, unsafe
 
 
 UNVISITED = 255
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
+#: sender slots of one robot's ranging (distinct robots received within ranging.MEMORY cycles)
+RANGING_SLOTS = 16
 
 
 def merge_slowest(inputs: list[int]) -> int:
@@ -68,7 +77,8 @@ class LayeredController:
     name = "layered"
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
-                 unstick_after: int = UNSTICK_AFTER, shield: bool = True) -> None:
+                 unstick_after: int = UNSTICK_AFTER, shield: bool = True,
+                 physical: PhysicalParams | None = None) -> None:
         if unstick_after < 0:
             raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
@@ -94,10 +104,58 @@ class LayeredController:
             self._visited_bits = np.packbits(tables.visited).tobytes()
         self._rng = random.Random(seed)
         self._seed = seed
+        self.physical = physical or PhysicalParams()
+        self._ranging = RangingState.empty(1, RANGING_SLOTS)
+        self._slots: dict[int, int] = {}
+
+    def configure(self, physical: PhysicalParams) -> None:
+        """The platform's physical parameters (ring range, cycle, radius) for the ranging."""
+        self.physical = physical
+        self.reset()
 
     def reset(self) -> None:
         self._rng = random.Random(self._seed)
         self._still = 0
+        self._ranging.reset()
+        self._slots.clear()
+
+    def _slot(self, sender_id: int) -> int:
+        """The ranging slot of a sender ID (a slot whose track has lapsed is reused)."""
+        slot = self._slots.get(sender_id)
+        if slot is None:
+            st = self._ranging
+            used = set(self._slots.values())
+            free = [k for k in range(RANGING_SLOTS) if k not in used]
+            if free:
+                slot = free[0]
+            else:  # every slot taken: the one unseen longest
+                slot = int(np.argmax(st.unseen[0]))
+                del self._slots[next(i for i, k in self._slots.items() if k == slot)]
+            st.tracked[0, slot] = False
+            self._slots[sender_id] = slot
+        return slot
+
+    def _ring_view(self, obs: Observation) -> RingView | None:
+        """Update the ranging with this observation; the shield's view (None: nothing received)."""
+        st = self._ranging
+        pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+        robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
+        if not robots and not st.tracked.any():
+            # nothing to range: what update() would do, without the arrays
+            st.prev_pos[0] = pos[0]
+            st.prev_robot[0] = False
+            st.started[0] = True
+            return None
+        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
+        speed = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
+        code = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
+        for k, r in robots:
+            sender[0, k] = self._slot(r.sender_id)
+            speed[0, k] = r.speed
+            code[0, k] = r.code
+        update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical)
+        return RingView(st, np.zeros(1, dtype=np.int64), pos, sender, speed,
+                        np.array([obs.motion_dir]), self.physical)
 
     def _draw_moving(self, row: int) -> int:
         """A stalled robot's choice in ``row``: roulette over its best moving behaviours."""
@@ -157,17 +215,24 @@ class LayeredController:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
         objs = sensor_objects(obs)
+        view = self._ring_view(obs)
         final, trace = self._compose(obs, objs, st)
-        if st:
-            # a stalled robot never starts towards what it senses: redraw, and stand if every draw does
+        # with nothing received no move is unsafe (the common case: no arrays at all)
+        anything = any(o >= 0 for o in objs)
+        objs_a = np.array([objs]) if anything else None
+        if st and anything:
+            # a stalled robot never starts into what the shield's strict test refuses: redraw,
+            # and stand if every draw is refused
             for _ in range(UNSTICK_TRIES - 1):
-                if not heads_into_objects(final, objs):
+                if not unsafe(np.array([final]), objs_a, view, strict=True)[0]:
                     break
                 final, trace = self._compose(obs, objs, st)
-            if heads_into_objects(final, objs):
+            if unsafe(np.array([final]), objs_a, view, strict=True)[0]:
                 final = enc.STOP
         trace["stalled"] = st
         if self.shield:
-            chosen, final = final, shielded(final, objs)
+            chosen = final
+            if anything:
+                final = int(shield_batch(np.array([final]), objs_a, np.array([obs.goal_sector]), view)[0])
             trace["shielded"] = final != chosen
         return Decision(final, trace)

@@ -54,6 +54,9 @@ class RuleController:
         self._last_channels: tuple[ChannelReport, ...] | None = None
         self._last_action = IGNORE
 
+    def configure(self, physical) -> None:
+        """The rules need no physical parameters."""
+
     def reset(self) -> None:
         self._last_channels = None
         self._last_action = IGNORE

@@ -1,86 +1,90 @@
 """The shield: the last check between the layered tables and the wheels.
 
 The LOCISS ring tells a robot *where* another robot is (one of eight sectors), how
-it moves and how fast, but not how far away it is (anything up to ``comm_range``).
-The tables learn what to do about such a situation on average; a collision is the
-one outcome averaging cannot buy back.  So every behaviour the tables choose passes
-one rule that needs nothing but the ring, before it reaches the base:
+it moves and how fast, but not how far away it is.  The tables learn what to do
+about such a situation on average; a collision is the one outcome averaging cannot
+buy back.  So every behaviour the tables choose passes these rules before it
+reaches the base:
 
 * no move towards a **moving** robot: a behaviour whose new motion direction's
   sector, or either neighbouring sector, receives a robot with speed level > 0 is
-  replaced by stop (the other robot is coming, passing or leaving; waiting a cycle
-  costs 0.2 s);
-* no fast move onto a **standing** robot: a behaviour of 20 cm/s or more whose new
-  direction's sector receives a robot at speed 0 is replaced by stop (creeping
-  closer at 10 cm/s stays allowed: a standing robot may be parked on a goal next to
-  this robot's own goal, and the tables must be able to get there).
+  blocked (the other robot is coming, passing or leaving; waiting costs 0.2 s);
+* no move that could touch a **standing** robot: the ranging of
+  :mod:`locirl_hw.controllers.ranging` (sectors seen while the robot moves, and the
+  moment a robot comes within range) keeps the places each received robot can be
+  in; once those are known to within 0.3 m of range, a move is blocked if any of
+  them lies within touching distance (+5 cm) of the path of the next two cycles.
+  Before that, a move of 20 cm/s or more into the standing robot's sector is
+  blocked (creeping closer stays allowed: it may be parked next to this robot's goal).
 
-Reflections (static obstacles) are not shielded: the tables learned those
-(Fig. 15), and goals may lie near walls.  Stopping is always allowed.  Measured on
-500 held-out random instances (``tools/results/eval_batched.md``), with the shipped
-tables the shield cuts the instances with any contact from 168 to 52 and raises
-success from 80 % to 88 % (the shield also keeps robots from starting into each other,
-so fewer stall); stricter variants (blocking the neighbours of a standing robot too, or
-any robot) leave robots waiting for ever and success falls to 30-35 %.
+A blocked move is not simply replaced by stop: the robot tries the directions next to
+it (45 degrees, then 90 degrees either side, the side of its goal first) at the same
+speed, and takes the first one that heads neither into nor beside a moving robot, a
+reflection or a standing robot whose range is not known, and that the ranging does not
+block; if there is none, it stops.  The same strict test guards the stalled robots'
+restart draws (:mod:`locirl_hw.controllers.layered`).  Reflections (static obstacles)
+are otherwise not shielded: the tables learned those (Fig. 15), and goals may lie near
+walls.  Stopping is always allowed.  Measured on 500 held-out random instances
+(``tools/results/eval_batched.md``), see README "Evaluation".
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .. import encoding as enc
+from .ranging import RingView, standing_hazard
 
-#: speed level from which a move onto a standing robot is shielded
+#: speed level from which a move into an unranged standing robot's sector is blocked
 FAST = 2
+#: the detour directions tried for a blocked move: offsets towards the goal's side first
+DETOURS = (1, -1, 2, -2)
 
 
 def _in_or_beside(mask: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(N,): ``mask`` (N, 8 sensors) holds in sensor ``d[i]`` or either neighbour of it."""
     n = np.arange(mask.shape[0])
-    return mask[n, d] | mask[n, (d + 1) % enc.N_DIRECTIONS] | mask[n, (d - 1) % enc.N_DIRECTIONS]
+    return mask[n, d % enc.N_DIRECTIONS] | mask[n, (d + 1) % enc.N_DIRECTIONS] | mask[n, (d - 1) % enc.N_DIRECTIONS]
 
 
-def shielded(b: int, objs: list[int]) -> int:
-    """``b``, or stop if the shield forbids it; ``objs`` are layer-2 object codes by sensor number."""
-    speed = enc.behaviour_speed(b)
-    if speed == 0:
-        return b
-    d = enc.behaviour_offset(b)
-    for k in (-1, 0, 1):
-        o = objs[(d + k) % enc.N_DIRECTIONS]
-        if 0 <= o < enc.OBSTACLE_OBJECT:
-            other_speed = o % enc.N_SPEEDS
-            if other_speed > 0 or (k == 0 and speed >= FAST):
-                return enc.STOP
-    return b
+def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, strict: bool = False) -> np.ndarray:
+    """(N,): moving behaviours the shield blocks; ``objs`` (N, 8) layer-2 object codes by sensor.
 
-
-def shielded_batch(b: np.ndarray, objs: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`shielded`: behaviours (N,), object codes (N, 8) -> behaviours (N,)."""
-    d = enc.behaviour_offset(b)
-    speed = enc.behaviour_speed(b)
-    n = np.arange(b.shape[0])
+    ``strict`` (restarts and detours) also refuses heading into or beside a reflection, and
+    treats standing robots whose range is unknown as :func:`ranging.standing_hazard` does
+    strictly.  ``view`` None: no ranging (every standing robot counts as unranged).
+    """
+    d = enc.behaviour_offset(behaviour)
+    speed = enc.behaviour_speed(behaviour)
     robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
     moving = robot & (objs % enc.N_SPEEDS > 0)
-    standing = robot & ~moving
-    blocked = (speed > 0) & (_in_or_beside(moving, d) | (standing[n, d] & (speed >= FAST)))
-    return np.where(blocked, enc.STOP, b)
+    avoid = moving | (objs == enc.OBSTACLE_OBJECT) if strict else moving
+    bad = _in_or_beside(avoid, d)
+    if view is not None:
+        bad |= standing_hazard(view, d, speed, strict)
+    else:
+        standing = robot & ~moving
+        bad |= _in_or_beside(standing, d) if strict else standing[np.arange(d.shape[0]), d] & (speed >= FAST)
+    return bad & (speed > 0)
 
 
-# --- the stalled robots' restart check (locirl_hw.controllers.layered) ---------------------------
-
-def heads_into_objects(b: int, objs: list[int]) -> bool:
-    """A moving behaviour whose new direction's sensor, or a neighbour of it, receives something.
-
-    ``objs`` by sensor number (relative to the current motion direction, as the behaviour's
-    direction offset is), NO_OBJECT where nothing is received.
-    """
-    if enc.behaviour_speed(b) == 0:
-        return False
-    d = enc.behaviour_offset(b)
-    return any(objs[(d + k) % enc.N_DIRECTIONS] >= 0 for k in (-1, 0, 1))
-
-
-def heads_into_objects_batch(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`heads_into_objects`: (N,), (N, 8) -> (N,)."""
-    d = enc.behaviour_offset(behaviour)
-    return _in_or_beside(objs >= 0, d) & (enc.behaviour_speed(behaviour) > 0)
+def shield_batch(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
+                 view: RingView | None) -> np.ndarray:
+    """The shielded behaviours (N,): the tables' choice, a detour next to it, or stop."""
+    blocked = unsafe(behaviour, objs, view)
+    if not blocked.any():
+        return behaviour
+    out = np.where(blocked, enc.STOP, behaviour)
+    sub = np.flatnonzero(blocked)
+    d = enc.behaviour_offset(behaviour[sub])
+    speed = enc.behaviour_speed(behaviour[sub])
+    toward = np.where((goal_sector[sub] - d) % enc.N_DIRECTIONS <= enc.N_DIRECTIONS // 2, 1, -1)
+    sub_objs, sub_view = objs[sub], None if view is None else view.subset(sub)
+    pending = np.ones(sub.size, bool)
+    for k in DETOURS:
+        alt = enc.behaviour_index((d + k * toward) % enc.N_DIRECTIONS, speed)
+        ok = pending & ~unsafe(alt, sub_objs, sub_view, strict=True)
+        out[sub[ok]] = alt[ok]
+        pending &= ~ok
+        if not pending.any():
+            break
+    return out

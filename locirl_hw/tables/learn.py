@@ -45,7 +45,9 @@ import numpy as np
 
 from .. import encoding as enc
 from ..controllers.layered import UNSTICK_AFTER
-from ..observation import goal_sectors_batch, sensor_objects_batch
+from ..controllers.ranging import RangingState, RingView, own_position, sender_motion
+from ..controllers.ranging import update as update_ranging
+from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
 from .policy import BatchPolicy
@@ -159,20 +161,42 @@ def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.nda
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
 
+def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray) -> RingView:
+    """Update the ranging of every robot of a batch (rows w * R + i) and view the deciding ones.
+
+    The same inputs the runtime controller takes from its observation: its position in the
+    goal frame (from the body-frame goal bearing and distance) and, per physical channel,
+    the robot received (sender index as slot), its speed and its motion direction.
+    """
+    n_rows = world.n_worlds * world.n_robots
+    delta = world.goal - world.pos
+    bearing = np.arctan2(delta[..., 1], delta[..., 0]) - world.heading
+    pos = own_position(bearing.reshape(-1), np.hypot(delta[..., 0], delta[..., 1]).reshape(-1))
+    robot = sensing.kind == Reception.ROBOT
+    sender = np.where(robot, sensing.sender, -1).reshape(n_rows, enc.N_DIRECTIONS)
+    speed = np.where(robot, sensing.speed, 0).reshape(n_rows, enc.N_DIRECTIONS)
+    motion = sender_motion(sensing.code).reshape(n_rows, enc.N_DIRECTIONS)
+    update_ranging(state, pos, deciding.reshape(-1), sender, speed, motion, world.params)
+    rows = idx[0] * world.n_robots + idx[1]
+    return RingView(state, rows, pos[rows], sender[rows], speed[rows], world.motion_dir[idx], world.params)
+
+
 def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.random.Generator,
                    unstick_after: int = UNSTICK_AFTER) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
     Robots decide until they reach their goals, as deployed: one that has stood still
     ``unstick_after`` cycles (its own speed 0 in that many observations, this one included;
-    0: never) counts as stalled.  A world past its cycles just stands.  Returns the contact
-    events per world (robot pairs and static) and the least robot gap per world (m).
+    0: never) counts as stalled, and every robot keeps the ranging its shield judges by
+    (:mod:`locirl_hw.controllers.ranging`).  A world past its cycles just stands.  Returns
+    the contact events per world (robot pairs and static) and the least robot gap per world (m).
     """
     n = world.n_worlds
     still = np.zeros((n, world.n_robots), dtype=np.int64)
     collisions = np.zeros(n, dtype=np.int64)
     gap = np.full(n, np.inf)
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
+    ranging = RangingState.empty(n * world.n_robots, world.n_robots)
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -182,8 +206,9 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         idx = np.nonzero(deciding)
         still = np.where(world.speed == 0, still + 1, 0)
         stalled = still[idx] >= unstick_after if unstick_after > 0 else None
+        view = ring_view(world, sensing, idx, ranging, deciding)
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled).behaviour
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view).behaviour
         res = world.step(behaviour)
         events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + res.new_static_contacts.sum(axis=1)
         collisions += np.where(running, events, 0)

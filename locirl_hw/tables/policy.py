@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
-from ..controllers.shield import heads_into_objects_batch, shielded_batch
+from ..controllers.ranging import RingView
+from ..controllers.shield import shield_batch, unsafe
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -107,30 +108,38 @@ class BatchPolicy:
         return b
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
-                rng: np.random.Generator, stalled: np.ndarray | None = None) -> Forward:
+                rng: np.random.Generator, stalled: np.ndarray | None = None,
+                view: RingView | None = None) -> Forward:
         """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8).
 
         ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
         draw among each row's best moving behaviours (see :mod:`locirl_hw.controllers.layered`).
+        ``view``: the ranging of the N robots for the shield (None: no ranging, every standing
+        robot counts as unranged).
         """
         st = stalled if stalled is not None and stalled.any() else None
         fwd = self._compose(goal_sector, speed, objs, rng, st)
         if st is not None:
-            self._redraw_stalled(fwd, goal_sector, speed, objs, rng, st)
+            self._redraw_stalled(fwd, goal_sector, speed, objs, rng, st, view)
         if self.shield:  # last, as in the runtime controller
-            fwd.behaviour = shielded_batch(fwd.behaviour, objs)
+            fwd.behaviour = shield_batch(fwd.behaviour, objs, goal_sector, view)
         return fwd
 
     def _redraw_stalled(self, fwd: Forward, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
-                        rng: np.random.Generator, st: np.ndarray) -> None:
-        # a stalled robot never starts towards what it senses (as the runtime controller)
-        bad = st & heads_into_objects_batch(fwd.behaviour, objs)
+                        rng: np.random.Generator, st: np.ndarray, view: RingView | None) -> None:
+        # a stalled robot never starts into what the shield's strict test refuses (as the runtime)
+        def refused(b: np.ndarray, sub: np.ndarray) -> np.ndarray:
+            return unsafe(b, objs[sub], None if view is None else view.subset(sub), strict=True)
+
+        bad = st.copy()
+        sub = np.flatnonzero(st)
+        bad[sub] = refused(fwd.behaviour[sub], sub)
         for _ in range(UNSTICK_TRIES - 1):
             if not bad.any():
                 break
             sub = np.flatnonzero(bad)
             again = self._compose(goal_sector[sub], speed[sub], objs[sub], rng, np.ones(sub.size, dtype=bool))
-            ok = ~heads_into_objects_batch(again.behaviour, objs[sub])
+            ok = ~refused(again.behaviour, sub)
             fwd.behaviour[sub[ok]] = again.behaviour[ok]
             bad[sub[ok]] = False
         fwd.behaviour[bad] = enc.STOP

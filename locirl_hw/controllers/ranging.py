@@ -1,0 +1,264 @@
+"""Where the robots a robot receives can be: ranging from the ring and the robot's own motion.
+
+The LOCISS ring gives a bearing sector, never a range.  But a robot knows how it
+moved (odometry: its goal vector in the body frame changes by exactly its own
+displacement, since the omnidirectional base keeps its body orientation), and
+the ring says how every other robot moves (relative direction and speed level).
+So the set of places a received robot can be in shrinks as the robot moves:
+
+* a robot first received while this one moved, on a channel that received no
+  robot (and had no robot beside it) in the cycle before, cannot have been hidden
+  by another robot (an occluder would stand on the line of sight, in the same
+  sector, nearer, and be received instead): it has just come within
+  ``comm_range``, so its range is between ``comm_range`` minus the two robots'
+  moves in one cycle and ``comm_range``;
+* otherwise (first cycle, a robot that was hidden, a channel that was busy) its
+  range is anything from touching (``2r``) to ``comm_range``;
+* every later cycle the candidates are moved by the sender's reported motion
+  (speed level and direction, what it executed in the cycle just ended) and the
+  ones more than ``GRID_SLACK`` outside the receiving sector or the reception
+  range are dropped.  If none is left (a blocked or accelerating robot,
+  odometry error), the track starts again from the full sector.  A moving sender
+  that is not received in a cycle may have done anything meanwhile: its track ends;
+  a standing one is kept for ``MEMORY`` cycles.
+
+Each track is a fixed grid of candidate points (``N_RANGES`` ranges x
+``N_ANGLES`` bearings across the sector) in the *goal frame*: body axes, origin
+at the robot's goal.  The robot's own position in that frame is minus its goal
+vector, so no pose beyond what the controller already gets is needed; a jump of
+the goal vector larger than a cycle's move (a new goal) drops every track.
+
+:func:`standing_hazard` then tells the shield (:mod:`locirl_hw.controllers.shield`)
+whether a move could touch a *standing* robot within the look-ahead: some
+candidate of a standing robot's track lies within touching distance (plus a
+margin for the grid spacing) of the segment the robot would sweep.  Only tracks
+whose candidates span at most ``RANGED_SPREAD`` of range are judged so; for the
+others the range is not known and the shield falls back to sector rules.
+
+Everything is vectorised over B robots and J sender slots (the batched evaluation
+uses B = worlds x robots, J = robots per world; the runtime controller B = 1 and
+one slot per sender ID it has seen), so that both paths run the same arithmetic.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import encoding as enc
+from ..params import SPEED_LEVELS, PhysicalParams
+
+_SPEED_MPS = np.asarray(SPEED_LEVELS)
+
+#: candidate grid of one track: ranges x bearings across the sector (edges included)
+N_RANGES = 9
+N_ANGLES = 9
+#: how far (m) a candidate may lie outside the receiving sector and still count: at least the
+#: largest distance of a point of the sector from the nearest grid point (0.077 m for the full
+#: range band at the defaults)
+GRID_SLACK = 0.08
+#: a track not received for this many cycles is dropped
+MEMORY = 5
+#: cycles of motion the shield looks ahead (the next decision can still stop)
+LOOKAHEAD = 2.0
+#: extra clearance (m) beyond touching for the hazard test: the true place may lie that far
+#: from the nearest candidate
+MARGIN = GRID_SLACK
+#: a track whose candidates span at most this range (m) counts as ranged
+RANGED_SPREAD = 0.3
+
+
+@dataclass
+class RangingState:
+    """Tracks of B robots over J sender slots (all arrays are updated in place)."""
+
+    cand: np.ndarray  # (B, J, K, 2) float64 candidate positions, goal frame
+    valid: np.ndarray  # (B, J, K) bool
+    tracked: np.ndarray  # (B, J) bool
+    unseen: np.ndarray  # (B, J) int64 cycles since the sender was last received
+    velocity: np.ndarray  # (B, J, 2) the sender's last reported move per cycle (m), goal frame
+    prev_pos: np.ndarray  # (B, 2) own position in the goal frame at the last update
+    prev_robot: np.ndarray  # (B, 8) bool: channel received a robot at the last update
+    started: np.ndarray  # (B,) bool: there was a last update
+
+    @classmethod
+    def empty(cls, n_robots: int, n_slots: int) -> "RangingState":
+        k = N_RANGES * N_ANGLES
+        return cls(np.zeros((n_robots, n_slots, k, 2)), np.zeros((n_robots, n_slots, k), bool),
+                   np.zeros((n_robots, n_slots), bool), np.zeros((n_robots, n_slots), np.int64),
+                   np.zeros((n_robots, n_slots, 2)),
+                   np.zeros((n_robots, 2)), np.zeros((n_robots, enc.N_DIRECTIONS), bool),
+                   np.zeros(n_robots, bool))
+
+    def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
+        """Forget everything about robots ``rows`` (a new run or a new goal)."""
+        self.tracked[rows] = False
+        self.valid[rows] = False
+        self.started[rows] = False
+        self.prev_robot[rows] = False
+
+
+_FRAC_R = np.linspace(0.0, 1.0, N_RANGES)
+_FRAC_A = np.linspace(-0.5, 0.5, N_ANGLES)
+
+
+def sector_candidates(origin: np.ndarray, channel: np.ndarray, r_lo: np.ndarray,
+                      r_hi: np.ndarray) -> np.ndarray:
+    """(N, K, 2) grid over channel ``channel``'s sector (body frame) between ranges r_lo..r_hi."""
+    r = r_lo[:, None] + (r_hi - r_lo)[:, None] * _FRAC_R[None, :]  # (N, NR)
+    a = (channel[:, None] + _FRAC_A[None, :]) * enc.SECTOR  # (N, NA)
+    x = r[:, :, None] * np.cos(a)[:, None, :]
+    y = r[:, :, None] * np.sin(a)[:, None, :]
+    n = origin.shape[0]
+    return np.stack([x.reshape(n, -1) + origin[:, 0:1], y.reshape(n, -1) + origin[:, 1:2]], axis=-1)
+
+
+def in_sector(cand: np.ndarray, origin: np.ndarray, channel: np.ndarray, phys: PhysicalParams) -> np.ndarray:
+    """(N, K): candidates (N, K, 2) within ``GRID_SLACK`` of channel ``channel``'s sector seen
+    from ``origin`` (N, 2), and of the reception range.
+
+    The slack is the grid's own spacing: the true place lies in the sector, and within the
+    slack of some grid point, so that point is never dropped while the model holds.
+    """
+    d = cand - origin[:, None, :]
+    dist = np.hypot(d[..., 0], d[..., 1])
+    off = np.arctan2(d[..., 1], d[..., 0]) - channel[:, None] * enc.SECTOR
+    excess = np.abs((off + np.pi) % (2 * np.pi) - np.pi) - enc.SECTOR / 2
+    # distance to the sector: 0 inside, to its nearer edge ray beside it, to its apex behind it
+    outside = np.where(excess <= 0.0, 0.0, np.where(excess < np.pi / 2, dist * np.sin(excess), dist))
+    return ((outside <= GRID_SLACK) & (dist <= phys.comm_range + GRID_SLACK)
+            & (dist >= 2 * phys.robot_radius - GRID_SLACK))
+
+
+def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.ndarray,
+           speed: np.ndarray, direction: np.ndarray, phys: PhysicalParams) -> None:
+    """One cycle's observations of the robots ``live`` (B,) into their tracks.
+
+    ``pos`` (B, 2): own position in the goal frame (minus the body-frame goal vector);
+    per physical channel (B, 8): ``sender`` slot received there (-1: no robot), its
+    ``speed`` level and its motion ``direction`` as a body sector of this robot
+    (own motion direction + relative direction).
+    """
+    B, J = state.tracked.shape
+    moved = np.hypot(*(pos - state.prev_pos).T)
+    # a new goal (or the first cycle after a reset) moves the frame: start again
+    jump = state.started & (moved > 2.0 * phys.max_speed * phys.cycle)
+    if jump.any():
+        state.reset(jump & live)
+    robot_here = sender >= 0
+    b_i, k_i = np.nonzero(robot_here & live[:, None])
+    j_i = sender[b_i, k_i]
+    seen = np.zeros((B, J), bool)
+    seen[b_i, j_i] = True
+    # a moving sender not received this cycle (out of range, or behind a nearer robot on the
+    # same channel) may have done anything meanwhile: its track starts again when it is back;
+    # a standing one is kept a few cycles (a robot parked on its goal does not move)
+    hidden = state.tracked & ~seen & live[:, None]
+    state.tracked &= ~(hidden & (state.velocity != 0.0).any(axis=2))
+    # move every received sender's candidates by what it executed in the cycle just ended
+    step = _SPEED_MPS[speed[b_i, k_i]] * phys.cycle
+    ang = direction[b_i, k_i] * enc.SECTOR
+    state.velocity[b_i, j_i, 0] = step * np.cos(ang)
+    state.velocity[b_i, j_i, 1] = step * np.sin(ang)
+    old = state.tracked[b_i, j_i]
+    if old.any():
+        bo, jo = b_i[old], j_i[old]
+        state.cand[bo, jo] += state.velocity[bo, jo][:, None, :]
+        state.valid[bo, jo] &= in_sector(state.cand[bo, jo], pos[bo], k_i[old], phys)
+        lost = ~state.valid[bo, jo].any(axis=1)
+        old[np.flatnonzero(old)[lost]] = False  # start again from the whole sector
+    new = ~old
+    if new.any():
+        bn, jn, kn = b_i[new], j_i[new], k_i[new]
+        busy = (state.prev_robot[bn, kn] | state.prev_robot[bn, (kn + 1) % enc.N_DIRECTIONS]
+                | state.prev_robot[bn, (kn - 1) % enc.N_DIRECTIONS])
+        # just come within range: only if nothing could have hidden it and somebody moved
+        closing = moved[bn] + step[new]
+        onset = state.started[bn] & ~busy & (closing > 1e-6) & ~state.tracked[bn, jn]
+        r_hi = np.full(bn.size, phys.comm_range)
+        r_lo = np.where(onset, np.maximum(phys.comm_range - closing - 0.02, 2 * phys.robot_radius),
+                        2 * phys.robot_radius)
+        state.cand[bn, jn] = sector_candidates(pos[bn], kn, r_lo, r_hi)
+        state.valid[bn, jn] = in_sector(state.cand[bn, jn], pos[bn], kn, phys)
+        state.tracked[bn, jn] = True
+    # senders not received: kept a few cycles (hidden for a moment), then forgotten
+    rows = live[:, None]
+    state.unseen[:] = np.where(rows & seen, 0, np.where(rows, state.unseen + 1, state.unseen))
+    state.tracked &= ~(rows & (state.unseen > MEMORY))
+    state.prev_pos[live] = pos[live]
+    state.prev_robot[live] = robot_here[live]
+    state.started |= live
+
+
+def segment_distance(points: np.ndarray, a: np.ndarray, ab: np.ndarray) -> np.ndarray:
+    """(N, K): distance of points (N, K, 2) from segments a (N, 2) + t ab, t in [0, 1]."""
+    ap = points - a[:, None, :]
+    l2 = np.maximum((ab * ab).sum(axis=1), 1e-12)
+    t = np.clip((ap * ab[:, None, :]).sum(axis=2) / l2[:, None], 0.0, 1.0)
+    d = ap - t[..., None] * ab[:, None, :]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+def own_position(goal_bearing: np.ndarray, goal_distance: np.ndarray) -> np.ndarray:
+    """(N, 2) the robot's position in its goal frame: minus its body-frame goal vector."""
+    return np.stack([-goal_distance * np.cos(goal_bearing), -goal_distance * np.sin(goal_bearing)], axis=-1)
+
+
+def sender_motion(code: np.ndarray) -> np.ndarray:
+    """(..., 8) body sector of the received robots' motion, per physical channel k:
+    own motion direction + relative direction ``(n + 4 - c)`` = ``k + 4 - c``."""
+    return (np.arange(enc.N_DIRECTIONS) + 4 - code) % enc.N_DIRECTIONS
+
+
+@dataclass
+class RingView:
+    """What one cycle's ring and odometry say about N deciding robots, for the shield."""
+
+    state: RangingState
+    rows: np.ndarray  # (N,) the robots' rows in ``state``
+    pos: np.ndarray  # (N, 2) own positions, goal frame
+    sender: np.ndarray  # (N, 8) sender slot per physical channel (-1: no robot)
+    speed: np.ndarray  # (N, 8) the senders' speed levels
+    motion_dir: np.ndarray  # (N,) own motion direction (body sector)
+    phys: PhysicalParams
+
+    def subset(self, idx: np.ndarray) -> "RingView":
+        return RingView(self.state, self.rows[idx], self.pos[idx], self.sender[idx], self.speed[idx],
+                        self.motion_dir[idx], self.phys)
+
+
+def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, strict: bool) -> np.ndarray:
+    """(N,): the moves (direction offset, speed level) could touch a received standing robot.
+
+    A *ranged* track (its candidates span at most ``RANGED_SPREAD`` of range) is judged by
+    geometry: some candidate within touching distance plus ``MARGIN`` of the segment the
+    robot sweeps in ``LOOKAHEAD`` cycles.  An unranged one by the sector alone: ``strict``
+    forbids any move into its sector or beside it (restarts, detours), otherwise only a move
+    of 20 cm/s or more into its sector (creeping closer stays allowed: it may be parked next
+    to this robot's goal).
+    """
+    n = offset.shape[0]
+    hazard = np.zeros(n, bool)
+    standing = (view.sender >= 0) & (view.speed == 0) & (speed > 0)[:, None]
+    r_i, k_i = np.nonzero(standing)
+    if r_i.size == 0:
+        return hazard
+    move_dir = (view.motion_dir + offset) % enc.N_DIRECTIONS
+    off = (k_i - move_dir[r_i]) % enc.N_DIRECTIONS
+    if strict:
+        sector_rule = (off <= 1) | (off == enc.N_DIRECTIONS - 1)
+    else:
+        sector_rule = (off == 0) & (speed[r_i] >= 2)
+    st = view.state
+    b, j = view.rows[r_i], view.sender[r_i, k_i]
+    length = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
+    ang = move_dir[r_i] * enc.SECTOR
+    ab = np.stack([length * np.cos(ang), length * np.sin(ang)], axis=1)
+    cand, valid = st.cand[b, j], st.valid[b, j]
+    near = (segment_distance(cand, view.pos[r_i], ab) < 2 * view.phys.robot_radius + MARGIN) & valid
+    rel = cand - view.pos[r_i][:, None, :]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    spread = np.where(valid, dist, -np.inf).max(axis=1) - np.where(valid, dist, np.inf).min(axis=1)
+    ranged = st.tracked[b, j] & (spread <= RANGED_SPREAD)
+    np.logical_or.at(hazard, r_i, np.where(ranged, near.any(axis=1), sector_rule))
+    return hazard

@@ -1,0 +1,129 @@
+"""Ranging from the ring and the robot's own motion, and the shield that judges by it."""
+import numpy as np
+
+from locirl_hw import encoding as enc
+from locirl_hw.controllers import ranging as rg
+from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.params import PhysicalParams
+from locirl_hw.tables.learn import ring_view
+from locirl_hw.tables.scores import ScoreTables
+from sim_bus.runner import run_direct
+from sim_bus.scenario import RobotSpec, Scenario
+from sim_bus.world import World
+
+PHYS = PhysicalParams()
+FULL_AHEAD = enc.behaviour_index(0, 3)
+
+
+def _track_past(standing_at, steps=30):
+    """Robot 0 drives along +x at full speed past robot 1 standing at ``standing_at``."""
+    world = World(PHYS, 1, 2, seed=0)
+    world.pos[0, 0] = (0.0, 0.0)
+    world.goal[0, 0] = (5.0, 0.0)
+    world.pos[0, 1] = standing_at
+    world.goal[0, 1] = (9.0, 9.0)
+    world.reset_contacts(np.ones(1, bool))
+    state = rg.RangingState.empty(2, 2)
+    deciding = np.array([[True, False]])
+    out = []
+    for _ in range(steps):
+        sensing = world.sense()
+        view = ring_view(world, sensing, np.nonzero(deciding), state, deciding)
+        if state.tracked[0, 1]:
+            cand = state.cand[0, 1][state.valid[0, 1]]
+            truth = world.pos[0, 1] - world.goal[0, 0]
+            error = float(np.min(np.hypot(*(cand - truth).T)))
+            hazard = bool(rg.standing_hazard(view, np.array([0]), np.array([3]), strict=False)[0])
+            dist = float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0])))
+            out.append((dist, error, hazard))
+        world.step(np.array([[FULL_AHEAD, enc.STOP]]))
+    return out
+
+
+def test_a_robot_coming_into_range_is_ranged_from_that_moment():
+    seen = _track_past((2.0, 0.35))
+    assert seen, "robot 1 comes within range"
+    assert seen[0][0] > PHYS.comm_range - 2 * PHYS.max_speed * PHYS.cycle
+    # the true place stays among the candidates (within the grid's spacing) all the way
+    assert max(e for _, e, _ in seen) < 0.05
+    # the path passes 0.35 m from its centre: blocked before touching, not at first sight
+    assert not seen[0][2]
+    first_block = next(d for d, _, h in seen if h)
+    assert 2 * PHYS.robot_radius < first_block < 2 * PHYS.robot_radius + 0.25
+
+
+def test_a_robot_beside_the_path_does_not_block_it():
+    seen = _track_past((2.0, 0.62))
+    assert seen and not any(h for _, _, h in seen)
+    assert max(e for _, e, _ in seen) < 0.05
+
+
+def _scenario(standing_at, duration=40.0):
+    return Scenario(name="pass", duration=duration, params=PHYS, walls=(), obstacles=(),
+                    robots=(RobotSpec(1, (0.0, 0.0), (4.0, 0.0)), RobotSpec(2, standing_at, standing_at)))
+
+
+def _goal_seeking_tables() -> ScoreTables:
+    t = ScoreTables.fresh()
+    t.visited[:] = False  # nothing learned: every robot heads straight for its goal
+    return t.quantised()
+
+
+def test_the_shield_steers_round_a_parked_robot_it_would_graze():
+    tables = _goal_seeking_tables()
+    scenario = _scenario((2.0, 0.3))
+    blind = run_direct(scenario, lambda s: LayeredController(tables, shield=False), "layered", record=False)
+    assert blind.summary["collisions"] >= 1
+    shielded = run_direct(scenario, lambda s: LayeredController(tables), "layered", record=False)
+    assert shielded.summary["collisions"] == 0 and shielded.summary["success"]
+
+
+def test_a_robot_passing_at_a_safe_distance_is_not_slowed():
+    tables = _goal_seeking_tables()
+    free = run_direct(_scenario((2.0, 0.7)), lambda s: LayeredController(tables), "layered", record=False)
+    alone = run_direct(_scenario((9.0, 9.0)), lambda s: LayeredController(tables), "layered", record=False)
+    assert free.summary["collisions"] == 0 and free.summary["success"]
+    assert free.summary["time_to_goal"] == alone.summary["time_to_goal"]
+
+
+def _update(state, pos, sender_slot=None, speed=0, channel=0, direction=0):
+    sender = np.full((1, 8), -1)
+    spd = np.zeros((1, 8), np.int64)
+    motion = np.zeros((1, 8), np.int64)
+    if sender_slot is not None:
+        sender[0, channel] = sender_slot
+        spd[0, channel] = speed
+        motion[0, channel] = direction
+    rg.update(state, np.array([pos], float), np.ones(1, bool), sender, spd, motion, PHYS)
+
+
+def test_tracks_lapse_and_a_new_goal_drops_them():
+    state = rg.RangingState.empty(1, 2)
+    _update(state, (-3.0, 0.0))
+    _update(state, (-2.94, 0.0), sender_slot=0, speed=0)
+    _update(state, (-2.88, 0.0), sender_slot=1, speed=2, channel=1, direction=4)
+    assert state.tracked[0].tolist() == [True, True]
+    # neither received: the moving one may have gone anywhere, the standing one is kept a while
+    _update(state, (-2.82, 0.0))
+    assert state.tracked[0].tolist() == [True, False]
+    for _ in range(rg.MEMORY):
+        _update(state, (-2.82, 0.0))
+    assert not state.tracked[0].any()
+    _update(state, (-2.82, 0.0), sender_slot=0)
+    assert state.tracked[0, 0]
+    _update(state, (1.5, 1.0), sender_slot=0)  # a new goal: the frame jumped
+    # the old track is gone; robot 0 is tracked again, from the whole sector (no onset)
+    cand = state.cand[0, 0][state.valid[0, 0]]
+    r = np.hypot(*(cand - (1.5, 1.0)).T)
+    assert r.max() - r.min() > rg.RANGED_SPREAD
+
+
+def test_the_runtime_controller_reuses_slots_of_lapsed_senders():
+    ctl = LayeredController(_goal_seeking_tables())
+    from locirl_hw.observation import ChannelReport, Observation, Reception
+
+    for sender in range(2, 2 + 3 * 16):
+        ch = [ChannelReport()] * 8
+        ch[2] = ChannelReport(Reception.ROBOT, sender, 0, 0)
+        ctl.decide(Observation(tuple(ch), 0, 0, 0.0, 3.0))
+    assert len(ctl._slots) <= 16
