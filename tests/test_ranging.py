@@ -53,7 +53,7 @@ def test_a_robot_coming_into_range_is_ranged_from_that_moment():
 
 
 def test_a_robot_beside_the_path_does_not_block_it():
-    seen = _track_past((2.0, 0.62))
+    seen = _track_past((2.0, 0.7))  # 0.4 m touching + margin + the grid slack of the candidates
     assert seen and not any(h for _, _, h in seen)
     assert max(e for _, e, _ in seen) < 0.05
 
