@@ -35,7 +35,7 @@ def evaluate(make_controller: ControllerFactory, controller_name: str,
     fams = fams if fams is not None else families()
     return [FamilyResult(name, [run_direct(s, make_controller, controller_name, seed=seed, record=False).summary
                                 for s in scens])
-            for name, scens in fams.items()]
+            for name, scens in fams.items() if scens]  # `--random 0` asks for no random family
 
 
 def format_table(results: list[FamilyResult], controller: str) -> str:

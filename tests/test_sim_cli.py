@@ -41,3 +41,11 @@ def test_missing_scenario_exits_2():
     out = subprocess.run([sys.executable, "-m", "locirl_hw.cli", "sim", "no_such_scenario"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "no shipped scenario" in out.stderr
+
+
+def test_eval_without_random_instances(capsys):
+    from locirl_hw.cli import main
+
+    assert main(["eval", "--controller", "rules", "--random", "0", "--circles", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "circle4" in out and "random6" not in out

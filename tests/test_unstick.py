@@ -191,3 +191,26 @@ def test_shield_properties(b, objs, goal):
         for k in (-1, 0, 1):
             o = objs[(d + k) % 8]
             assert not (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0), "towards a moving robot"
+
+
+def test_a_stalled_robot_whose_every_draw_is_refused_heads_beside_its_goal():
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 1.0
+    t.scores[:, enc.STOP] = 200.0
+    rows = single_row(0, enc.robot_object(enc.BACK, 0), np.arange(enc.N_BEHAVIOURS))
+    # the three best moves all head into or beside the robot ahead
+    t.scores[np.ix_(rows, [enc.behaviour_index(0, 1), enc.behaviour_index(1, 1), enc.behaviour_index(7, 1)])] = 100.0
+    _, first, _ = LAYERS[2]
+    t.visited[first:] = False
+    t = t.quantised()
+    ctl = LayeredController(t, unstick_after=1)
+    d = ctl.decide(head_on())
+    assert d.trace["stalled"]
+    # straight on and 45 degrees either side are refused; 90 degrees left (the goal's side
+    # on a tie) is free
+    assert d.behaviour == enc.behaviour_index(2, enc.N_SPEEDS - 1)
+    pol = BatchPolicy(t.scores.astype(np.float32), t.visited)
+    fwd = pol.forward(np.array([head_on().goal_sector]), np.zeros(1, dtype=np.int64),
+                      np.array([sensor_objects(head_on())]), np.random.default_rng(0), np.ones(1, dtype=bool))
+    assert fwd.behaviour.tolist() == [d.behaviour]

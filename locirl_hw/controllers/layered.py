@@ -26,10 +26,11 @@ short of its goal therefore selects, in every layer, by roulette among the row's
 row whose moving behaviours are all disabled still stops), until it moves again.
 Roulette is the paper's own selection rule; the restriction to the best moving
 behaviours keeps the draw away from the ones the table learned to avoid.  A draw
-that would head into a sector that receives something (a robot or a reflection),
-or a sector next to one, is drawn again (``UNSTICK_TRIES`` draws in all); if every
-draw does, the robot stands for another cycle: a restart never starts towards
-what the robot senses.
+that the shield's strict test refuses (into or beside a moving robot, a reflection
+or a standing robot of unknown range, or near a ranged standing one) is drawn again
+(``UNSTICK_TRIES`` draws in all); if every draw is refused, the robot heads for its
+goal, or 45 / 90 degrees beside it, whichever the strict test lets through, and
+stands only if none is (:func:`locirl_hw.controllers.shield.restart_towards_goal`).
 
 Every final behaviour then passes the shield (:mod:`locirl_hw.controllers.shield`,
 ``shield=True`` by default): no move towards a moving robot, none that could touch a
@@ -52,7 +53,7 @@ from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_r
 from .base import Decision, goal_behaviour
 from .ranging import RangingState, RingView, own_position, sender_motion as sender_motion_of
 from .ranging import update as update_ranging
-from .shield import shield_batch, unsafe
+from .shield import restart_towards_goal, shield_batch, unsafe
 
 
 UNVISITED = 255
@@ -228,7 +229,7 @@ class LayeredController:
                     break
                 final, trace = self._compose(obs, objs, st)
             if unsafe(np.array([final]), objs_a, view, strict=True)[0]:
-                final = enc.STOP
+                final = int(restart_towards_goal(objs_a, np.array([obs.goal_sector]), view)[0])
         trace["stalled"] = st
         if self.shield:
             chosen = final

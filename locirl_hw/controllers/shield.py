@@ -67,24 +67,39 @@ def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, stric
     return bad & (speed > 0)
 
 
+def first_free(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray, view: RingView | None,
+               offsets: tuple[int, ...] = DETOURS) -> np.ndarray:
+    """(N,): the first of ``behaviour`` turned by ``offsets`` (towards the goal's side first; same
+    speed) that the strict test lets through, or stop."""
+    d = enc.behaviour_offset(behaviour)
+    speed = enc.behaviour_speed(behaviour)
+    toward = np.where((goal_sector - d) % enc.N_DIRECTIONS <= enc.N_DIRECTIONS // 2, 1, -1)
+    out = np.full(behaviour.shape[0], enc.STOP, dtype=np.int64)
+    pending = np.ones(behaviour.shape[0], bool)
+    for k in offsets:
+        alt = enc.behaviour_index((d + k * toward) % enc.N_DIRECTIONS, speed)
+        ok = pending & ~unsafe(alt, objs, view, strict=True)
+        out[ok] = alt[ok]
+        pending &= ~ok
+        if not pending.any():
+            break
+    return out
+
+
 def shield_batch(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
                  view: RingView | None) -> np.ndarray:
     """The shielded behaviours (N,): the tables' choice, a detour next to it, or stop."""
     blocked = unsafe(behaviour, objs, view)
     if not blocked.any():
         return behaviour
-    out = np.where(blocked, enc.STOP, behaviour)
+    out = behaviour.copy()
     sub = np.flatnonzero(blocked)
-    d = enc.behaviour_offset(behaviour[sub])
-    speed = enc.behaviour_speed(behaviour[sub])
-    toward = np.where((goal_sector[sub] - d) % enc.N_DIRECTIONS <= enc.N_DIRECTIONS // 2, 1, -1)
-    sub_objs, sub_view = objs[sub], None if view is None else view.subset(sub)
-    pending = np.ones(sub.size, bool)
-    for k in DETOURS:
-        alt = enc.behaviour_index((d + k * toward) % enc.N_DIRECTIONS, speed)
-        ok = pending & ~unsafe(alt, sub_objs, sub_view, strict=True)
-        out[sub[ok]] = alt[ok]
-        pending &= ~ok
-        if not pending.any():
-            break
+    out[sub] = first_free(behaviour[sub], objs[sub], goal_sector[sub], None if view is None else view.subset(sub))
     return out
+
+
+def restart_towards_goal(objs: np.ndarray, goal_sector: np.ndarray, view: RingView | None) -> np.ndarray:
+    """(N,): a stalled robot whose every draw was refused heads for its goal at full speed, or
+    45 / 90 degrees beside it (goal side first), whichever the strict test lets through; else stop."""
+    goal = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
+    return first_free(goal, objs, goal_sector, view, offsets=(0,) + DETOURS)

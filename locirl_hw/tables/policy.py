@@ -13,7 +13,7 @@ import numpy as np
 
 from .. import encoding as enc
 from ..controllers.ranging import RingView
-from ..controllers.shield import shield_batch, unsafe
+from ..controllers.shield import restart_towards_goal, shield_batch, unsafe
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -142,7 +142,10 @@ class BatchPolicy:
             ok = ~refused(again.behaviour, sub)
             fwd.behaviour[sub[ok]] = again.behaviour[ok]
             bad[sub[ok]] = False
-        fwd.behaviour[bad] = enc.STOP
+        if bad.any():
+            sub = np.flatnonzero(bad)
+            fwd.behaviour[sub] = restart_towards_goal(objs[sub], goal_sector[sub],
+                                                      None if view is None else view.subset(sub))
 
     def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                  rng: np.random.Generator, st: np.ndarray | None) -> Forward:
