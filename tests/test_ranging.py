@@ -122,8 +122,10 @@ def test_the_runtime_controller_reuses_slots_of_lapsed_senders():
     ctl = LayeredController(_goal_seeking_tables())
     from locirl_hw.observation import ChannelReport, Observation, Reception
 
-    for sender in range(2, 2 + 3 * 16):
+    from locirl_hw.controllers.layered import RANGING_SLOTS
+
+    for sender in range(2, 2 + 3 * RANGING_SLOTS):
         ch = [ChannelReport()] * 8
         ch[2] = ChannelReport(Reception.ROBOT, sender, 0, 0)
         ctl.decide(Observation(tuple(ch), 0, 0, 0.0, 3.0))
-    assert len(ctl._slots) <= 16
+    assert len(ctl._slots) <= RANGING_SLOTS

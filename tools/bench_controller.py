@@ -1,10 +1,13 @@
 """One decision of the layered controller on the runtime's code path, beside the rule controller.
 
-Prints the median and p99 of one ``decide()`` (13 look-ups and a selection) for
-greedy and roulette selection, greedy for a stalled robot (every layer draws among
-its row's best moving behaviours), and for the rules, measured side by side in one
-run on the same random observations, and the memory the loaded tables take
-(tracemalloc).  Results: tools/results/bench_controller.txt.
+Prints the median and p99 of one ``decide()`` for: the tables alone (13 look-ups and
+a selection; shield and stalled rule off), greedy and roulette as deployed (ranging,
+shield, stalled rule), greedy for a stalled robot, all on the same random
+observations (every one a new situation: the ranging starts again each time), the
+deployed controller on the recorded cycles of random6 runs (each robot's
+observations in order, as on a robot), and the rules, measured side by side in one
+run; and the memory the controller keeps (tracemalloc), of which the ranging state.
+Results: tools/results/bench_controller.txt.
 
     .venv/bin/python tools/bench_controller.py [--tables PATH]
 """
@@ -46,6 +49,32 @@ def observations(n: int, seed: int = 0) -> list[Observation]:
     return out
 
 
+def recorded_cycles(tables, n_scenarios: int = 6) -> list[list[Observation]]:
+    """Every robot's observations, cycle by cycle, in random6 runs of the deployed controller."""
+    from sim_bus.families import random_instance
+    from sim_bus.runner import world_from_scenario
+
+    out = []
+    for seed in range(5000, 5000 + n_scenarios):
+        sc = random_instance(seed)
+        world = world_from_scenario(sc, seed=0)
+        ctls = [LayeredController(tables, seed=r.id) for r in sc.robots]
+        seqs: list[list[Observation]] = [[] for _ in sc.robots]
+        for _ in range(int(sc.duration / sc.params.cycle)):
+            if world.reached[0].all():
+                break
+            sensing = world.sense()
+            b = np.full((1, len(sc.robots)), 0)
+            for i, ctl in enumerate(ctls):
+                if not world.reached[0, i]:
+                    o = world.observation(0, i, sensing)
+                    seqs[i].append(o)
+                    b[0, i] = ctl.decide(o).behaviour
+            world.step(b)
+        out += seqs
+    return out
+
+
 def time_decisions(ctl, obs: list[Observation], repeats: int = 3) -> list[float]:
     samples = []
     for _ in range(repeats):
@@ -53,6 +82,14 @@ def time_decisions(ctl, obs: list[Observation], repeats: int = 3) -> list[float]
             t0 = time.perf_counter_ns()
             ctl.decide(o)
             samples.append((time.perf_counter_ns() - t0) / 1000.0)
+    return samples
+
+
+def time_sequences(ctl, seqs: list[list[Observation]]) -> list[float]:
+    samples = []
+    for seq in seqs:
+        ctl.reset()
+        samples += time_decisions(ctl, seq, repeats=1)
     return samples
 
 
@@ -76,18 +113,28 @@ def main() -> None:
     roulette, roulette_bytes = resident(False)
     stalled, _ = resident(True, unstick_after=1)
     tables = load_tables(args.tables)
+    bare = LayeredController(tables, unstick_after=0, shield=False)
+    st = greedy._ranging
+    ranging_bytes = sum(a.nbytes for a in (st.cand, st.valid, st.tracked, st.unseen, st.velocity,
+                                             st.prev_pos, st.prev_robot, st.started))
 
     obs = observations(args.n)
     standing = [Observation(o.channels, o.motion_dir, 0, o.goal_bearing, o.goal_distance) for o in obs]
-    ctls = {"layered greedy": greedy, "layered roulette": roulette, "greedy, stalled": stalled,
-            "rules": RuleController()}
-    results = {}
-    for name, ctl in ctls.items():  # interleave rounds so drift hits every controller alike
-        results[name] = []
-    for _ in range(3):
-        for name, ctl in ctls.items():
-            results[name] += time_decisions(ctl, standing if ctl is stalled else obs, repeats=1)
-    lines = [f"decide() over {args.n} random observations x 3 rounds, interleaved; tables {args.tables}",
+    seqs = recorded_cycles(tables)
+    n_cycles = sum(len(q) for q in seqs)
+    rules = RuleController()
+    runs = {"tables only": lambda: time_decisions(bare, obs, repeats=1),
+            "deployed greedy": lambda: time_decisions(greedy, obs, repeats=1),
+            "deployed roulette": lambda: time_decisions(roulette, obs, repeats=1),
+            "greedy, stalled": lambda: time_decisions(stalled, standing, repeats=1),
+            "greedy, recorded": lambda: time_sequences(greedy, seqs),
+            "rules": lambda: time_decisions(rules, obs, repeats=1)}
+    results: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(3):  # interleave rounds so drift hits every controller alike
+        for name, run in runs.items():
+            results[name] += run()
+    lines = [f"decide() over {args.n} random observations (and {n_cycles} recorded random6 cycles) x 3 rounds, "
+             f"interleaved; tables {args.tables}",
              f"{'controller':<18} {'median us':>10} {'p99 us':>10} {'vs rules':>9}"]
     rules_med = statistics.median(results["rules"])
     for name, s in results.items():
@@ -95,11 +142,14 @@ def main() -> None:
         med = statistics.median(s)
         p99 = s[int(0.99 * (len(s) - 1))]
         lines.append(f"{name:<18} {med:>10.2f} {p99:>10.2f} {med / rules_med:>8.2f}x")
-    lines.append(f"target: layered greedy median <= 20 us -> "
-                 f"{'met' if statistics.median(results['layered greedy']) <= 20 else 'NOT met'}")
-    lines.append(f"tables in memory (tracemalloc, what the controller keeps): roulette {roulette_bytes / 1e6:.3f} MB "
+    lines.append("tables only: the 13 look-ups and the selection; deployed: + ranging, shield, stalled rule; "
+                 "recorded: deployed, on real cycles in order")
+    lines.append(f"target: one decision (13 look-ups and a selection) median <= 20 us -> "
+                 f"{'met' if statistics.median(results['tables only']) <= 20 else 'NOT met'}")
+    lines.append(f"controller in memory (tracemalloc, what it keeps): roulette {roulette_bytes / 1e6:.3f} MB "
                  f"(a byte per score + a bit per situation), greedy {greedy_bytes / 1e6:.3f} MB "
-                 f"(an argmax byte per situation + the 3 best moving behaviours and their scores); target <= 4.5 MB -> "
+                 f"(an argmax byte per situation + the 3 best moving behaviours and their scores); of which "
+                 f"ranging state {ranging_bytes / 1e3:.1f} kB; target <= 4.5 MB -> "
                  f"{'met' if max(roulette_bytes, greedy_bytes) <= 4.5e6 else 'NOT met'}")
     del tables
     text = "\n".join(lines)

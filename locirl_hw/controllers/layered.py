@@ -59,8 +59,9 @@ from .shield import restart_towards_goal, shield_batch, unsafe
 UNVISITED = 255
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
-#: sender slots of one robot's ranging (distinct robots received within ranging.MEMORY cycles)
-RANGING_SLOTS = 16
+#: sender slots of one robot's ranging: at most 8 robots are received at once (one per channel);
+#: a slot whose sender has not been received for ranging.MEMORY cycles is reused first
+RANGING_SLOTS = 8
 
 
 def merge_slowest(inputs: list[int]) -> int:
@@ -120,8 +121,12 @@ class LayeredController:
         self._ranging.reset()
         self._slots.clear()
 
-    def _slot(self, sender_id: int) -> int:
-        """The ranging slot of a sender ID (a slot whose track has lapsed is reused)."""
+    def _slot(self, sender_id: int, now: set[int]) -> int:
+        """The ranging slot of a sender ID; ``now``: slots already given to this cycle's senders.
+
+        A new sender takes a free slot, else the one whose sender has gone unseen longest
+        (never one received this cycle: at most 8 robots are received at once).
+        """
         slot = self._slots.get(sender_id)
         if slot is None:
             st = self._ranging
@@ -129,11 +134,13 @@ class LayeredController:
             free = [k for k in range(RANGING_SLOTS) if k not in used]
             if free:
                 slot = free[0]
-            else:  # every slot taken: the one unseen longest
-                slot = int(np.argmax(st.unseen[0]))
+            else:
+                slot = max((k for k in range(RANGING_SLOTS) if k not in now), key=lambda k: st.unseen[0, k])
                 del self._slots[next(i for i, k in self._slots.items() if k == slot)]
             st.tracked[0, slot] = False
+            st.unseen[0, slot] = 0
             self._slots[sender_id] = slot
+        now.add(slot)
         return slot
 
     def _ring_view(self, obs: Observation) -> RingView | None:
@@ -150,8 +157,9 @@ class LayeredController:
         sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
         speed = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
         code = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
+        now: set[int] = set()
         for k, r in robots:
-            sender[0, k] = self._slot(r.sender_id)
+            sender[0, k] = self._slot(r.sender_id, now)
             speed[0, k] = r.speed
             code[0, k] = r.code
         update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical)
@@ -216,7 +224,8 @@ class LayeredController:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
         objs = sensor_objects(obs)
-        view = self._ring_view(obs)
+        # the ranging serves the shield and the stalled robots' restarts only
+        view = self._ring_view(obs) if self.shield or self.unstick_after > 0 else None
         final, trace = self._compose(obs, objs, st)
         # with nothing received no move is unsafe (the common case: no arrays at all)
         anything = any(o >= 0 for o in objs)
