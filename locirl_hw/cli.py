@@ -24,7 +24,7 @@ def _default_tables() -> Path:
 
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
-                        unstick_after: int | None = None, shield: bool = True):
+                        unstick_after: int | None = None, shield: bool = True, ranging: bool = True):
     """(factory(robot_spec) -> controller, description) for ``--controller``."""
     if name == "rules":
         from .controllers.rules import RuleController
@@ -43,7 +43,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
-                                               unstick_after=unstick, shield=shield)), "layered"
+                                               unstick_after=unstick, shield=shield, ranging=ranging)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")
 
 
@@ -97,7 +97,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
                                         seed=args.seed, unstick_after=args.unstick_after,
-                                        shield=not args.no_shield)
+                                        shield=not args.no_shield, ranging=not args.no_ranging)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -234,7 +234,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.families import families
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed,
-                                        unstick_after=args.unstick_after, shield=not args.no_shield)
+                                        unstick_after=args.unstick_after, shield=not args.no_shield,
+                                        ranging=not args.no_ranging)
     fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
@@ -276,6 +277,9 @@ def _add_deployment_rules(parser: argparse.ArgumentParser) -> None:
                              "moves (0: never)")
     parser.add_argument("--no-shield", action="store_true",
                         help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
+    parser.add_argument("--no-ranging", action="store_true",
+                        help="the shield and the restarts judge standing robots by sectors only, without "
+                             "ranging (locirl_hw.controllers.ranging)")
 
 
 def build_parser() -> argparse.ArgumentParser:

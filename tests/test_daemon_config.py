@@ -68,6 +68,8 @@ def test_minimal_file_and_relative_paths(tmp_path):
     (MINIMAL + "unstick_after = -1\n", "unstick_after", "0..10000"),
     (MINIMAL + "unstick_after = 2.5\n", "unstick_after", "expected"),
     (MINIMAL + 'shield = "yes"\n', "shield", "true or false"),
+    (MINIMAL + "ranging = 0\n", "ranging", "true or false"),
+    (MINIMAL + "rangin = false\n", "rangin", "did you mean 'ranging'"),
     (MINIMAL + "heading = nan\n", "heading", "finite"),
     (MINIMAL + "goal = [1.0, inf]\n", "goal[1]", "finite"),
     (MINIMAL + "start = [1.0]\n", "start", "point [x, y]"),

@@ -129,3 +129,36 @@ def test_the_runtime_controller_reuses_slots_of_lapsed_senders():
         ch[2] = ChannelReport(Reception.ROBOT, sender, 0, 0)
         ctl.decide(Observation(tuple(ch), 0, 0, 0.0, 3.0))
     assert len(ctl._slots) <= RANGING_SLOTS
+
+
+def test_without_ranging_no_tracks_are_kept():
+    tables = _goal_seeking_tables()
+    ctls = []
+
+    def make(spec):
+        ctls.append(LayeredController(tables, ranging=False))
+        return ctls[-1]
+
+    run = run_direct(_scenario((2.0, 0.3)), make, "layered", record=False)
+    assert run.summary["collisions"] == 0  # first seen straight ahead: the sector rule suffices here
+    assert not any(c._ranging.started.any() or c._ranging.tracked.any() for c in ctls)
+
+
+def test_the_batched_rollout_and_the_runtime_agree_with_and_without_ranging():
+    from sim_bus.batch_eval import run_batched
+    from sim_bus.families import random_instance
+
+    scens = [random_instance(s) for s in range(910, 916)]
+    for ranging in (True, False):
+        batched = run_batched(_deployed_tables(), scens, ranging=ranging)
+        for s, b in zip(scens, batched):
+            d = run_direct(s, lambda spec: LayeredController(_deployed_tables(), seed=0, ranging=ranging),
+                           "layered", record=False).summary
+            assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+
+
+def _deployed_tables():
+    from locirl_hw.tables.format import load_tables
+    from pathlib import Path
+
+    return load_tables(Path(__file__).resolve().parent.parent / "tables" / "default.lcrt")

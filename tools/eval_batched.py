@@ -29,11 +29,13 @@ def main() -> None:
     ap.add_argument("--side", type=float, default=5.0, help="side of the random square, m (the family: 5)")
     ap.add_argument("--unstick-after", type=int, default=UNSTICK_AFTER)
     ap.add_argument("--no-shield", action="store_true", help="no shield (locirl_hw.controllers.shield)")
+    ap.add_argument("--no-ranging", action="store_true",
+                    help="shield and restarts without ranging (locirl_hw.controllers.ranging)")
     args = ap.parse_args()
     randoms = [random_instance(s, n=args.robots, side=args.side) for s in range(args.seed0, args.seed0 + args.count)]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
           f"unstick_after {args.unstick_after}, "
-          f"shield {'off' if args.no_shield else 'on'}; "
+          f"shield {'off' if args.no_shield else 'on'}, ranging {'off' if args.no_ranging else 'on'}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
     print("| table | random success | clean | collisions | instances with collisions "
           "| circle4 | circle8 | circle16 | seconds |")
@@ -41,10 +43,12 @@ def main() -> None:
     for path in args.tables:
         t0 = time.perf_counter()
         tables = load_tables(path)
-        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield))
+        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield,
+                                  ranging=not args.no_ranging))
         circles = []
         for n in (4, 8, 16):
-            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield)[0]
+            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield,
+                            ranging=not args.no_ranging)[0]
             circles.append(f"{'yes' if o.success else 'no'} / {o.collisions}")
         print(f"| {path} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% | {r['collisions']} "
               f"| {r['instances_with_collisions']} | " + " | ".join(circles)

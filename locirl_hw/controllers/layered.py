@@ -79,13 +79,15 @@ class LayeredController:
     name = "layered"
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
-                 unstick_after: int = UNSTICK_AFTER, shield: bool = True,
+                 unstick_after: int = UNSTICK_AFTER, shield: bool = True, ranging: bool = True,
                  physical: PhysicalParams | None = None) -> None:
         if unstick_after < 0:
             raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
         self.unstick_after = unstick_after
         self.shield = shield
+        #: the shield and the restarts judge standing robots by ranging (False: by sectors only)
+        self.ranging = ranging
         self._still = 0
         if greedy:
             # one argmax byte per situation (139,552 bytes): indexing bytes is the cheapest
@@ -225,7 +227,7 @@ class LayeredController:
         st = 0 < self.unstick_after <= self._still
         objs = sensor_objects(obs)
         # the ranging serves the shield and the stalled robots' restarts only
-        view = self._ring_view(obs) if self.shield or self.unstick_after > 0 else None
+        view = self._ring_view(obs) if self.ranging and (self.shield or self.unstick_after > 0) else None
         final, trace = self._compose(obs, objs, st)
         # with nothing received no move is unsafe (the common case: no arrays at all)
         anything = any(o >= 0 for o in objs)

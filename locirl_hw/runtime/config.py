@@ -18,7 +18,8 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     tables = "tables/default.lcrt"  # relative paths are relative to this file
     greedy = true
     unstick_after = 10              # cycles standing short of the goal before drawing a move (0: never)
-    shield = true                   # no move towards a moving robot, no fast move onto a standing one
+    shield = true                   # no move towards a moving robot, none that could touch a standing one
+    ranging = true                  # the shield judges standing robots by ranging (false: sectors only)
     seed = 0
     start = [0.0, 0.0]              # m, odometry frame
     heading = 0.0                   # degrees, constant body orientation
@@ -105,6 +106,8 @@ class RobotConfig:
     unstick_after: int = UNSTICK_AFTER
     #: the shield between the tables and the wheels (locirl_hw.controllers.shield)
     shield: bool = True
+    #: the shield and the restarts judge standing robots by ranging (locirl_hw.controllers.ranging)
+    ranging: bool = True
     seed: int = 0
     start: tuple[float, float] = (0.0, 0.0)
     heading: float = 0.0  # degrees
@@ -231,6 +234,7 @@ def _validate(c: RobotConfig) -> None:
     boolean("greedy")
     integer("unstick_after", 0, 10_000)
     boolean("shield")
+    boolean("ranging")
     if not _is_int(c.seed):
         raise _fail(src, "seed", f"expected an integer, got {c.seed!r}")
     point("start", c.start)
@@ -266,7 +270,7 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
-             "unstick_after", "shield", "start", "heading", "goal", "goal_tolerance", "cycle", "base", "watchdog",
+             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
@@ -276,7 +280,7 @@ _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 #: the TOML type each plain key must have (checked before the dataclass sees it)
 _TYPES: dict[str, tuple[type, ...]] = {
     "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
-    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,),
+    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "ranging": (bool,),
     "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
     "align_to_locis": (bool,),

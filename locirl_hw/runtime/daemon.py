@@ -144,7 +144,8 @@ def build_controller(config: RobotConfig) -> Controller:
     except TableFileError as exc:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
     return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id,
-                             unstick_after=config.unstick_after, shield=config.shield, physical=params)
+                             unstick_after=config.unstick_after, shield=config.shield, ranging=config.ranging,
+                             physical=params)
 
 
 # --- results ------------------------------------------------------------------------------------

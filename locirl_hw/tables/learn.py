@@ -182,13 +182,13 @@ def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray) ->
 
 
 def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.random.Generator,
-                   unstick_after: int = UNSTICK_AFTER) -> tuple[np.ndarray, np.ndarray]:
+                   unstick_after: int = UNSTICK_AFTER, ranging: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
     Robots decide until they reach their goals, as deployed: one that has stood still
     ``unstick_after`` cycles (its own speed 0 in that many observations, this one included;
     0: never) counts as stalled, and every robot keeps the ranging its shield judges by
-    (:mod:`locirl_hw.controllers.ranging`).  A world past its cycles just stands.  Returns
+    (:mod:`locirl_hw.controllers.ranging`; ``ranging`` False: none).  A world past its cycles just stands.  Returns
     the contact events per world (robot pairs and static) and the least robot gap per world (m).
     """
     n = world.n_worlds
@@ -196,7 +196,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     collisions = np.zeros(n, dtype=np.int64)
     gap = np.full(n, np.inf)
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
-    ranging = RangingState.empty(n * world.n_robots, world.n_robots)
+    state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -206,7 +206,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         idx = np.nonzero(deciding)
         still = np.where(world.speed == 0, still + 1, 0)
         stalled = still[idx] >= unstick_after if unstick_after > 0 else None
-        view = ring_view(world, sensing, idx, ranging, deciding)
+        view = ring_view(world, sensing, idx, state, deciding) if state is not None else None
         behaviour[:] = enc.STOP
         behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view).behaviour
         res = world.step(behaviour)
