@@ -69,6 +69,7 @@ def test_minimal_file_and_relative_paths(tmp_path):
     (MINIMAL + "unstick_after = 2.5\n", "unstick_after", "expected"),
     (MINIMAL + 'shield = "yes"\n', "shield", "true or false"),
     (MINIMAL + "ranging = 0\n", "ranging", "true or false"),
+    (MINIMAL + "comm_range = 0\n", "comm_range", "> 0"),
     (MINIMAL + "rangin = false\n", "rangin", "did you mean 'ranging'"),
     (MINIMAL + "heading = nan\n", "heading", "finite"),
     (MINIMAL + "goal = [1.0, inf]\n", "goal[1]", "finite"),

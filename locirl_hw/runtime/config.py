@@ -25,6 +25,7 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     heading = 0.0                   # degrees, constant body orientation
     goal = [4.0, 0.0]               # optional initial goal
     goal_tolerance = 0.10
+    comm_range = 1.2                # m, how far the LOCISS ring receives (the ranging relies on it)
     cycle = 0.2
     sync_producer = true            # realtime only: send SYNC every sync_period
     sync_period = 0.05
@@ -113,6 +114,8 @@ class RobotConfig:
     heading: float = 0.0  # degrees
     goal: tuple[float, float] | None = None
     goal_tolerance: float = 0.10
+    #: how far the LOCISS ring receives another robot (m); the ranging of the shield relies on it
+    comm_range: float = 1.2
     cycle: float = 0.2
     base: BaseConfig = field(default_factory=BaseConfig)
     locis_silent_cycles: int = 2
@@ -242,6 +245,7 @@ def _validate(c: RobotConfig) -> None:
     if c.goal is not None:
         point("goal", c.goal)
     number("goal_tolerance", c.goal_tolerance, positive=True)
+    number("comm_range", c.comm_range, positive=True)
     number("cycle", c.cycle, positive=True)
     if not isinstance(c.base, BaseConfig):
         raise _fail(src, "base", f"expected a drivers.base.BaseConfig, got {type(c.base).__name__}")
@@ -270,7 +274,7 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
-             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "cycle", "base", "watchdog",
+             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
@@ -281,7 +285,7 @@ _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 _TYPES: dict[str, tuple[type, ...]] = {
     "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
     "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "ranging": (bool,),
-    "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float),
+    "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
     "align_to_locis": (bool,),
     "telemetry": (str,), "recording_id": (str,), "log": (str,), "log_level": (str,),

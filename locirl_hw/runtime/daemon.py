@@ -135,7 +135,7 @@ def build_controller(config: RobotConfig) -> Controller:
     from locirl_hw.tables.format import TableFileError
 
     path = config.tables_path
-    params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance)
+    params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance, comm_range=config.comm_range)
     try:
         tables = _load_tables_cached(path, params)
     except OSError as exc:
