@@ -873,7 +873,7 @@ def robot_configs(scenario: Scenario, sim: HilSimulator, *, controller: str = "l
             seed=seed, start=(float(spec.start[0]), float(spec.start[1])),
             heading=math.degrees(spec.heading),
             goal=(float(spec.goal[0]), float(spec.goal[1])), goal_tolerance=scenario.params.goal_tolerance,
-            comm_range=scenario.params.comm_range, cycle=scenario.params.cycle, sync_producer=False, telemetry=telemetry,
+            comm_range=scenario.params.comm_range, ir_loss=scenario.params.ir_loss, cycle=scenario.params.cycle, sync_producer=False, telemetry=telemetry,
             recording_id=recording_id, log=log, log_level="error" if log is None else "warning"))
     return out
 

@@ -70,6 +70,8 @@ def test_minimal_file_and_relative_paths(tmp_path):
     (MINIMAL + 'shield = "yes"\n', "shield", "true or false"),
     (MINIMAL + "ranging = 0\n", "ranging", "true or false"),
     (MINIMAL + "comm_range = 0\n", "comm_range", "> 0"),
+    (MINIMAL + "ir_loss = 1.0\n", "ir_loss", "< 1"),
+    (MINIMAL + "ir_loss = -0.1\n", "ir_loss", ">= 0"),
     (MINIMAL + "rangin = false\n", "rangin", "did you mean 'ranging'"),
     (MINIMAL + "heading = nan\n", "heading", "finite"),
     (MINIMAL + "goal = [1.0, inf]\n", "goal[1]", "finite"),

@@ -162,3 +162,33 @@ def _deployed_tables():
     from pathlib import Path
 
     return load_tables(Path(__file__).resolve().parent.parent / "tables" / "default.lcrt")
+
+
+def test_with_ir_loss_both_paths_hold_vanished_robots_alike():
+    import dataclasses
+
+    from sim_bus.batch_eval import run_batched
+    from sim_bus.families import random_instance
+
+    tables = _deployed_tables()
+    for seed in (920, 921, 922):
+        s = random_instance(seed)
+        s = dataclasses.replace(s, params=s.params.with_overrides({"ir_loss": 0.1}))
+        b = run_batched(tables, [s], seed=0)[0]  # one world: the same loss draws as the direct run
+        d = run_direct(s, lambda spec: LayeredController(tables, seed=0), "layered", seed=0, record=False).summary
+        assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+
+
+def test_held_receptions_hold_only_robots_that_vanished():
+    from locirl_hw.controllers.shield import held_receptions
+    from locirl_hw.observation import Reception
+
+    none, robot = int(Reception.NONE), int(Reception.ROBOT)
+    prev = (np.array([[robot, robot, none, none, none, none, none, none]]), np.array([[2, 3, 0, 0, 0, 0, 0, 0]]),
+            np.array([[4, 5, 0, 0, 0, 0, 0, 0]]), np.array([[1, 0, 0, 0, 0, 0, 0, 0]]))
+    # robot 2 vanished; robot 3 moved from channel 1 to channel 2
+    now = (np.array([[none, none, robot, none, none, none, none, none]]), np.array([[0, 0, 3, 0, 0, 0, 0, 0]]),
+           np.array([[0, 0, 5, 0, 0, 0, 0, 0]]), np.array([[0, 0, 0, 0, 0, 0, 0, 0]]))
+    kind, sender, code, speed = held_receptions(*now, *prev)
+    assert kind[0].tolist() == [robot, none, robot, none, none, none, none, none]
+    assert sender[0, 0] == 2 and code[0, 0] == 4 and speed[0, 0] == 1

@@ -42,6 +42,7 @@ configuration, the simulator from the scenario; default :class:`PhysicalParams`)
 """
 from __future__ import annotations
 
+import dataclasses
 import random
 
 import numpy as np
@@ -51,7 +52,7 @@ from ..observation import Observation, Reception, sensor_objects
 from ..params import PhysicalParams
 from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
-from .ranging import RangingState, RingView, own_position, sender_motion as sender_motion_of
+from .ranging import NEVER, RangingState, RingView, own_position, sender_motion as sender_motion_of
 from .ranging import update as update_ranging
 from .shield import restart_towards_goal, shield_batch, unsafe
 
@@ -111,6 +112,7 @@ class LayeredController:
         self.physical = physical or PhysicalParams()
         self._ranging = RangingState.empty(1, RANGING_SLOTS)
         self._slots: dict[int, int] = {}
+        self._prev_channels: tuple | None = None
 
     def configure(self, physical: PhysicalParams) -> None:
         """The platform's physical parameters (ring range, cycle, radius) for the ranging."""
@@ -122,6 +124,7 @@ class LayeredController:
         self._still = 0
         self._ranging.reset()
         self._slots.clear()
+        self._prev_channels = None
 
     def _slot(self, sender_id: int, now: set[int]) -> int:
         """The ranging slot of a sender ID; ``now``: slots already given to this cycle's senders.
@@ -140,13 +143,24 @@ class LayeredController:
                 slot = max((k for k in range(RANGING_SLOTS) if k not in now), key=lambda k: st.unseen[0, k])
                 del self._slots[next(i for i, k in self._slots.items() if k == slot)]
             st.tracked[0, slot] = False
-            st.unseen[0, slot] = 0
+            st.unseen[0, slot] = NEVER
             self._slots[sender_id] = slot
         now.add(slot)
         return slot
 
-    def _ring_view(self, obs: Observation) -> RingView | None:
-        """Update the ranging with this observation; the shield's view (None: nothing received)."""
+    def _held(self, channels: tuple) -> tuple:
+        """The shield's receptions: this cycle's, and on a ring that loses frames, last cycle's
+        robots that vanished (:func:`locirl_hw.controllers.shield.held_receptions`)."""
+        prev, self._prev_channels = self._prev_channels, channels
+        if prev is None or self.physical.ir_loss <= 0:
+            return channels
+        ids_now = {r.sender_id for r in channels if r.kind == Reception.ROBOT}
+        return tuple(p if c.kind == Reception.NONE and p.kind == Reception.ROBOT and p.sender_id not in ids_now
+                     else c for c, p in zip(channels, prev))
+
+    def _ring_view(self, obs: Observation, held: tuple) -> RingView | None:
+        """Update the ranging with this observation; the shield's view of the ``held``
+        receptions (None: nothing to range)."""
         st = self._ranging
         pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
         robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
@@ -165,6 +179,11 @@ class LayeredController:
             speed[0, k] = r.speed
             code[0, k] = r.code
         update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical)
+        if held is not obs.channels:
+            for k, r in enumerate(held):
+                if r.kind == Reception.ROBOT and sender[0, k] < 0 and r.sender_id in self._slots:
+                    sender[0, k] = self._slots[r.sender_id]
+                    speed[0, k] = r.speed
         return RingView(st, np.zeros(1, dtype=np.int64), pos, sender, speed,
                         np.array([obs.motion_dir]), self.physical)
 
@@ -226,12 +245,14 @@ class LayeredController:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
         objs = sensor_objects(obs)
+        held = self._held(obs.channels)
+        guard = objs if held is obs.channels else sensor_objects(dataclasses.replace(obs, channels=held))
         # the ranging serves the shield and the stalled robots' restarts only
-        view = self._ring_view(obs) if self.ranging and (self.shield or self.unstick_after > 0) else None
+        view = self._ring_view(obs, held) if self.ranging and (self.shield or self.unstick_after > 0) else None
         final, trace = self._compose(obs, objs, st)
         # with nothing received no move is unsafe (the common case: no arrays at all)
-        anything = any(o >= 0 for o in objs)
-        objs_a = np.array([objs]) if anything else None
+        anything = any(o >= 0 for o in guard)
+        objs_a = np.array([guard]) if anything else None
         if st and anything:
             # a stalled robot never starts into what the shield's strict test refuses: redraw,
             # and stand if every draw is refused

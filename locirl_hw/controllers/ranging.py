@@ -59,6 +59,8 @@ N_ANGLES = 9
 GRID_SLACK = 0.08
 #: a track not received for this many cycles is dropped
 MEMORY = 5
+#: ``unseen`` of a slot whose sender was never received
+NEVER = 1 << 40
 #: cycles of motion the shield looks ahead (the next decision can still stop)
 LOOKAHEAD = 2.0
 #: extra clearance (m) beyond touching for the hazard test: the true place may lie that far
@@ -85,7 +87,7 @@ class RangingState:
     def empty(cls, n_robots: int, n_slots: int) -> "RangingState":
         k = N_RANGES * N_ANGLES
         return cls(np.zeros((n_robots, n_slots, k, 2)), np.zeros((n_robots, n_slots, k), bool),
-                   np.zeros((n_robots, n_slots), bool), np.zeros((n_robots, n_slots), np.int64),
+                   np.zeros((n_robots, n_slots), bool), np.full((n_robots, n_slots), NEVER, np.int64),
                    np.zeros((n_robots, n_slots, 2)),
                    np.zeros((n_robots, 2)), np.zeros((n_robots, enc.N_DIRECTIONS), bool),
                    np.zeros(n_robots, bool))
@@ -93,6 +95,7 @@ class RangingState:
     def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
         """Forget everything about robots ``rows`` (a new run or a new goal)."""
         self.tracked[rows] = False
+        self.unseen[rows] = NEVER
         self.valid[rows] = False
         self.started[rows] = False
         self.prev_robot[rows] = False
@@ -183,7 +186,8 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
         state.tracked[bn, jn] = True
     # senders not received: kept a few cycles (hidden for a moment), then forgotten
     rows = live[:, None]
-    state.unseen[:] = np.where(rows & seen, 0, np.where(rows, state.unseen + 1, state.unseen))
+    state.unseen[:] = np.where(rows & seen, 0, np.where(rows & (state.unseen < NEVER), state.unseen + 1,
+                                                        state.unseen))
     state.tracked &= ~(rows & (state.unseen > MEMORY))
     state.prev_pos[live] = pos[live]
     state.prev_robot[live] = robot_here[live]

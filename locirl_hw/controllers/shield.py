@@ -32,12 +32,34 @@ from __future__ import annotations
 import numpy as np
 
 from .. import encoding as enc
+from ..observation import Reception
 from .ranging import RingView, standing_hazard
 
 #: speed level from which a move into an unranged standing robot's sector is blocked
 FAST = 2
 #: the detour directions tried for a blocked move: offsets towards the goal's side first
 DETOURS = (1, -1, 2, -2)
+
+
+def held_receptions(kind: np.ndarray, sender_id: np.ndarray, code: np.ndarray, speed: np.ndarray,
+                    prev_kind: np.ndarray, prev_sender_id: np.ndarray, prev_code: np.ndarray,
+                    prev_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The shield's receptions (..., 8 physical channels): this cycle's, plus last cycle's robots
+    that are received nowhere now, on their channels if those receive nothing now.
+
+    On a ring that loses frames (``ir_loss`` > 0) a robot that was there a cycle ago and has
+    vanished is more likely lost than gone.  Held receptions only ever *restrict* moves (the
+    shield and the restarts' strict test); the tables decide on this cycle's alone.  On a
+    ring without loss a vanished robot has left the range or is hidden, and holding it only
+    makes robots wait: the controllers hold receptions only when ``ir_loss`` > 0.
+    """
+    robot_now = kind == Reception.ROBOT
+    ids_now = np.where(robot_now, sender_id, -1)
+    # was last cycle's sender on channel k received on any channel now?
+    still_here = (prev_sender_id[..., :, None] == ids_now[..., None, :]).any(axis=-1)
+    hold = (kind == Reception.NONE) & (prev_kind == Reception.ROBOT) & ~still_here
+    return (np.where(hold, prev_kind, kind), np.where(hold, prev_sender_id, sender_id),
+            np.where(hold, prev_code, code), np.where(hold, prev_speed, speed))
 
 
 def _in_or_beside(mask: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -135,7 +135,8 @@ def build_controller(config: RobotConfig) -> Controller:
     from locirl_hw.tables.format import TableFileError
 
     path = config.tables_path
-    params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance, comm_range=config.comm_range)
+    params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance, comm_range=config.comm_range,
+                            ir_loss=config.ir_loss)
     try:
         tables = _load_tables_cached(path, params)
     except OSError as exc:

@@ -47,6 +47,7 @@ from .. import encoding as enc
 from ..controllers.layered import UNSTICK_AFTER
 from ..controllers.ranging import RangingState, RingView, own_position, sender_motion
 from ..controllers.ranging import update as update_ranging
+from ..controllers.shield import held_receptions
 from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -161,12 +162,15 @@ def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.nda
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
 
-def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray) -> RingView:
+def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray,
+              held=None) -> RingView:
     """Update the ranging of every robot of a batch (rows w * R + i) and view the deciding ones.
 
     The same inputs the runtime controller takes from its observation: its position in the
     goal frame (from the body-frame goal bearing and distance) and, per physical channel,
-    the robot received (sender index as slot), its speed and its motion direction.
+    the robot received (sender index as slot), its speed and its motion direction.  The
+    view (what the shield judges) holds ``held`` receptions (kind, sender, code, speed; (W, R, 8)
+    each; :func:`locirl_hw.controllers.shield.held_receptions`) if given.
     """
     n_rows = world.n_worlds * world.n_robots
     delta = world.goal - world.pos
@@ -178,6 +182,11 @@ def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray) ->
     motion = sender_motion(sensing.code).reshape(n_rows, enc.N_DIRECTIONS)
     update_ranging(state, pos, deciding.reshape(-1), sender, speed, motion, world.params)
     rows = idx[0] * world.n_robots + idx[1]
+    if held is not None:
+        h_kind, h_sender, _, h_speed = held
+        h_robot = h_kind == Reception.ROBOT
+        sender = np.where(h_robot, h_sender, -1).reshape(n_rows, enc.N_DIRECTIONS)
+        speed = np.where(h_robot, h_speed, 0).reshape(n_rows, enc.N_DIRECTIONS)
     return RingView(state, rows, pos[rows], sender[rows], speed[rows], world.motion_dir[idx], world.params)
 
 
@@ -197,6 +206,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     gap = np.full(n, np.inf)
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
     state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
+    prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -206,9 +216,15 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         idx = np.nonzero(deciding)
         still = np.where(world.speed == 0, still + 1, 0)
         stalled = still[idx] >= unstick_after if unstick_after > 0 else None
-        view = ring_view(world, sensing, idx, state, deciding) if state is not None else None
+        now = (sensing.kind, sensing.sender, sensing.code, sensing.speed)
+        # a ring that loses frames: a robot that vanished is held for a cycle (shield only)
+        held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
+        prev = now
+        view = ring_view(world, sensing, idx, state, deciding, held) if state is not None else None
+        shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view).behaviour
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view,
+                                        shield_objs).behaviour
         res = world.step(behaviour)
         events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + res.new_static_contacts.sum(axis=1)
         collisions += np.where(running, events, 0)

@@ -109,27 +109,30 @@ class BatchPolicy:
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                 rng: np.random.Generator, stalled: np.ndarray | None = None,
-                view: RingView | None = None) -> Forward:
+                view: RingView | None = None, shield_objs: np.ndarray | None = None) -> Forward:
         """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8).
 
         ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
         draw among each row's best moving behaviours (see :mod:`locirl_hw.controllers.layered`).
         ``view``: the ranging of the N robots for the shield (None: no ranging, every standing
-        robot counts as unranged).
+        robot counts as unranged).  ``shield_objs`` (N, 8): the object codes the shield and the
+        restarts judge (this cycle's and held ones; default ``objs``).
         """
+        guard = objs if shield_objs is None else shield_objs
         st = stalled if stalled is not None and stalled.any() else None
         fwd = self._compose(goal_sector, speed, objs, rng, st)
         if st is not None:
-            self._redraw_stalled(fwd, goal_sector, speed, objs, rng, st, view)
+            self._redraw_stalled(fwd, goal_sector, speed, objs, guard, rng, st, view)
         if self.shield:  # last, as in the runtime controller
-            fwd.behaviour = shield_batch(fwd.behaviour, objs, goal_sector, view)
+            fwd.behaviour = shield_batch(fwd.behaviour, guard, goal_sector, view)
         return fwd
 
     def _redraw_stalled(self, fwd: Forward, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
-                        rng: np.random.Generator, st: np.ndarray, view: RingView | None) -> None:
+                        guard: np.ndarray, rng: np.random.Generator, st: np.ndarray,
+                        view: RingView | None) -> None:
         # a stalled robot never starts into what the shield's strict test refuses (as the runtime)
         def refused(b: np.ndarray, sub: np.ndarray) -> np.ndarray:
-            return unsafe(b, objs[sub], None if view is None else view.subset(sub), strict=True)
+            return unsafe(b, guard[sub], None if view is None else view.subset(sub), strict=True)
 
         bad = st.copy()
         sub = np.flatnonzero(st)
@@ -144,7 +147,7 @@ class BatchPolicy:
             bad[sub[ok]] = False
         if bad.any():
             sub = np.flatnonzero(bad)
-            fwd.behaviour[sub] = restart_towards_goal(objs[sub], goal_sector[sub],
+            fwd.behaviour[sub] = restart_towards_goal(guard[sub], goal_sector[sub],
                                                       None if view is None else view.subset(sub))
 
     def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
