@@ -143,52 +143,63 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
     (own motion direction + relative direction).
     """
     B, J = state.tracked.shape
-    moved = np.hypot(*(pos - state.prev_pos).T)
+    d = pos - state.prev_pos
+    moved = np.hypot(d[:, 0], d[:, 1])
     # a new goal (or the first cycle after a reset) moves the frame: start again
     jump = state.started & (moved > 2.0 * phys.max_speed * phys.cycle)
     if jump.any():
         state.reset(jump & live)
+    # tracks through flat views (B * J, ...): one index per (robot, sender) pair
+    tracked = state.tracked.reshape(-1)
+    unseen = state.unseen.reshape(-1)
+    velocity = state.velocity.reshape(B * J, 2)
+    cand = state.cand.reshape(B * J, -1, 2)
+    valid = state.valid.reshape(B * J, -1)
     robot_here = sender >= 0
     b_i, k_i = np.nonzero(robot_here & live[:, None])
-    j_i = sender[b_i, k_i]
-    seen = np.zeros((B, J), bool)
-    seen[b_i, j_i] = True
+    f = b_i * J + sender[b_i, k_i]
+    seen = np.zeros(B * J, bool)
+    seen[f] = True
+    live_j = np.repeat(live, J)
     # a moving sender not received this cycle (out of range, or behind a nearer robot on the
     # same channel) may have done anything meanwhile: its track starts again when it is back;
     # a standing one is kept a few cycles (a robot parked on its goal does not move)
-    hidden = state.tracked & ~seen & live[:, None]
-    state.tracked &= ~(hidden & (state.velocity != 0.0).any(axis=2))
-    # move every received sender's candidates by what it executed in the cycle just ended
-    step = _SPEED_MPS[speed[b_i, k_i]] * phys.cycle
-    ang = direction[b_i, k_i] * enc.SECTOR
-    state.velocity[b_i, j_i, 0] = step * np.cos(ang)
-    state.velocity[b_i, j_i, 1] = step * np.sin(ang)
-    old = state.tracked[b_i, j_i]
-    if old.any():
-        bo, jo = b_i[old], j_i[old]
-        state.cand[bo, jo] += state.velocity[bo, jo][:, None, :]
-        state.valid[bo, jo] &= in_sector(state.cand[bo, jo], pos[bo], k_i[old], phys)
-        lost = ~state.valid[bo, jo].any(axis=1)
-        old[np.flatnonzero(old)[lost]] = False  # start again from the whole sector
-    new = ~old
-    if new.any():
-        bn, jn, kn = b_i[new], j_i[new], k_i[new]
-        busy = (state.prev_robot[bn, kn] | state.prev_robot[bn, (kn + 1) % enc.N_DIRECTIONS]
-                | state.prev_robot[bn, (kn - 1) % enc.N_DIRECTIONS])
-        # just come within range: only if nothing could have hidden it and somebody moved
-        closing = moved[bn] + step[new]
-        onset = state.started[bn] & ~busy & (closing > 1e-6) & ~state.tracked[bn, jn]
-        r_hi = np.full(bn.size, phys.comm_range)
-        r_lo = np.where(onset, np.maximum(phys.comm_range - closing - 0.02, 2 * phys.robot_radius),
-                        2 * phys.robot_radius)
-        state.cand[bn, jn] = sector_candidates(pos[bn], kn, r_lo, r_hi)
-        state.valid[bn, jn] = in_sector(state.cand[bn, jn], pos[bn], kn, phys)
-        state.tracked[bn, jn] = True
+    hidden = tracked & ~seen & live_j
+    if hidden.any():
+        tracked &= ~(hidden & (velocity != 0.0).any(axis=1))
+    if f.size:
+        # move every received sender's candidates by what it executed in the cycle just ended
+        step = _SPEED_MPS[speed[b_i, k_i]] * phys.cycle
+        ang = direction[b_i, k_i] * enc.SECTOR
+        velocity[f, 0] = step * np.cos(ang)
+        velocity[f, 1] = step * np.sin(ang)
+        old = tracked[f]
+        if old.any():
+            fo = f[old]
+            moved_cand = cand[fo] + velocity[fo][:, None, :]
+            cand[fo] = moved_cand
+            still = valid[fo] & in_sector(moved_cand, pos[b_i[old]], k_i[old], phys)
+            valid[fo] = still
+            old[np.flatnonzero(old)[~still.any(axis=1)]] = False  # start again from the whole sector
+        new = ~old
+        if new.any():
+            bn, kn, fn = b_i[new], k_i[new], f[new]
+            prev = state.prev_robot
+            busy = prev[bn, kn] | prev[bn, (kn + 1) % enc.N_DIRECTIONS] | prev[bn, (kn - 1) % enc.N_DIRECTIONS]
+            # just come within range: only if nothing could have hidden it and somebody moved
+            closing = moved[bn] + step[new]
+            onset = state.started[bn] & ~busy & (closing > 1e-6) & ~tracked[fn]
+            r_hi = np.full(bn.size, phys.comm_range)
+            r_lo = np.where(onset, np.maximum(phys.comm_range - closing - 0.02, 2 * phys.robot_radius),
+                            2 * phys.robot_radius)
+            fresh = sector_candidates(pos[bn], kn, r_lo, r_hi)
+            cand[fn] = fresh
+            valid[fn] = in_sector(fresh, pos[bn], kn, phys)
+            tracked[fn] = True
     # senders not received: kept a few cycles (hidden for a moment), then forgotten
-    rows = live[:, None]
-    state.unseen[:] = np.where(rows & seen, 0, np.where(rows & (state.unseen < NEVER), state.unseen + 1,
-                                                        state.unseen))
-    state.tracked &= ~(rows & (state.unseen > MEMORY))
+    np.add(unseen, 1, out=unseen, where=live_j & (unseen < NEVER))
+    unseen[f] = 0
+    tracked &= ~(live_j & (unseen > MEMORY))
     state.prev_pos[live] = pos[live]
     state.prev_robot[live] = robot_here[live]
     state.started |= live
