@@ -214,3 +214,16 @@ def test_a_stalled_robot_whose_every_draw_is_refused_heads_beside_its_goal():
     fwd = pol.forward(np.array([head_on().goal_sector]), np.zeros(1, dtype=np.int64),
                       np.array([sensor_objects(head_on())]), np.random.default_rng(0), np.ones(1, dtype=bool))
     assert fwd.behaviour.tolist() == [d.behaviour]
+
+
+@given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, goal=st.integers(0, 7))
+@settings(max_examples=400, deadline=None)
+def test_the_runtime_shield_agrees_with_the_batched_one_without_ranging(b, objs, goal):
+    from locirl_hw.controllers.shield import OneRobotShield, restart_towards_goal
+
+    one = OneRobotShield(list(objs), None)
+    arr = np.array([objs])
+    for strict in (False, True):
+        assert one.unsafe(b, strict) == bool(unsafe(np.array([b]), arr, None, strict)[0])
+    assert one.shield(b, goal) == _shield(b, objs, goal)
+    assert one.restart(goal) == int(restart_towards_goal(arr, np.array([goal]), None)[0])

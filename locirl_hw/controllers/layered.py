@@ -54,7 +54,7 @@ from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_r
 from .base import Decision, goal_behaviour
 from .ranging import NEVER, RangingState, RingView, own_position, sender_motion as sender_motion_of
 from .ranging import update as update_ranging
-from .shield import restart_towards_goal, shield_batch, unsafe
+from .shield import OneRobotShield
 
 
 UNVISITED = 255
@@ -250,22 +250,21 @@ class LayeredController:
         # the ranging serves the shield and the stalled robots' restarts only
         view = self._ring_view(obs, held) if self.ranging and (self.shield or self.unstick_after > 0) else None
         final, trace = self._compose(obs, objs, st)
-        # with nothing received no move is unsafe (the common case: no arrays at all)
-        anything = any(o >= 0 for o in guard)
-        objs_a = np.array([guard]) if anything else None
-        if st and anything:
+        # with nothing received no move is unsafe (the common case)
+        guard_of = OneRobotShield(guard, view) if any(o >= 0 for o in guard) else None
+        if st and guard_of is not None:
             # a stalled robot never starts into what the shield's strict test refuses: redraw,
-            # and stand if every draw is refused
+            # and head for its goal or beside it if every draw is refused
             for _ in range(UNSTICK_TRIES - 1):
-                if not unsafe(np.array([final]), objs_a, view, strict=True)[0]:
+                if not guard_of.unsafe(final, strict=True):
                     break
                 final, trace = self._compose(obs, objs, st)
-            if unsafe(np.array([final]), objs_a, view, strict=True)[0]:
-                final = int(restart_towards_goal(objs_a, np.array([obs.goal_sector]), view)[0])
+            if guard_of.unsafe(final, strict=True):
+                final = guard_of.restart(obs.goal_sector)
         trace["stalled"] = st
         if self.shield:
             chosen = final
-            if anything:
-                final = int(shield_batch(np.array([final]), objs_a, np.array([obs.goal_sector]), view)[0])
+            if guard_of is not None:
+                final = guard_of.shield(final, obs.goal_sector)
             trace["shielded"] = final != chosen
         return Decision(final, trace)

@@ -125,3 +125,60 @@ def restart_towards_goal(objs: np.ndarray, goal_sector: np.ndarray, view: RingVi
     45 / 90 degrees beside it (goal side first), whichever the strict test lets through; else stop."""
     goal = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
     return first_free(goal, objs, goal_sector, view, offsets=(0,) + DETOURS)
+
+
+class OneRobotShield:
+    """The shield's tests for one robot on the runtime's code path.
+
+    The same decisions as :func:`unsafe`, :func:`shield_batch` and :func:`restart_towards_goal`
+    for N = 1 (tested against them), in plain Python: the sector rules are integer logic, and
+    only a move that concerns a standing robot asks the ranging (:func:`standing_hazard`, once
+    per direction, speed and strictness).  ``objs``: layer-2 object codes by sensor number.
+    """
+
+    def __init__(self, objs: list[int], view: RingView | None) -> None:
+        self.objs = objs
+        self.view = view
+        self.standing = [0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS == 0 for o in objs]
+        self._any_standing = any(self.standing)
+        self._hazard: dict[tuple[int, int, bool], bool] = {}
+
+    def unsafe(self, b: int, strict: bool = False) -> bool:
+        """:func:`unsafe` for one behaviour."""
+        speed = b % enc.N_SPEEDS
+        if speed == 0:
+            return False
+        d = b // enc.N_SPEEDS
+        near = [(d + k) % enc.N_DIRECTIONS for k in (-1, 0, 1)]
+        for n in near:
+            o = self.objs[n]
+            if (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0) or (strict and o == enc.OBSTACLE_OBJECT):
+                return True
+        if not self._any_standing:
+            return False
+        if self.view is None:
+            return any(self.standing[n] for n in near) if strict else self.standing[d] and speed >= FAST
+        key = (d, speed, strict)
+        hit = self._hazard.get(key)
+        if hit is None:
+            hit = bool(standing_hazard(self.view, np.array([d]), np.array([speed]), strict)[0])
+            self._hazard[key] = hit
+        return hit
+
+    def first_free(self, b: int, goal_sector: int, offsets: tuple[int, ...] = DETOURS) -> int:
+        """:func:`first_free` for one behaviour."""
+        d, speed = b // enc.N_SPEEDS, b % enc.N_SPEEDS
+        toward = 1 if (goal_sector - d) % enc.N_DIRECTIONS <= enc.N_DIRECTIONS // 2 else -1
+        for k in offsets:
+            alt = enc.behaviour_index((d + k * toward) % enc.N_DIRECTIONS, speed)
+            if not self.unsafe(alt, strict=True):
+                return alt
+        return enc.STOP
+
+    def shield(self, b: int, goal_sector: int) -> int:
+        """:func:`shield_batch` for one behaviour."""
+        return self.first_free(b, goal_sector) if self.unsafe(b) else b
+
+    def restart(self, goal_sector: int) -> int:
+        """:func:`restart_towards_goal` for one robot."""
+        return self.first_free(enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1), goal_sector, (0,) + DETOURS)
