@@ -205,11 +205,14 @@ class Telemetry(Protocol):
     def log_daemon_cycle(self, t: float, robot_id: int, pose: Sequence[float], state: str,
                          behaviours: Mapping[str, Any], e2e: Mapping[str, int],
                          cycle_time_s: float, latency_s: float, *,
-                         cycle: int | None = None) -> None:
+                         cycle: int | None = None,
+                         neighbours: Sequence[tuple[int, float, float, float]] | None = None) -> None:
         """One daemon cycle: dead-reckoned ``pose (x, y, theta)``, lifecycle ``state``,
         ``behaviours`` per layer (``goal``: b, ``single``: 8, ``groups``: 3, ``final``: b;
         missing layers or None entries are NaN; optional ``stalled`` / ``shielded`` flags go to
-        ``robots/<id>/rules``), E2E counters, timing."""
+        ``robots/<id>/rules``), E2E counters, timing; ``neighbours``: where the ranging puts the
+        robots around, (ID, x, y, range spread m) in the odometry frame
+        (``robots/<id>/ranging``, a disc per robot as wide as the spread)."""
 
     def close(self) -> None:
         """Flush and release the sink (idempotent)."""
@@ -242,7 +245,8 @@ class NullTelemetry:
     def log_daemon_cycle(self, t: float, robot_id: int, pose: Sequence[float], state: str,
                          behaviours: Mapping[str, Any], e2e: Mapping[str, int],
                          cycle_time_s: float, latency_s: float, *,
-                         cycle: int | None = None) -> None:
+                         cycle: int | None = None,
+                         neighbours: Sequence[tuple[int, float, float, float]] | None = None) -> None:
         pass
 
     def close(self) -> None:
@@ -477,7 +481,8 @@ class RerunTelemetry:
     def log_daemon_cycle(self, t: float, robot_id: int, pose: Sequence[float], state: str,
                          behaviours: Mapping[str, Any], e2e: Mapping[str, int],
                          cycle_time_s: float, latency_s: float, *,
-                         cycle: int | None = None) -> None:
+                         cycle: int | None = None,
+                         neighbours: Sequence[tuple[int, float, float, float]] | None = None) -> None:
         rr = self._rr
         rid = int(robot_id)
         base = f"robots/{rid}"
@@ -516,6 +521,12 @@ class RerunTelemetry:
                     self._static_done.add(f"{base}/rules")
                     rec.log(f"{base}/rules", rr.SeriesLines(names=list(RULE_SERIES)), static=True)
                 rec.log(f"{base}/rules", rr.Scalars([math.nan if v is None else float(v) for v in rules]))
+            if neighbours is not None:
+                # cleared when nothing is tracked, so a stale estimate never lingers on screen
+                rec.log(f"{base}/ranging", rr.Points2D(
+                    [[n[1], n[2]] for n in neighbours], radii=[max(0.02, n[3] / 2) for n in neighbours],
+                    colors=[robot_color(rid)] * len(neighbours),
+                    labels=[f"R{rid} sees R{n[0]}" for n in neighbours]))
             if self._states.get(rid) != state:
                 before = self._states.get(rid)
                 self._states[rid] = state

@@ -20,6 +20,7 @@ from drivers.messages import (
     BaseState, EmcyCode, GoalState, LocissConfig, LocissReport, NmtState, RuntimeState, WheelMode,
 )
 from locirl_hw import encoding as enc
+from locirl_hw.controllers.ranging import GRID_SLACK, MEMORY
 from locirl_hw.observation import NOTHING
 from locirl_hw.params import PhysicalParams, LearningParams
 from locirl_hw.runtime import Fault, RobotConfig, RobotDaemon
@@ -352,9 +353,10 @@ class RecordingTelemetry:
         self.closed = False
 
     def log_daemon_cycle(self, t, robot_id, pose, state, behaviours, e2e, cycle_time_s, latency_s, *,
-                         cycle=None):
+                         cycle=None, neighbours=None):
         self.cycles.append(dict(t=t, robot_id=robot_id, pose=pose, state=state, behaviours=behaviours,
-                                e2e=dict(e2e), cycle_time_s=cycle_time_s, latency_s=latency_s, cycle=cycle))
+                                e2e=dict(e2e), cycle_time_s=cycle_time_s, latency_s=latency_s, cycle=cycle,
+                                neighbours=neighbours))
 
     def close(self):
         self.closed = True
@@ -398,6 +400,12 @@ def test_layered_controller_in_lockstep_cycle_cost_and_telemetry(rigs, goal_tabl
     assert b["final"] == s.heartbeat.behaviour
     assert rec["e2e"]["locis.ok"] >= 120 and "encoders.error" in rec["e2e"]
     assert rec["pose"][0] > 0 and rec["cycle_time_s"] > 0
+    # the ranging's estimates, in the odometry frame: within the ring's range of the robot (a
+    # standing robot's track outlives its reception by up to MEMORY cycles of this robot's motion)
+    seen = [(c["pose"], n) for c in tel.cycles for n in (c["neighbours"] or [])]
+    assert seen and {n[0] for _, n in seen} <= set(range(2, 9))
+    reach = 1.2 + GRID_SLACK + MEMORY * 0.3 * PERIOD
+    assert all(math.hypot(n[1] - p[0], n[2] - p[1]) <= reach for p, n in seen)
     rig.daemon.stop()
     assert not tel.closed  # the caller's telemetry is the caller's to close
 

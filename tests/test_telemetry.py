@@ -173,7 +173,8 @@ def run_files(tmp_path):
         state = "INIT" if k < 2 else "ACTIVE"
         d1.log_daemon_cycle(t, 1, (0.1 * k + 0.01, 0.02, 0.0), state,
                             {**BEHAVIOURS, "stalled": k >= 8, "shielded": k == 3},
-                            {"crc_errors": 0, "lost": k // 5}, 0.2, 0.003, cycle=k)
+                            {"crc_errors": 0, "lost": k // 5}, 0.2, 0.003, cycle=k,
+                            neighbours=[(2, 4.0 - 0.1 * k, 0.05, 0.06)] if k < 6 else [])
         d2.log_daemon_cycle(t, 2, (4.0 - 0.1 * k, 0.0, math.pi), "ACTIVE", {"final": 1},
                             {}, 0.2, 0.004)  # no cycle number: no 'cycle' time
     sim.log_collision(2.0, [1, 2], (2.0, 0.0), cycle=10)
@@ -221,6 +222,10 @@ def test_daemon_view_round_trip(run_files):
     assert static(ch, "/robots/1/rules", "SeriesLines:names") == ["stalled", "shielded"]
     rules = [v for _, _, v in temporal(ch, "/robots/1/rules", "Scalars:scalars")]
     assert rules[3] == [0.0, 1.0] and rules[9] == [1.0, 0.0] and len(rules) == 11
+    seen = temporal(ch, "/robots/1/ranging", "Points2D:positions")
+    assert len(seen) == 11 and seen[2][2][0] == pytest.approx([3.8, 0.05])
+    assert temporal(ch, "/robots/1/ranging", "Points2D:labels")[0][2] == ["R1 sees R2"]
+    assert not seen[8][2], "nothing tracked: the estimate is cleared"
 
     _, ch2 = read_rrd(out / "demo.robot2.rrd")
     beh2 = temporal(ch2, "/robots/2/behaviour", "Scalars:scalars")

@@ -53,6 +53,7 @@ from ..params import PhysicalParams
 from ..tables.scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
 from .ranging import NEVER, RangingState, RingView, own_position, sender_motion as sender_motion_of
+from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .shield import OneRobotShield
 
@@ -125,6 +126,12 @@ class LayeredController:
         self._ranging.reset()
         self._slots.clear()
         self._prev_channels = None
+
+    def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
+        """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
+        in the goal frame (body axes, origin at the goal), for telemetry."""
+        ids = {slot: sid for sid, slot in self._slots.items()}
+        return [(ids[j], x, y, spread) for j, x, y, spread in ranging_estimates(self._ranging, 0) if j in ids]
 
     def _slot(self, sender_id: int, now: set[int]) -> int:
         """The ranging slot of a sender ID; ``now``: slots already given to this cycle's senders.

@@ -205,6 +205,18 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
     state.started |= live
 
 
+def estimates(state: RangingState, row: int) -> list[tuple[int, float, float, float]]:
+    """Robot ``row``'s tracks: (slot, x, y, range spread) with (x, y) the mean of the valid
+    candidates in the goal frame and the spread of their distances from the robot (m)."""
+    out = []
+    for j in np.flatnonzero(state.tracked[row]):
+        c = state.cand[row, j][state.valid[row, j]]
+        if c.size:
+            r = np.hypot(*(c - state.prev_pos[row]).T)
+            out.append((int(j), float(c[:, 0].mean()), float(c[:, 1].mean()), float(r.max() - r.min())))
+    return out
+
+
 def segment_distance(points: np.ndarray, a: np.ndarray, ab: np.ndarray) -> np.ndarray:
     """(N, K): distance of points (N, K, 2) from segments a (N, 2) + t ab, t in [0, 1]."""
     ap = points - a[:, None, :]

@@ -706,6 +706,15 @@ class RobotDaemon:
                             register=e.error_register, detail=e.detail)
         self._seen_emcy = counts
 
+    def _neighbours(self, r: CycleResult) -> list[tuple[int, float, float, float]] | None:
+        """The ranging's estimates of the robots around, in the odometry frame (telemetry)."""
+        estimates = getattr(self.controller, "neighbour_estimates", None)
+        goal = self.hw.goals.goal
+        if estimates is None or goal is None or r.decision is None:
+            return None
+        c, s = math.cos(r.pose.theta), math.sin(r.pose.theta)
+        return [(sid, goal.x + c * x - s * y, goal.y + s * x + c * y, spread) for sid, x, y, spread in estimates()]
+
     def _log_telemetry(self, r: CycleResult) -> None:
         tel = self._telemetry
         if tel is None or not getattr(tel, "enabled", False):
@@ -721,10 +730,11 @@ class RobotDaemon:
         behaviours = {"goal": trace.get("goal"), "single": single, "groups": groups,
                       "final": r.behaviour, "stalled": trace.get("stalled"), "shielded": trace.get("shielded")}
         e2e = {f"{g}.{k}": v for g, d in self.hw.e2e_totals().items() for k, v in d.items()}
+        neighbours = self._neighbours(r)
         try:
             tel.log_daemon_cycle(r.now - (0.0 if self.lockstep else self._t_origin), self.config.robot_id,
                                  (r.pose.x, r.pose.y, r.pose.theta), r.state.name, behaviours, e2e,
-                                 r.cost_s, r.latency_s, cycle=r.cycle)
+                                 r.cost_s, r.latency_s, cycle=r.cycle, neighbours=neighbours)
         except Exception as exc:  # noqa: BLE001 - telemetry never stops the robot
             self._event(logging.ERROR, "telemetry_failed", error=f"{type(exc).__name__}: {exc}")
             self._telemetry = None
