@@ -125,11 +125,21 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     from sim_bus.hil import HilError
 
     out = out or args.out
+    # the deployment rules' switches reach every daemon's configuration, as on the direct runner
+    rules: dict = {}
+    if getattr(args, "unstick_after", None) is not None:
+        if args.unstick_after < 0:
+            raise UsageError(f"--unstick-after must be >= 0 (0: never), got {args.unstick_after}")
+        rules["unstick_after"] = args.unstick_after
+    if getattr(args, "no_shield", False):
+        rules["shield"] = False
+    if getattr(args, "no_ranging", False):
+        rules["ranging"] = False
     try:
         result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
                          processes=args.processes, time_mode=args.time_mode or "lockstep",
                          telemetry=args.telemetry, seed=args.seed, log_dir=out,
-                         greedy=not getattr(args, "roulette", False))
+                         greedy=not getattr(args, "roulette", False), config_overrides=rules or None)
     except HilError as exc:
         raise UsageError(str(exc)) from None
     if out:

@@ -893,8 +893,9 @@ def config_toml(config) -> str:
     """The TOML file ``locirl run --config`` reads for ``config`` (a RobotConfig)."""
     d = config.as_dict()
     lines = []
-    for key in ("robot_id", "bus", "time_mode", "controller", "tables", "greedy", "seed", "start",
-                "heading", "goal", "goal_tolerance", "cycle", "sync_producer", "sync_period",
+    for key in ("robot_id", "bus", "time_mode", "controller", "tables", "greedy", "unstick_after", "shield",
+                "ranging", "seed", "start", "heading", "goal", "goal_tolerance", "comm_range", "ir_loss",
+                "cycle", "sync_producer", "sync_period",
                 "align_to_locis", "telemetry", "recording_id", "log", "log_level", "summary_period"):
         v = d.get(key)
         if key == "log" and v is None:

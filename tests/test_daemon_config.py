@@ -144,3 +144,16 @@ def test_locirl_run_subprocess_exit_status_2(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == (f"locirl run: error: {p}: robot_id: expected an integer in 1..63, "
                                    "got 70")
+
+
+def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
+    """A daemon process of the CAN runner gets the same rules as an in-process one."""
+    from sim_bus.hil import config_toml
+
+    c = RobotConfig(robot_id=3, bus="socketcand:127.0.0.1:29536/vcan0", unstick_after=0, shield=False,
+                    ranging=False, comm_range=1.0, ir_loss=0.05, goal=(1.0, 2.0))
+    p = tmp_path / "r3.toml"
+    p.write_text(config_toml(c))
+    back = load_config(p)
+    for key in ("unstick_after", "shield", "ranging", "comm_range", "ir_loss", "goal", "robot_id"):
+        assert getattr(back, key) == getattr(c, key), key

@@ -49,3 +49,16 @@ def test_eval_without_random_instances(capsys):
     assert main(["eval", "--controller", "rules", "--random", "0", "--circles", "4"]) == 0
     out = capsys.readouterr().out
     assert "circle4" in out and "random6" not in out
+
+
+def test_the_rule_switches_reach_the_daemons_of_the_can_runner(capsys):
+    import json
+
+    from locirl_hw.cli import main
+
+    counts = {}
+    for flags in ([], ["--no-shield"]):
+        assert main(["sim", "fig10", "--bus", "virtual", "--json", *flags]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        counts[tuple(flags)] = sum(d["shielded_decisions"] for d in summary["daemons"])
+    assert counts[()] > 0 and counts[("--no-shield",)] == 0
