@@ -150,9 +150,11 @@ def test_the_batched_rollout_and_the_runtime_agree_with_and_without_ranging():
 
     scens = [random_instance(s) for s in range(910, 916)]
     for ranging in (True, False):
-        batched = run_batched(_deployed_tables(), scens, ranging=ranging)
+        # no stalled draws: the two paths draw from different random streams
+        batched = run_batched(_deployed_tables(), scens, unstick_after=0, ranging=ranging)
         for s, b in zip(scens, batched):
-            d = run_direct(s, lambda spec: LayeredController(_deployed_tables(), seed=0, ranging=ranging),
+            d = run_direct(s, lambda spec: LayeredController(_deployed_tables(), seed=0, unstick_after=0,
+                                                             ranging=ranging),
                            "layered", record=False).summary
             assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
 
@@ -174,8 +176,10 @@ def test_with_ir_loss_both_paths_hold_vanished_robots_alike():
     for seed in (920, 921, 922):
         s = random_instance(seed)
         s = dataclasses.replace(s, params=s.params.with_overrides({"ir_loss": 0.1}))
-        b = run_batched(tables, [s], seed=0)[0]  # one world: the same loss draws as the direct run
-        d = run_direct(s, lambda spec: LayeredController(tables, seed=0), "layered", seed=0, record=False).summary
+        # one world: the same loss draws as the direct run; no stalled draws (other random streams)
+        b = run_batched(tables, [s], unstick_after=0, seed=0)[0]
+        d = run_direct(s, lambda spec: LayeredController(tables, seed=0, unstick_after=0), "layered", seed=0,
+                       record=False).summary
         assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
 
 
@@ -192,3 +196,19 @@ def test_held_receptions_hold_only_robots_that_vanished():
     kind, sender, code, speed = held_receptions(*now, *prev)
     assert kind[0].tolist() == [robot, none, robot, none, none, none, none, none]
     assert sender[0, 0] == 2 and code[0, 0] == 4 and speed[0, 0] == 1
+
+
+def test_moving_away_from_a_robot_already_close_is_allowed():
+    state = rg.RangingState.empty(1, 1)
+    state.tracked[0, 0] = True
+    state.cand[0, 0] = (0.42, 0.0)  # every candidate: 0.42 m straight ahead, inside the margin
+    state.valid[0, 0] = True
+    view = rg.RingView(state, np.array([0]), np.zeros((1, 2)), np.array([[0, -1, -1, -1, -1, -1, -1, -1]]),
+                       np.zeros((1, 8), np.int64), np.array([0]), PHYS)
+
+    def hazard(offset):
+        return bool(rg.standing_hazard(view, np.array([offset]), np.array([3]), strict=True)[0])
+
+    assert hazard(0) and hazard(1) and hazard(7), "towards it, or past it within touching distance"
+    assert not hazard(4) and not hazard(3) and not hazard(5), "away from it"
+    assert not hazard(2) and not hazard(6), "sideways: never nearer than now"

@@ -259,7 +259,7 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
 
     A *ranged* track (its candidates span at most ``RANGED_SPREAD`` of range) is judged by
     geometry: some candidate within touching distance plus ``MARGIN`` of the segment the
-    robot sweeps in ``LOOKAHEAD`` cycles.  An unranged one by the sector alone: ``strict``
+    robot sweeps in ``LOOKAHEAD`` cycles, and nearer to it there than now.  An unranged one by the sector alone: ``strict``
     forbids any move into its sector or beside it (restarts, detours), otherwise only a move
     of 20 cm/s or more into its sector (creeping closer stays allowed: it may be parked next
     to this robot's goal).
@@ -282,9 +282,13 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
     ang = move_dir[r_i] * enc.SECTOR
     ab = np.stack([length * np.cos(ang), length * np.sin(ang)], axis=1)
     cand, valid = st.cand[b, j], st.valid[b, j]
-    near = (segment_distance(cand, view.pos[r_i], ab) < 2 * view.phys.robot_radius + MARGIN) & valid
     rel = cand - view.pos[r_i][:, None, :]
     dist = np.hypot(rel[..., 0], rel[..., 1])
+    # a candidate the path comes within touching distance (+ margin) of, and closer than it is
+    # now: moving away from a robot that may already be that close stays allowed (as the world
+    # blocks only a move that makes an overlap new or deeper)
+    passing = segment_distance(cand, view.pos[r_i], ab)
+    near = (passing < 2 * view.phys.robot_radius + MARGIN) & (passing < dist - 1e-9) & valid
     spread = np.where(valid, dist, -np.inf).max(axis=1) - np.where(valid, dist, np.inf).min(axis=1)
     ranged = st.tracked[b, j] & (spread <= RANGED_SPREAD)
     np.logical_or.at(hazard, r_i, np.where(ranged, near.any(axis=1), sector_rule))
