@@ -150,7 +150,11 @@ def test_shield_rules_without_ranging():
     assert _shield(enc.behaviour_index(1, 3), standing) == enc.behaviour_index(1, 3)  # pass beside it
     reflection = list(none)
     reflection[0] = enc.OBSTACLE_OBJECT
-    assert _shield(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(0, 3)  # tables' business
+    # no fast move into a reflection (an obstacle of unknown range): a detour, 90 degrees off (45
+    # degrees is beside it); creeping on, or passing beside it, stays the tables' business
+    assert _shield(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(2, 3)
+    assert _shield(enc.behaviour_index(0, 1), reflection) == enc.behaviour_index(0, 1)
+    assert _shield(enc.behaviour_index(1, 3), reflection) == enc.behaviour_index(1, 3)
 
 
 def test_runtime_and_batched_controllers_agree_behind_the_shield():
@@ -178,8 +182,11 @@ _objs = st.lists(st.integers(enc.NO_OBJECT, enc.N_OBJECTS - 1), min_size=8, max_
 @settings(max_examples=400, deadline=None)
 def test_shield_properties(b, objs, goal):
     out = _shield(b, objs, goal)
-    if enc.behaviour_speed(b) == 0 or all(o < 0 or o == enc.OBSTACLE_OBJECT for o in objs):
-        assert out == b  # standing, and reflections, are never shielded
+    fast_into_reflection = objs[enc.behaviour_offset(b)] == enc.OBSTACLE_OBJECT and enc.behaviour_speed(b) >= 2
+    if enc.behaviour_speed(b) == 0 or (all(o < 0 or o == enc.OBSTACLE_OBJECT for o in objs)
+                                       and not fast_into_reflection):
+        assert out == b  # standing is never shielded, nor is any move with only reflections around
+        # but a fast one into a reflection
     if out != b:
         # stop, or a detour at the same speed next to the blocked direction that the strict
         # test lets through

@@ -22,9 +22,12 @@ it (45 degrees, then 90 degrees either side, the side of its goal first) at the 
 speed, and takes the first one that heads neither into nor beside a moving robot, a
 reflection or a standing robot whose range is not known, and that the ranging does not
 block; if there is none, it stops.  The same strict test guards the stalled robots'
-restart draws (:mod:`locirl_hw.controllers.layered`).  Reflections (static obstacles)
-are otherwise not shielded: the tables learned those (Fig. 15), and goals may lie near
-walls.  Stopping is always allowed.  Measured on 500 held-out random instances
+restart draws (:mod:`locirl_hw.controllers.layered`).  A reflection (a static obstacle
+within ``obstacle_range``, range unknown) is treated as an unranged standing robot: no
+move of 20 cm/s or more into its sector; creeping on, and passing beside it, stay the
+tables' business (they learned the Fig. 15 obstacles, and goals may lie near walls).  In
+crowds with walls and discs this rule took the static contacts from 205 to 5 in 256
+crowds (``tools/results/eval_crowds.md``).  Stopping is always allowed.  Measured on 500 held-out random instances
 (``tools/results/eval_batched.md``), see README "Evaluation".
 """
 from __future__ import annotations
@@ -79,8 +82,11 @@ def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, stric
     speed = enc.behaviour_speed(behaviour)
     robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
     moving = robot & (objs % enc.N_SPEEDS > 0)
-    avoid = moving | (objs == enc.OBSTACLE_OBJECT) if strict else moving
+    reflection = objs == enc.OBSTACLE_OBJECT
+    avoid = moving | reflection if strict else moving
     bad = _in_or_beside(avoid, d)
+    if not strict:  # a reflection is an object of unknown range (up to obstacle_range): no fast move into it
+        bad |= reflection[np.arange(d.shape[0]), d] & (speed >= FAST)
     if view is not None:
         bad |= standing_hazard(view, d, speed, strict)
     else:
@@ -154,6 +160,8 @@ class OneRobotShield:
             o = self.objs[n]
             if (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0) or (strict and o == enc.OBSTACLE_OBJECT):
                 return True
+        if not strict and self.objs[d] == enc.OBSTACLE_OBJECT and speed >= FAST:
+            return True
         if not self._any_standing:
             return False
         if self.view is None:

@@ -191,14 +191,16 @@ def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray,
 
 
 def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.random.Generator,
-                   unstick_after: int = UNSTICK_AFTER, ranging: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                   unstick_after: int = UNSTICK_AFTER, ranging: bool = True,
+                   static: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
     Robots decide until they reach their goals, as deployed: one that has stood still
     ``unstick_after`` cycles (its own speed 0 in that many observations, this one included;
     0: never) counts as stalled, and every robot keeps the ranging its shield judges by
     (:mod:`locirl_hw.controllers.ranging`; ``ranging`` False: none).  A world past its cycles just stands.  Returns
-    the contact events per world (robot pairs and static) and the least robot gap per world (m).
+    the contact events per world (robot pairs and static) and the least robot gap per world (m);
+    ``static`` (W,), if given, accumulates the static ones alone.
     """
     n = world.n_worlds
     still = np.zeros((n, world.n_robots), dtype=np.int64)
@@ -226,8 +228,11 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view,
                                         shield_objs).behaviour
         res = world.step(behaviour)
-        events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + res.new_static_contacts.sum(axis=1)
+        with_statics = res.new_static_contacts.sum(axis=1)
+        events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + with_statics
         collisions += np.where(running, events, 0)
+        if static is not None:
+            static += np.where(running, with_statics, 0)
         gap = np.where(running, np.minimum(gap, res.min_robot_gap), gap)
     return collisions, gap
 
