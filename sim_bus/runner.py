@@ -89,7 +89,9 @@ def run_direct(scenario: Scenario, make_controller: ControllerFactory, controlle
     world = world_from_scenario(scenario, seed=seed)
     controllers = [make_controller(r) for r in scenario.robots]
     for c in controllers:
-        c.configure(scenario.params)  # the scenario's ring range and cycle are the platform's
+        configure = getattr(c, "configure", None)  # optional in the Controller protocol
+        if configure is not None:
+            configure(scenario.params)  # the scenario's ring range and cycle are the platform's
         c.reset()
     metrics = RunMetrics(scenario, controller_name)
     rec = Recording([r.id for r in scenario.robots])

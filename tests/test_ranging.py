@@ -212,3 +212,46 @@ def test_moving_away_from_a_robot_already_close_is_allowed():
     assert hazard(0) and hazard(1) and hazard(7), "towards it, or past it within touching distance"
     assert not hazard(4) and not hazard(3) and not hazard(5), "away from it"
     assert not hazard(2) and not hazard(6), "sideways: never nearer than now"
+
+
+def _spread(state, slot, pos):
+    cand = state.cand[0, slot][state.valid[0, slot]]
+    r = np.hypot(*(cand - pos).T)
+    return r.max() - r.min()
+
+
+def test_a_robot_behind_a_reflecting_wall_is_not_taken_as_just_in_range():
+    pos0, pos1 = (-3.0, 0.0), (-2.94, 0.0)
+    quiet = rg.RangingState.empty(1, 1)
+    _update(quiet, pos0)
+    _update(quiet, pos1, sender_slot=0)
+    assert _spread(quiet, 0, pos1) < rg.RANGED_SPREAD  # came into range: ranged at once
+    walled = rg.RangingState.empty(1, 1)
+    reflection = np.zeros((1, 8), bool)
+    reflection[0, 1] = True  # a wall beside channel 0 last cycle: it may have hidden the robot
+    rg.update(walled, np.array([pos0]), np.ones(1, bool), np.full((1, 8), -1), np.zeros((1, 8), np.int64),
+              np.zeros((1, 8), np.int64), PHYS, reflection)
+    _update(walled, pos1, sender_slot=0)
+    assert _spread(walled, 0, pos1) > rg.RANGED_SPREAD
+
+
+def test_on_a_lossy_ring_a_robot_seen_lately_is_not_taken_as_just_in_range():
+    import dataclasses
+
+    lossy = dataclasses.replace(PHYS, ir_loss=0.1)
+    st = rg.RangingState.empty(1, 1)
+
+    def step(pos, seen, speed=2):
+        sender = np.full((1, 8), -1)
+        if seen:
+            sender[0, 0] = 0
+        rg.update(st, np.array([pos], float), np.ones(1, bool), sender, np.full((1, 8), speed),
+                  np.full((1, 8), 4), lossy)
+
+    step((-3.0, 0.0), False)
+    step((-2.94, 0.0), True)  # first reception, nothing near before: ranged
+    assert _spread(st, 0, (-2.94, 0.0)) < rg.RANGED_SPREAD
+    step((-2.88, 0.0), False)  # one frame lost: the moving robot's track ends
+    assert not st.tracked[0, 0]
+    step((-2.82, 0.0), True)  # back: it may have been anywhere near, not just in range
+    assert _spread(st, 0, (-2.82, 0.0)) > rg.RANGED_SPREAD

@@ -35,7 +35,7 @@ class Controller(Protocol):
     name: str
 
     def configure(self, physical: PhysicalParams) -> None:
-        """The platform's physical parameters (ring range, cycle, robot radius)."""
+        """Optional: the platform's physical parameters (ring range, cycle, robot radius)."""
 
     def reset(self) -> None:
         """Forget any memory (a new run or a new goal)."""

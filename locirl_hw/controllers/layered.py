@@ -62,7 +62,7 @@ UNVISITED = 255
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
 #: sender slots of one robot's ranging: at most 8 robots are received at once (one per channel);
-#: a slot whose sender has not been received for ranging.MEMORY cycles is reused first
+#: a new sender takes a free slot, else one whose track has ended, else the one unseen longest
 RANGING_SLOTS = 8
 
 
@@ -146,8 +146,9 @@ class LayeredController:
             free = [k for k in range(RANGING_SLOTS) if k not in used]
             if free:
                 slot = free[0]
-            else:
-                slot = max((k for k in range(RANGING_SLOTS) if k not in now), key=lambda k: st.unseen[0, k])
+            else:  # a slot whose track has ended, else the one unseen longest; never one seen now
+                slot = max((k for k in range(RANGING_SLOTS) if k not in now),
+                           key=lambda k: (not st.tracked[0, k], st.unseen[0, k]))
                 del self._slots[next(i for i, k in self._slots.items() if k == slot)]
             st.tracked[0, slot] = False
             st.unseen[0, slot] = NEVER
@@ -171,11 +172,13 @@ class LayeredController:
         st = self._ranging
         pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
         robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
+        reflection = np.array([[r.kind == Reception.OBSTACLE for r in obs.channels]])
         if not robots and not st.tracked.any():
             # nothing to range: what update() would do, without the arrays
             st.prev_pos[0] = pos[0]
-            st.prev_robot[0] = False
+            st.prev_robot[0] = reflection[0]
             st.started[0] = True
+            np.add(st.unseen[0], 1, out=st.unseen[0], where=st.unseen[0] < NEVER)
             return None
         sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
         speed = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
@@ -185,7 +188,8 @@ class LayeredController:
             sender[0, k] = self._slot(r.sender_id, now)
             speed[0, k] = r.speed
             code[0, k] = r.code
-        update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical)
+        update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical,
+                       reflection)
         if held is not obs.channels:
             for k, r in enumerate(held):
                 if r.kind == Reception.ROBOT and sender[0, k] < 0 and r.sender_id in self._slots:

@@ -6,12 +6,16 @@ displacement, since the omnidirectional base keeps its body orientation), and
 the ring says how every other robot moves (relative direction and speed level).
 So the set of places a received robot can be in shrinks as the robot moves:
 
-* a robot first received while this one moved, on a channel that received no
-  robot (and had no robot beside it) in the cycle before, cannot have been hidden
-  by another robot (an occluder would stand on the line of sight, in the same
-  sector, nearer, and be received instead): it has just come within
-  ``comm_range``, so its range is between ``comm_range`` minus the two robots'
-  moves in one cycle and ``comm_range``;
+* a robot first received while either robot moved, on a channel that received
+  nothing (no robot, no reflection, nor beside it) in the cycle before, was not
+  hidden by anything near (a robot on the line of sight would have been received
+  instead, a wall or disc within ``obstacle_range`` would have reflected): it has
+  just come within ``comm_range``, so its range is between ``comm_range`` minus
+  the two robots' moves in one cycle and ``comm_range``.  A wall farther than
+  ``obstacle_range`` can still hide a robot, but then the robot is beyond that
+  wall's distance too.  On a ring that loses frames (``ir_loss`` > 0) a robot
+  received within the last ``MEMORY`` cycles may only have been lost, so this
+  holds only for robots not received for longer;
 * otherwise (first cycle, a robot that was hidden, a channel that was busy) its
   range is anything from touching (``2r``) to ``comm_range``;
 * every later cycle the candidates are moved by the sender's reported motion
@@ -37,7 +41,9 @@ others the range is not known and the shield falls back to sector rules.
 
 Everything is vectorised over B robots and J sender slots (the batched evaluation
 uses B = worlds x robots, J = robots per world; the runtime controller B = 1 and
-one slot per sender ID it has seen), so that both paths run the same arithmetic.
+8 slots, one per sender ID received lately), so that both paths run the same formulas
+(transcendental functions may differ in the last bit between a one-element and a large
+numpy array, or against ``math``: a sector boundary can very rarely fall differently).
 """
 from __future__ import annotations
 
@@ -80,7 +86,7 @@ class RangingState:
     unseen: np.ndarray  # (B, J) int64 cycles since the sender was last received
     velocity: np.ndarray  # (B, J, 2) the sender's last reported move per cycle (m), goal frame
     prev_pos: np.ndarray  # (B, 2) own position in the goal frame at the last update
-    prev_robot: np.ndarray  # (B, 8) bool: channel received a robot at the last update
+    prev_robot: np.ndarray  # (B, 8) bool: channel received a robot or a reflection at the last update
     started: np.ndarray  # (B,) bool: there was a last update
 
     @classmethod
@@ -134,13 +140,15 @@ def in_sector(cand: np.ndarray, origin: np.ndarray, channel: np.ndarray, phys: P
 
 
 def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.ndarray,
-           speed: np.ndarray, direction: np.ndarray, phys: PhysicalParams) -> None:
+           speed: np.ndarray, direction: np.ndarray, phys: PhysicalParams,
+           reflection: np.ndarray | None = None) -> None:
     """One cycle's observations of the robots ``live`` (B,) into their tracks.
 
     ``pos`` (B, 2): own position in the goal frame (minus the body-frame goal vector);
-    per physical channel (B, 8): ``sender`` slot received there (-1: no robot), its
-    ``speed`` level and its motion ``direction`` as a body sector of this robot
-    (own motion direction + relative direction).
+    per physical channel (B, 8): ``sender`` *slot* of the robot received there (-1: no
+    robot), its ``speed`` level, its motion ``direction`` as a body sector of this robot
+    (own motion direction + relative direction), and whether the channel received a
+    ``reflection`` (None: none anywhere).
     """
     B, J = state.tracked.shape
     d = pos - state.prev_pos
@@ -189,6 +197,8 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
             # just come within range: only if nothing could have hidden it and somebody moved
             closing = moved[bn] + step[new]
             onset = state.started[bn] & ~busy & (closing > 1e-6) & ~tracked[fn]
+            if phys.ir_loss > 0.0:
+                onset &= unseen[fn] > MEMORY
             r_hi = np.full(bn.size, phys.comm_range)
             r_lo = np.where(onset, np.maximum(phys.comm_range - closing - 0.02, 2 * phys.robot_radius),
                             2 * phys.robot_radius)
@@ -201,7 +211,8 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
     unseen[f] = 0
     tracked &= ~(live_j & (unseen > MEMORY))
     state.prev_pos[live] = pos[live]
-    state.prev_robot[live] = robot_here[live]
+    busy_now = robot_here if reflection is None else robot_here | reflection
+    state.prev_robot[live] = busy_now[live]
     state.started |= live
 
 
@@ -290,6 +301,6 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
     passing = segment_distance(cand, view.pos[r_i], ab)
     near = (passing < 2 * view.phys.robot_radius + MARGIN) & (passing < dist - 1e-9) & valid
     spread = np.where(valid, dist, -np.inf).max(axis=1) - np.where(valid, dist, np.inf).min(axis=1)
-    ranged = st.tracked[b, j] & (spread <= RANGED_SPREAD)
+    ranged = st.tracked[b, j] & valid.any(axis=1) & (spread <= RANGED_SPREAD)
     np.logical_or.at(hazard, r_i, np.where(ranged, near.any(axis=1), sector_rule))
     return hazard

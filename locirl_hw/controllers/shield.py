@@ -12,8 +12,10 @@ reaches the base:
 * no move that could touch a **standing** robot: the ranging of
   :mod:`locirl_hw.controllers.ranging` (sectors seen while the robot moves, and the
   moment a robot comes within range) keeps the places each received robot can be
-  in; once those are known to within 0.3 m of range, a move is blocked if any of
-  them lies within touching distance (+5 cm) of the path of the next two cycles.
+  in; once those are known to within 0.3 m of range, a move is blocked if the path
+  of the next two cycles comes within touching distance (+8 cm, the candidate grid's
+  spacing) of any of them, and nearer to it than the robot is now (moving away from a
+  robot that may already be that close stays allowed).
   Before that, a move of 20 cm/s or more into the standing robot's sector is
   blocked (creeping closer stays allowed: it may be parked next to this robot's goal).
 
@@ -48,7 +50,8 @@ def held_receptions(kind: np.ndarray, sender_id: np.ndarray, code: np.ndarray, s
                     prev_kind: np.ndarray, prev_sender_id: np.ndarray, prev_code: np.ndarray,
                     prev_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The shield's receptions (..., 8 physical channels): this cycle's, plus last cycle's robots
-    that are received nowhere now, on their channels if those receive nothing now.
+    that are received nowhere now, on their channels if those receive nothing now
+    (``sender_id``: any identity unique per sender; the batched path passes robot indices).
 
     On a ring that loses frames (``ir_loss`` > 0) a robot that was there a cycle ago and has
     vanished is more likely lost than gone.  Held receptions only ever *restrict* moves (the
@@ -137,7 +140,8 @@ class OneRobotShield:
     """The shield's tests for one robot on the runtime's code path.
 
     The same decisions as :func:`unsafe`, :func:`shield_batch` and :func:`restart_towards_goal`
-    for N = 1 (tested against them), in plain Python: the sector rules are integer logic, and
+    for N = 1 (property-tested against them without ranging; with ranging, whole runs of
+    both code paths are compared), in plain Python: the sector rules are integer logic, and
     only a move that concerns a standing robot asks the ranging (:func:`standing_hazard`, once
     per direction, speed and strictness).  ``objs``: layer-2 object codes by sensor number.
     """

@@ -107,15 +107,17 @@ _TRIGGER_LEAD = 0.2
 # --- controllers ------------------------------------------------------------------------------
 
 _tables_lock = threading.Lock()
-_tables_cache: dict[tuple[str, int, int, float], Any] = {}
+_tables_cache: dict[tuple, Any] = {}
 
 
 def _load_tables_cached(path: Path, params: PhysicalParams):
     """Load a table file once per process (several in-process daemons share it)."""
-    from locirl_hw.tables.format import load_tables
+    from locirl_hw.tables.format import COMPATIBILITY_KEYS, load_tables
 
     st = path.stat()
-    key = (str(path.resolve()), st.st_mtime_ns, st.st_size, params.cycle)
+    # the parameters load_tables checks are part of the key: a daemon with other ones is checked anew
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size,
+           tuple(getattr(params, k) for k in COMPATIBILITY_KEYS))
     with _tables_lock:
         tables = _tables_cache.get(key)
         if tables is None:

@@ -180,7 +180,8 @@ def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray,
     sender = np.where(robot, sensing.sender, -1).reshape(n_rows, enc.N_DIRECTIONS)
     speed = np.where(robot, sensing.speed, 0).reshape(n_rows, enc.N_DIRECTIONS)
     motion = sender_motion(sensing.code).reshape(n_rows, enc.N_DIRECTIONS)
-    update_ranging(state, pos, deciding.reshape(-1), sender, speed, motion, world.params)
+    reflection = (sensing.kind == Reception.OBSTACLE).reshape(n_rows, enc.N_DIRECTIONS)
+    update_ranging(state, pos, deciding.reshape(-1), sender, speed, motion, world.params, reflection)
     rows = idx[0] * world.n_robots + idx[1]
     if held is not None:
         h_kind, h_sender, _, h_speed = held
