@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import time
 
 import numpy as np
 import pytest
@@ -386,6 +387,10 @@ def test_layered_controller_in_lockstep_cycle_cost_and_telemetry(rigs, goal_tabl
           f"{stats.response.median * 1e3:.3f} ms")
     assert cost < 0.02
     # telemetry: one record per cycle with every layer's behaviour, state, E2E counters, timing
+    # (the daemon logs it after sending the command the fake waits for: give it a moment)
+    deadline = time.monotonic() + 2.0
+    while len(tel.cycles) < stats.cycles and time.monotonic() < deadline:
+        time.sleep(0.002)
     assert not tel.closed and len(tel.cycles) == stats.cycles
     rec = tel.cycles[-1]
     assert rec["robot_id"] == 1 and rec["state"] == "ACTIVE" and rec["t"] == pytest.approx(62 * PERIOD)
