@@ -124,6 +124,8 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
         raise UsageError(f"--telemetry: {exc}") from None
     from sim_bus.hil import HilError
 
+    from .runtime.config import RobotConfigError
+
     out = out or args.out
     # the deployment rules' switches reach every daemon's configuration, as on the direct runner
     rules: dict = {}
@@ -140,7 +142,7 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
                          processes=args.processes, time_mode=args.time_mode or "lockstep",
                          telemetry=args.telemetry, seed=args.seed, log_dir=out,
                          greedy=not getattr(args, "roulette", False), config_overrides=rules or None)
-    except HilError as exc:
+    except (HilError, RobotConfigError) as exc:  # e.g. a table file learned for other parameters
         raise UsageError(str(exc)) from None
     if out:
         written = write_outputs(Path(out), scenario, result) + result.logs

@@ -873,7 +873,8 @@ def robot_configs(scenario: Scenario, sim: HilSimulator, *, controller: str = "l
             seed=seed, start=(float(spec.start[0]), float(spec.start[1])),
             heading=math.degrees(spec.heading),
             goal=(float(spec.goal[0]), float(spec.goal[1])), goal_tolerance=scenario.params.goal_tolerance,
-            comm_range=scenario.params.comm_range, ir_loss=scenario.params.ir_loss, cycle=scenario.params.cycle, sync_producer=False, telemetry=telemetry,
+            comm_range=scenario.params.comm_range, robot_radius=scenario.params.robot_radius,
+            ir_loss=scenario.params.ir_loss, cycle=scenario.params.cycle, sync_producer=False, telemetry=telemetry,
             recording_id=recording_id, log=log, log_level="error" if log is None else "warning"))
     return out
 
@@ -894,7 +895,8 @@ def config_toml(config) -> str:
     d = config.as_dict()
     lines = []
     for key in ("robot_id", "bus", "time_mode", "controller", "tables", "greedy", "unstick_after", "shield",
-                "ranging", "seed", "start", "heading", "goal", "goal_tolerance", "comm_range", "ir_loss",
+                "ranging", "seed", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius",
+                "ir_loss",
                 "cycle", "sync_producer", "sync_period",
                 "align_to_locis", "telemetry", "recording_id", "log", "log_level", "summary_period"):
         v = d.get(key)

@@ -26,6 +26,7 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     goal = [4.0, 0.0]               # optional initial goal
     goal_tolerance = 0.10
     comm_range = 1.2                # m, how far the LOCISS ring receives (the ranging relies on it)
+    robot_radius = 0.20             # m, the robot's disc (the tables and the ranging rely on it)
     ir_loss = 0.0                   # expected per-channel frame loss; > 0: the shield holds a vanished robot a cycle
     cycle = 0.2
     sync_producer = true            # realtime only: send SYNC every sync_period
@@ -117,6 +118,8 @@ class RobotConfig:
     goal_tolerance: float = 0.10
     #: how far the LOCISS ring receives another robot (m); the ranging of the shield relies on it
     comm_range: float = 1.2
+    #: the robot's radius (m); the table file must have been learned for it
+    robot_radius: float = 0.20
     #: the ring's expected per-channel frame loss (0..1); > 0 makes the shield hold a robot that
     #: vanished for a cycle (locirl_hw.controllers.shield.held_receptions)
     ir_loss: float = 0.0
@@ -250,6 +253,7 @@ def _validate(c: RobotConfig) -> None:
         point("goal", c.goal)
     number("goal_tolerance", c.goal_tolerance, positive=True)
     number("comm_range", c.comm_range, positive=True)
+    number("robot_radius", c.robot_radius, positive=True)
     number("ir_loss", c.ir_loss, minimum=0.0)
     if c.ir_loss >= 1.0:
         raise _fail(src, "ir_loss", f"must be < 1, got {c.ir_loss!r}")
@@ -281,7 +285,7 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
-             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "ir_loss", "cycle", "base", "watchdog",
+             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
@@ -292,7 +296,7 @@ _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 _TYPES: dict[str, tuple[type, ...]] = {
     "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
     "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "ranging": (bool,),
-    "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float), "ir_loss": (int, float),
+    "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float), "robot_radius": (int, float), "ir_loss": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
     "align_to_locis": (bool,),
     "telemetry": (str,), "recording_id": (str,), "log": (str,), "log_level": (str,),

@@ -138,7 +138,7 @@ def build_controller(config: RobotConfig) -> Controller:
 
     path = config.tables_path
     params = PhysicalParams(cycle=config.cycle, goal_tolerance=config.goal_tolerance, comm_range=config.comm_range,
-                            ir_loss=config.ir_loss)
+                            robot_radius=config.robot_radius, ir_loss=config.ir_loss)
     try:
         tables = _load_tables_cached(path, params)
     except OSError as exc:
