@@ -24,7 +24,8 @@ def _default_tables() -> Path:
 
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
-                        unstick_after: int | None = None, shield: bool = True, ranging: bool = True):
+                        unstick_after: int | None = None, shield: bool = True, ranging: bool = True,
+                        physical=None):
     """(factory(robot_spec) -> controller, description) for ``--controller``."""
     if name == "rules":
         from .controllers.rules import RuleController
@@ -39,7 +40,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
             raise UsageError(f"--unstick-after must be >= 0 (0: never), got {unstick}")
         path = Path(tables) if tables else _default_tables()
         try:
-            tbl = load_tables(path)
+            tbl = load_tables(path, physical)  # physical: the scenario's, checked against the file's
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
@@ -97,7 +98,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
                                         seed=args.seed, unstick_after=args.unstick_after,
-                                        shield=not args.no_shield, ranging=not args.no_ranging)
+                                        shield=not args.no_shield, ranging=not args.no_ranging,
+                                        physical=scenario.params)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):

@@ -64,11 +64,12 @@ def test_the_rule_switches_reach_the_daemons_of_the_can_runner(capsys):
     assert counts[()] > 0 and counts[("--no-shield",)] == 0
 
 
-def test_the_can_runner_refuses_tables_learned_for_another_robot(tmp_path, capsys):
+def test_sim_refuses_tables_learned_for_another_robot(tmp_path, capsys):
     from locirl_hw.cli import main
 
     sc = tmp_path / "big.toml"
     sc.write_text('name = "big"\nduration = 5.0\n[params]\nrobot_radius = 0.25\n'
                   '[[robots]]\nid = 1\nstart = [0.0, 0.0]\ngoal = [2.0, 0.0]\n')
-    assert main(["sim", str(sc), "--bus", "virtual"]) == 2
-    assert "learned for robot_radius=0.2" in capsys.readouterr().err
+    for runner in (["--bus", "virtual"], []):  # the CAN runner's daemons, and the direct runner
+        assert main(["sim", str(sc), *runner]) == 2
+        assert "learned for robot_radius=0.2" in capsys.readouterr().err
