@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
+
+import numpy as np
 
 from locirl_hw.controllers.layered import UNSTICK_AFTER
 from locirl_hw.tables.format import load_tables
@@ -32,16 +35,22 @@ def main() -> None:
     ap.add_argument("--no-shield", action="store_true", help="no shield (locirl_hw.controllers.shield)")
     ap.add_argument("--ir-loss", type=float, default=0.0,
                     help="per-channel IR frame loss of the random instances (scenario [params] ir_loss)")
+    ap.add_argument("--random-headings", action="store_true",
+                    help="give every robot of the random instances a random body orientation (seeded)")
     ap.add_argument("--no-ranging", action="store_true",
                     help="shield and restarts without ranging (locirl_hw.controllers.ranging)")
     args = ap.parse_args()
     randoms = [random_instance(s, n=args.robots, side=args.side) for s in range(args.seed0, args.seed0 + args.count)]
+    if args.random_headings:
+        rng = np.random.default_rng(args.seed0)
+        randoms = [dataclasses.replace(s, robots=tuple(dataclasses.replace(r, heading=float(rng.uniform(-math.pi, math.pi)))
+                                                       for r in s.robots)) for s in randoms]
     if args.ir_loss:
         randoms = [dataclasses.replace(s, params=s.params.with_overrides({"ir_loss": args.ir_loss})) for s in randoms]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
           f"unstick_after {args.unstick_after}, "
           f"shield {'off' if args.no_shield else 'on'}, ranging {'off' if args.no_ranging else 'on'}, "
-          f"ir_loss {args.ir_loss:g}; "
+          f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
     print("| table | random success | clean | collisions | instances with collisions "
           "| circle4 | circle8 | circle16 | seconds |")
