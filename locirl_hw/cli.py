@@ -116,8 +116,9 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     from sim_bus.hil import run_hil, write_outputs
     from .telemetry import parse_spec
 
-    if args.controller == "layered":
-        _controller_factory("layered", args.tables)  # a missing/bad table file is a usage error
+    if args.controller == "layered":  # a missing/bad table file or a bad rule switch is a usage error
+        _controller_factory("layered", args.tables, unstick_after=getattr(args, "unstick_after", None),
+                            physical=scenario.params)
     if args.processes and args.bus == "virtual":
         raise UsageError("--processes: daemon processes need --bus socketcand or socketcan")
     try:
@@ -132,8 +133,6 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     # the deployment rules' switches reach every daemon's configuration, as on the direct runner
     rules: dict = {}
     if getattr(args, "unstick_after", None) is not None:
-        if args.unstick_after < 0:
-            raise UsageError(f"--unstick-after must be >= 0 (0: never), got {args.unstick_after}")
         rules["unstick_after"] = args.unstick_after
     if getattr(args, "no_shield", False):
         rules["shield"] = False

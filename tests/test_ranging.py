@@ -255,3 +255,19 @@ def test_on_a_lossy_ring_a_robot_seen_lately_is_not_taken_as_just_in_range():
     assert not st.tracked[0, 0]
     step((-2.82, 0.0), True)  # back: it may have been anywhere near, not just in range
     assert _spread(st, 0, (-2.82, 0.0)) > rg.RANGED_SPREAD
+
+
+def test_the_idle_update_has_the_full_updates_effect():
+    """The runtime's shortcut for a robot that tracks and receives nothing, against update()."""
+    rng = np.random.default_rng(4)
+    full, idle = rg.RangingState.empty(1, 8), rg.RangingState.empty(1, 8)
+    full.unseen[0, :3] = idle.unseen[0, :3] = (2, 7, 40)  # senders seen long ago, no track left
+    pos = np.array([[-3.0, 0.0]])
+    for k in range(40):
+        pos = pos + (rng.normal(0, 0.03, (1, 2)) if k != 20 else [[2.0, 1.0]])  # k = 20: a new goal
+        reflection = rng.random((1, 8)) < 0.2
+        rg.update(full, pos, np.ones(1, bool), np.full((1, 8), -1), np.zeros((1, 8), np.int64),
+                  np.zeros((1, 8), np.int64), PHYS, reflection)
+        rg.update_idle(idle, pos, reflection, PHYS)
+        for name in ("unseen", "prev_pos", "prev_robot", "started", "tracked"):
+            assert np.array_equal(getattr(full, name), getattr(idle, name)), (k, name)

@@ -55,6 +55,7 @@ from .base import Decision, goal_behaviour
 from .ranging import NEVER, RangingState, RingView, own_position, sender_motion as sender_motion_of
 from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
+from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
 
 
@@ -136,8 +137,9 @@ class LayeredController:
     def _slot(self, sender_id: int, now: set[int]) -> int:
         """The ranging slot of a sender ID; ``now``: slots already given to this cycle's senders.
 
-        A new sender takes a free slot, else the one whose sender has gone unseen longest
-        (never one received this cycle: at most 8 robots are received at once).
+        A new sender takes a free slot, else one whose track has ended, else the one whose
+        sender has gone unseen longest (never one received this cycle: at most 8 robots are
+        received at once).
         """
         slot = self._slots.get(sender_id)
         if slot is None:
@@ -174,12 +176,8 @@ class LayeredController:
         robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
         reflection = np.array([[r.kind == Reception.OBSTACLE for r in obs.channels]])
         if not robots and not st.tracked.any():
-            # nothing to range: what update() would do, without the arrays
-            st.prev_pos[0] = pos[0]
-            st.prev_robot[0] = reflection[0]
-            st.started[0] = True
-            np.add(st.unseen[0], 1, out=st.unseen[0], where=st.unseen[0] < NEVER)
-            return None
+            update_ranging_idle(st, pos, reflection, self.physical)
+            return None  # nothing to range
         sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
         speed = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
         code = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)

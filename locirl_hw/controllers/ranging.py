@@ -74,6 +74,8 @@ LOOKAHEAD = 2.0
 MARGIN = GRID_SLACK
 #: a track whose candidates span at most this range (m) counts as ranged
 RANGED_SPREAD = 0.3
+#: speed level (20 cm/s) from which a move into an unranged standing robot's sector is blocked
+FAST = 2
 
 
 @dataclass
@@ -157,14 +159,15 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
     jump = state.started & (moved > 2.0 * phys.max_speed * phys.cycle)
     if jump.any():
         state.reset(jump & live)
+    robot_here = sender >= 0
+    busy_now = robot_here if reflection is None else robot_here | reflection
+    received = robot_here & live[:, None]
     # tracks through flat views (B * J, ...): one index per (robot, sender) pair
     tracked = state.tracked.reshape(-1)
-    unseen = state.unseen.reshape(-1)
     velocity = state.velocity.reshape(B * J, 2)
     cand = state.cand.reshape(B * J, -1, 2)
     valid = state.valid.reshape(B * J, -1)
-    robot_here = sender >= 0
-    b_i, k_i = np.nonzero(robot_here & live[:, None])
+    b_i, k_i = np.nonzero(received)
     f = b_i * J + sender[b_i, k_i]
     seen = np.zeros(B * J, bool)
     seen[f] = True
@@ -198,7 +201,7 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
             closing = moved[bn] + step[new]
             onset = state.started[bn] & ~busy & (closing > 1e-6) & ~tracked[fn]
             if phys.ir_loss > 0.0:
-                onset &= unseen[fn] > MEMORY
+                onset &= state.unseen.reshape(-1)[fn] > MEMORY
             r_hi = np.full(bn.size, phys.comm_range)
             r_lo = np.where(onset, np.maximum(phys.comm_range - closing - 0.02, 2 * phys.robot_radius),
                             2 * phys.robot_radius)
@@ -206,12 +209,36 @@ def update(state: RangingState, pos: np.ndarray, live: np.ndarray, sender: np.nd
             cand[fn] = fresh
             valid[fn] = in_sector(fresh, pos[bn], kn, phys)
             tracked[fn] = True
+    _end_cycle(state, pos, live, live_j, f, busy_now)
+
+
+def update_idle(state: RangingState, pos: np.ndarray, busy_now: np.ndarray, phys: PhysicalParams) -> None:
+    """:func:`update` for robots (all live) that track nothing and receive no robot: the same
+    effect on ``state`` with a few operations (the runtime's common case: a robot alone).
+
+    ``busy_now`` (B, 8): the channels that received a reflection.
+    """
+    d = pos - state.prev_pos
+    jump = state.started & (np.hypot(d[:, 0], d[:, 1]) > 2.0 * phys.max_speed * phys.cycle)
+    if jump.any():
+        state.unseen[jump] = NEVER  # all that reset() leaves when nothing is tracked
+    np.add(state.unseen, 1, out=state.unseen, where=state.unseen < NEVER)
+    state.prev_pos[:] = pos
+    state.prev_robot[:] = busy_now
+    state.started[:] = True
+
+
+def _end_cycle(state: RangingState, pos: np.ndarray, live: np.ndarray, live_j: np.ndarray,
+               received: np.ndarray, busy_now: np.ndarray) -> None:
+    """The end of :func:`update`: unseen counts (``received``: flat track indices received now),
+    lapsed tracks, and what the next cycle compares with."""
+    tracked = state.tracked.reshape(-1)
+    unseen = state.unseen.reshape(-1)
     # senders not received: kept a few cycles (hidden for a moment), then forgotten
     np.add(unseen, 1, out=unseen, where=live_j & (unseen < NEVER))
-    unseen[f] = 0
+    unseen[received] = 0
     tracked &= ~(live_j & (unseen > MEMORY))
     state.prev_pos[live] = pos[live]
-    busy_now = robot_here if reflection is None else robot_here | reflection
     state.prev_robot[live] = busy_now[live]
     state.started |= live
 
@@ -221,11 +248,22 @@ def estimates(state: RangingState, row: int) -> list[tuple[int, float, float, fl
     candidates in the goal frame and the spread of their distances from the robot (m)."""
     out = []
     for j in np.flatnonzero(state.tracked[row]):
-        c = state.cand[row, j][state.valid[row, j]]
-        if c.size:
-            r = np.hypot(*(c - state.prev_pos[row]).T)
-            out.append((int(j), float(c[:, 0].mean()), float(c[:, 1].mean()), float(r.max() - r.min())))
+        valid = state.valid[row, j]
+        if valid.any():
+            c = state.cand[row, j][valid]
+            spread = range_spread(state.cand[row, j][None], valid[None], state.prev_pos[row][None])[0]
+            out.append((int(j), float(c[:, 0].mean()), float(c[:, 1].mean()), float(spread)))
     return out
+
+
+def range_spread(cand: np.ndarray, valid: np.ndarray, pos: np.ndarray,
+                 dist: np.ndarray | None = None) -> np.ndarray:
+    """(N,): how far apart in range from ``pos`` (N, 2) the valid candidates (N, K, 2) of each
+    track are (-inf for a track without any); ``dist``: their distances, if already computed."""
+    if dist is None:
+        rel = cand - pos[:, None, :]
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+    return np.where(valid, dist, -np.inf).max(axis=1) - np.where(valid, dist, np.inf).min(axis=1)
 
 
 def segment_distance(points: np.ndarray, a: np.ndarray, ab: np.ndarray) -> np.ndarray:
@@ -270,10 +308,10 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
 
     A *ranged* track (its candidates span at most ``RANGED_SPREAD`` of range) is judged by
     geometry: some candidate within touching distance plus ``MARGIN`` of the segment the
-    robot sweeps in ``LOOKAHEAD`` cycles, and nearer to it there than now.  An unranged one by the sector alone: ``strict``
-    forbids any move into its sector or beside it (restarts, detours), otherwise only a move
-    of 20 cm/s or more into its sector (creeping closer stays allowed: it may be parked next
-    to this robot's goal).
+    robot sweeps in ``LOOKAHEAD`` cycles, and nearer to it there than now.  An unranged one
+    by the sector alone: ``strict`` forbids any move into its sector or beside it (restarts,
+    detours), otherwise only a move of ``FAST`` (20 cm/s) or more into its sector (creeping
+    closer stays allowed: it may be parked next to this robot's goal).
     """
     n = offset.shape[0]
     hazard = np.zeros(n, bool)
@@ -286,7 +324,7 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
     if strict:
         sector_rule = (off <= 1) | (off == enc.N_DIRECTIONS - 1)
     else:
-        sector_rule = (off == 0) & (speed[r_i] >= 2)
+        sector_rule = (off == 0) & (speed[r_i] >= FAST)
     st = view.state
     b, j = view.rows[r_i], view.sender[r_i, k_i]
     length = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
@@ -300,7 +338,7 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
     # blocks only a move that makes an overlap new or deeper)
     passing = segment_distance(cand, view.pos[r_i], ab)
     near = (passing < 2 * view.phys.robot_radius + MARGIN) & (passing < dist - 1e-9) & valid
-    spread = np.where(valid, dist, -np.inf).max(axis=1) - np.where(valid, dist, np.inf).min(axis=1)
+    spread = range_spread(cand, valid, view.pos[r_i], dist)
     ranged = st.tracked[b, j] & valid.any(axis=1) & (spread <= RANGED_SPREAD)
     np.logical_or.at(hazard, r_i, np.where(ranged, near.any(axis=1), sector_rule))
     return hazard

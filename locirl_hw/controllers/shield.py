@@ -38,10 +38,8 @@ import numpy as np
 
 from .. import encoding as enc
 from ..observation import Reception
-from .ranging import RingView, standing_hazard
+from .ranging import FAST, RingView, standing_hazard
 
-#: speed level from which a move into an unranged standing robot's sector is blocked
-FAST = 2
 #: the detour directions tried for a blocked move: offsets towards the goal's side first
 DETOURS = (1, -1, 2, -2)
 

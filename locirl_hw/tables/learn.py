@@ -154,35 +154,44 @@ def no_progress(total: int, desc: str):
     return _Null()
 
 
-def decision_inputs(world, sensing, idx) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R))."""
-    objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+def goal_polar(world, idx) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame goal bearing and goal distance of the robots ``idx`` (a np.nonzero of (W, R)),
+    as their observations give them."""
     delta = world.goal[idx] - world.pos[idx]
-    bearing = np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx]
+    return np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx], np.hypot(delta[:, 0], delta[:, 1])
+
+
+def decision_inputs(world, sensing, idx, polar: tuple[np.ndarray, np.ndarray] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R));
+    ``polar``: their :func:`goal_polar`, if already computed."""
+    objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+    bearing = (polar if polar is not None else goal_polar(world, idx))[0]
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
 
 def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray,
-              held=None) -> RingView:
-    """Update the ranging of every robot of a batch (rows w * R + i) and view the deciding ones.
+              held=None, polar: tuple[np.ndarray, np.ndarray] | None = None) -> RingView:
+    """Update the ranging of the deciding robots ``idx`` of a batch (rows w * R + i) and view them.
 
     The same inputs the runtime controller takes from its observation: its position in the
-    goal frame (from the body-frame goal bearing and distance) and, per physical channel,
-    the robot received (sender index as slot), its speed and its motion direction.  The
-    view (what the shield judges) holds ``held`` receptions (kind, sender, code, speed; (W, R, 8)
-    each; :func:`locirl_hw.controllers.shield.held_receptions`) if given.
+    goal frame (from the body-frame goal bearing and distance, ``polar`` if already computed)
+    and, per physical channel, the robot received (sender index as slot), its speed and its
+    motion direction.  The view (what the shield judges) holds ``held`` receptions (kind,
+    sender, code, speed; (W, R, 8) each; :func:`locirl_hw.controllers.shield.held_receptions`)
+    if given.  ``idx`` must be the robots of ``deciding``: only their rows are updated.
     """
     n_rows = world.n_worlds * world.n_robots
-    delta = world.goal - world.pos
-    bearing = np.arctan2(delta[..., 1], delta[..., 0]) - world.heading
-    pos = own_position(bearing.reshape(-1), np.hypot(delta[..., 0], delta[..., 1]).reshape(-1))
+    rows = idx[0] * world.n_robots + idx[1]
+    bearing, distance = polar if polar is not None else goal_polar(world, idx)
+    pos = np.zeros((n_rows, 2))  # rows that do not decide are not updated (``live``)
+    pos[rows] = own_position(bearing, distance)
     robot = sensing.kind == Reception.ROBOT
     sender = np.where(robot, sensing.sender, -1).reshape(n_rows, enc.N_DIRECTIONS)
     speed = np.where(robot, sensing.speed, 0).reshape(n_rows, enc.N_DIRECTIONS)
     motion = sender_motion(sensing.code).reshape(n_rows, enc.N_DIRECTIONS)
     reflection = (sensing.kind == Reception.OBSTACLE).reshape(n_rows, enc.N_DIRECTIONS)
     update_ranging(state, pos, deciding.reshape(-1), sender, speed, motion, world.params, reflection)
-    rows = idx[0] * world.n_robots + idx[1]
     if held is not None:
         h_kind, h_sender, _, h_speed = held
         h_robot = h_kind == Reception.ROBOT
@@ -223,10 +232,11 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         # a ring that loses frames: a robot that vanished is held for a cycle (shield only)
         held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
         prev = now
-        view = ring_view(world, sensing, idx, state, deciding, held) if state is not None else None
+        polar = goal_polar(world, idx)  # one goal bearing and distance for the tables and the ranging
+        view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
         shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx), rng, stalled, view,
+        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view,
                                         shield_objs).behaviour
         res = world.step(behaviour)
         with_statics = res.new_static_contacts.sum(axis=1)
