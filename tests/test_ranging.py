@@ -271,3 +271,36 @@ def test_the_idle_update_has_the_full_updates_effect():
         rg.update_idle(idle, pos, reflection, PHYS)
         for name in ("unseen", "prev_pos", "prev_robot", "started", "tracked"):
             assert np.array_equal(getattr(full, name), getattr(idle, name)), (k, name)
+
+
+def test_the_ranging_update_put_off_until_the_command_is_out_changes_no_decision():
+    from sim_bus.families import random_instance
+    from sim_bus.runner import world_from_scenario
+
+    tables = _deployed_tables()
+    put_off = asked = 0
+    for seed in (920, 921):
+        sc = random_instance(seed)
+        world = world_from_scenario(sc, seed=0)
+        settled = [LayeredController(tables, seed=r.id) for r in sc.robots]  # as the daemon runs it
+        lazy = [LayeredController(tables, seed=r.id) for r in sc.robots]  # nobody calls settle()
+        for _ in range(150):
+            sensing = world.sense()
+            b = np.zeros((1, len(sc.robots)), dtype=np.int64)
+            for i, (a, c) in enumerate(zip(settled, lazy)):
+                if world.reached[0, i]:
+                    continue
+                o = world.observation(0, i, sensing)
+                da = a.decide(o)
+                if a._pending is None:
+                    asked += 1  # the shield needed this cycle's ranging
+                else:
+                    put_off += 1
+                a.settle()
+                assert a._pending is None
+                assert c.decide(o).behaviour == da.behaviour
+                b[0, i] = da.behaviour
+            world.step(b)
+        for a, c in zip(settled, lazy):
+            assert a.neighbour_estimates() == c.neighbour_estimates()
+    assert put_off > 0 and asked > 0

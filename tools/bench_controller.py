@@ -75,21 +75,30 @@ def recorded_cycles(tables, n_scenarios: int = 6) -> list[list[Observation]]:
     return out
 
 
-def time_decisions(ctl, obs: list[Observation], repeats: int = 3) -> list[float]:
+def time_decisions(ctl, obs: list[Observation], repeats: int = 3, with_settle: bool = True) -> list[float]:
+    """Microseconds per decide(), and the settle() after it (the work put off until the command
+    is out) unless ``with_settle`` is False: then settle() runs untimed, as the daemon's
+    frame-to-command path sees it."""
     samples = []
+    settle = getattr(ctl, "settle", lambda: None)
     for _ in range(repeats):
         for o in obs:
             t0 = time.perf_counter_ns()
             ctl.decide(o)
-            samples.append((time.perf_counter_ns() - t0) / 1000.0)
+            if with_settle:
+                settle()
+                samples.append((time.perf_counter_ns() - t0) / 1000.0)
+            else:
+                samples.append((time.perf_counter_ns() - t0) / 1000.0)
+                settle()
     return samples
 
 
-def time_sequences(ctl, seqs: list[list[Observation]]) -> list[float]:
+def time_sequences(ctl, seqs: list[list[Observation]], with_settle: bool = True) -> list[float]:
     samples = []
     for seq in seqs:
         ctl.reset()
-        samples += time_decisions(ctl, seq, repeats=1)
+        samples += time_decisions(ctl, seq, repeats=1, with_settle=with_settle)
     return samples
 
 
@@ -128,6 +137,7 @@ def main() -> None:
             "deployed roulette": lambda: time_decisions(roulette, obs, repeats=1),
             "greedy, stalled": lambda: time_decisions(stalled, standing, repeats=1),
             "greedy, recorded": lambda: time_sequences(greedy, seqs),
+            "recorded, to cmd": lambda: time_sequences(greedy, seqs, with_settle=False),
             "rules": lambda: time_decisions(rules, obs, repeats=1)}
     results: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(3):  # interleave rounds so drift hits every controller alike
@@ -143,7 +153,8 @@ def main() -> None:
         p99 = s[int(0.99 * (len(s) - 1))]
         lines.append(f"{name:<18} {med:>10.2f} {p99:>10.2f} {med / rules_med:>8.2f}x")
     lines.append("tables only: the 13 look-ups and the selection; deployed: + ranging, shield, stalled rule; "
-                 "recorded: deployed, on real cycles in order")
+                 "recorded: deployed, on real cycles in order (decide + the ranging update it puts off); "
+                 "to cmd: the same without the update the daemon runs after the command is out")
     lines.append(f"target: one decision (13 look-ups and a selection) median <= 20 us -> "
                  f"{'met' if statistics.median(results['tables only']) <= 20 else 'NOT met'}")
     lines.append(f"controller in memory (tracemalloc, what it keeps): roulette {roulette_bytes / 1e6:.3f} MB "

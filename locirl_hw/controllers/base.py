@@ -43,6 +43,10 @@ class Controller(Protocol):
     def decide(self, obs: Observation) -> Decision:
         """Choose the behaviour for the coming cycle."""
 
+    def settle(self) -> None:
+        """Optional: work that :meth:`decide` put off until its command is out (the daemon
+        calls it right after sending the command; decisions must not depend on it being called)."""
+
 
 def goal_behaviour(obs: Observation) -> int:
     """Head to the goal at full speed (the behaviour with nothing received)."""

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import random
+from typing import Callable
 
 import numpy as np
 
@@ -115,6 +116,8 @@ class LayeredController:
         self._ranging = RangingState.empty(1, RANGING_SLOTS)
         self._slots: dict[int, int] = {}
         self._prev_channels: tuple | None = None
+        #: this cycle's ranging update, put off until the command is out (:meth:`settle`)
+        self._pending: tuple[Callable[..., None], tuple] | None = None
 
     def configure(self, physical: PhysicalParams) -> None:
         """The platform's physical parameters (ring range, cycle, radius) for the ranging."""
@@ -127,10 +130,12 @@ class LayeredController:
         self._ranging.reset()
         self._slots.clear()
         self._prev_channels = None
+        self._pending = None
 
     def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
         """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
         in the goal frame (body axes, origin at the goal), for telemetry."""
+        self.settle()
         ids = {slot: sid for sid, slot in self._slots.items()}
         return [(ids[j], x, y, spread) for j, x, y, spread in ranging_estimates(self._ranging, 0) if j in ids]
 
@@ -168,15 +173,16 @@ class LayeredController:
         return tuple(p if c.kind == Reception.NONE and p.kind == Reception.ROBOT and p.sender_id not in ids_now
                      else c for c, p in zip(channels, prev))
 
-    def _ring_view(self, obs: Observation, held: tuple) -> RingView | None:
-        """Update the ranging with this observation; the shield's view of the ``held``
-        receptions (None: nothing to range)."""
+    def _ring_view(self, obs: Observation, held: tuple) -> Callable[[], RingView] | None:
+        """This observation's ranging update, put off (:meth:`settle`); the shield's view of the
+        ``held`` receptions as a function that brings the ranging up to date first (None:
+        nothing to range)."""
         st = self._ranging
         pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
         robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
         reflection = np.array([[r.kind == Reception.OBSTACLE for r in obs.channels]])
         if not robots and not st.tracked.any():
-            update_ranging_idle(st, pos, reflection, self.physical)
+            self._pending = (update_ranging_idle, (st, pos, reflection, self.physical))
             return None  # nothing to range
         sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
         speed = np.zeros((1, enc.N_DIRECTIONS), dtype=np.int64)
@@ -186,15 +192,32 @@ class LayeredController:
             sender[0, k] = self._slot(r.sender_id, now)
             speed[0, k] = r.speed
             code[0, k] = r.code
-        update_ranging(st, pos, np.ones(1, bool), sender, speed, sender_motion_of(code), self.physical,
-                       reflection)
+        self._pending = (update_ranging, (st, pos, np.ones(1, bool), sender.copy(), speed.copy(),
+                                          sender_motion_of(code), self.physical, reflection))
         if held is not obs.channels:
             for k, r in enumerate(held):
                 if r.kind == Reception.ROBOT and sender[0, k] < 0 and r.sender_id in self._slots:
                     sender[0, k] = self._slots[r.sender_id]
                     speed[0, k] = r.speed
-        return RingView(st, np.zeros(1, dtype=np.int64), pos, sender, speed,
+        view = RingView(st, np.zeros(1, dtype=np.int64), pos, sender, speed,
                         np.array([obs.motion_dir]), self.physical)
+
+        def up_to_date() -> RingView:
+            self.settle()
+            return view
+        return up_to_date
+
+    def settle(self) -> None:
+        """Run the ranging update that :meth:`decide` put off.
+
+        A decision needs this cycle's ranging only when a move concerns a standing robot;
+        otherwise the update can wait until the wheel command is out (the daemon calls this
+        after sending it).  The next :meth:`decide` (or the shield, when it needs the ranging)
+        calls it anyway, so decisions are the same whether or not anyone calls it."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            fn, args = pending
+            fn(*args)
 
     def _draw_moving(self, row: int) -> int:
         """A stalled robot's choice in ``row``: roulette over its best moving behaviours."""
@@ -254,6 +277,7 @@ class LayeredController:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
         objs = sensor_objects(obs)
+        self.settle()  # the last cycle's update, if nobody ran it after that cycle's command
         held = self._held(obs.channels)
         guard = objs if held is obs.channels else sensor_objects(dataclasses.replace(obs, channels=held))
         # the ranging serves the shield and the stalled robots' restarts only

@@ -34,6 +34,8 @@ crowds (``tools/results/eval_crowds.md``).  Stopping is always allowed.  Measure
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from .. import encoding as enc
@@ -141,10 +143,13 @@ class OneRobotShield:
     for N = 1 (property-tested against them without ranging; with ranging, whole runs of
     both code paths are compared), in plain Python: the sector rules are integer logic, and
     only a move that concerns a standing robot asks the ranging (:func:`standing_hazard`, once
-    per direction, speed and strictness).  ``objs``: layer-2 object codes by sensor number.
+    per direction, speed and strictness).  ``objs``: layer-2 object codes by sensor number;
+    ``view``: the ranging's view, or a function giving it (asked only when a move concerns a
+    standing robot: the runtime controller puts the ranging update off until then), or None
+    (no ranging: sector rules).
     """
 
-    def __init__(self, objs: list[int], view: RingView | None) -> None:
+    def __init__(self, objs: list[int], view: RingView | Callable[[], RingView] | None) -> None:
         self.objs = objs
         self.view = view
         self.standing = [0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS == 0 for o in objs]
@@ -171,6 +176,8 @@ class OneRobotShield:
         key = (d, speed, strict)
         hit = self._hazard.get(key)
         if hit is None:
+            if callable(self.view):
+                self.view = self.view()
             hit = bool(standing_hazard(self.view, np.array([d]), np.array([speed]), strict)[0])
             self._hazard[key] = hit
         return hit

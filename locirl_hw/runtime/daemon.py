@@ -211,6 +211,8 @@ class RobotDaemon:
         self._t_origin = self._now
         # the controller first: a bad table file must not leave a log handler behind
         self.controller = controller if controller is not None else build_controller(config)
+        #: optional in the Controller protocol: work a decision may put off until the command is out
+        self._settle = getattr(self.controller, "settle", None)
         self.log, self._log_handler = open_logger(f"locirl.runtime.{config.name}", config.log,
                                                   config.log_level)
         self.stats = LoopStats()
@@ -659,6 +661,8 @@ class RobotDaemon:
             if command is not None and decision is not None and math.isfinite(hs.locis_time):
                 latency = (now if self.lockstep else self._clock()) - hs.locis_time
                 self.stats.latency.add(latency)
+            if decision is not None and self._settle is not None:
+                self._settle()  # work the controller put off until the command is out
             if t_wall is not None:
                 self.stats.response.add(time.perf_counter() - t_wall)
             self._heartbeat()
