@@ -25,7 +25,7 @@ def _default_tables() -> Path:
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
                         unstick_after: int | None = None, shield: bool = True, ranging: bool = True,
-                        physical=None):
+                        physical=None, sidestep: bool = True):
     """(factory(robot_spec) -> controller, description) for ``--controller``."""
     if name == "rules":
         from .controllers.rules import RuleController
@@ -44,7 +44,8 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
-                                               unstick_after=unstick, shield=shield, ranging=ranging)), "layered"
+                                               unstick_after=unstick, shield=shield, ranging=ranging,
+                                               sidestep=sidestep)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")
 
 
@@ -99,7 +100,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
                                         seed=args.seed, unstick_after=args.unstick_after,
                                         shield=not args.no_shield, ranging=not args.no_ranging,
-                                        physical=scenario.params)
+                                        physical=scenario.params, sidestep=not args.no_sidestep)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -138,6 +139,8 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
         rules["shield"] = False
     if getattr(args, "no_ranging", False):
         rules["ranging"] = False
+    if getattr(args, "no_sidestep", False):
+        rules["sidestep"] = False
     try:
         result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
                          processes=args.processes, time_mode=args.time_mode or "lockstep",
@@ -248,7 +251,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed,
                                         unstick_after=args.unstick_after, shield=not args.no_shield,
-                                        ranging=not args.no_ranging)
+                                        ranging=not args.no_ranging, sidestep=not args.no_sidestep)
     fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))
@@ -290,6 +293,8 @@ def _add_deployment_rules(parser: argparse.ArgumentParser) -> None:
                              "moves (0: never)")
     parser.add_argument("--no-shield", action="store_true",
                         help="no shield between the tables and the wheels (locirl_hw.controllers.shield)")
+    parser.add_argument("--no-sidestep", action="store_true",
+                        help="the shield does not turn a move away from a parallel robot right beside it")
     parser.add_argument("--no-ranging", action="store_true",
                         help="the shield and the restarts judge standing robots by sectors only, without "
                              "ranging (locirl_hw.controllers.ranging)")

@@ -43,7 +43,8 @@ class BatchOutcome:
 
 
 def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: int = UNSTICK_AFTER,
-                seed: int = 0, shield: bool = True, ranging: bool = True) -> list[BatchOutcome]:
+                seed: int = 0, shield: bool = True, ranging: bool = True,
+                sidestep: bool = True) -> list[BatchOutcome]:
     """Run every scenario (same robot count and physical parameters) to its end, greedily."""
     if not scenarios:
         return []
@@ -58,7 +59,7 @@ def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: i
         load_scenario_into(world, w, s)
     world.reset_contacts(np.ones(n, dtype=bool))
     q = tables.quantised()
-    policy = BatchPolicy(q.scores.astype(np.float32), q.visited, shield=shield)
+    policy = BatchPolicy(q.scores.astype(np.float32), q.visited, shield=shield, sidestep=sidestep)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
     collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), unstick_after, ranging)

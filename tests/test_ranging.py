@@ -159,6 +159,35 @@ def test_the_batched_rollout_and_the_runtime_agree_with_and_without_ranging():
             assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
 
 
+def test_both_paths_agree_with_other_body_orientations_where_the_sidestep_acts(monkeypatch):
+    import dataclasses
+    import math
+
+    from sim_bus.batch_eval import run_batched
+    from sim_bus.families import random_instance
+    from locirl_hw.controllers.shield import OneRobotShield
+
+    turned = []
+    plain = OneRobotShield.sidestep
+
+    def counting(self, b):
+        out = plain(self, b)
+        turned.append(out != b)
+        return out
+
+    monkeypatch.setattr(OneRobotShield, "sidestep", counting)
+    rng = np.random.default_rng(5)
+    scens = [dataclasses.replace(s, robots=tuple(dataclasses.replace(r, heading=float(rng.uniform(-math.pi, math.pi)))
+                                                 for r in s.robots))
+             for s in (random_instance(k) for k in range(940, 946))]
+    batched = run_batched(_deployed_tables(), scens, unstick_after=0)
+    for s, b in zip(scens, batched):
+        d = run_direct(s, lambda spec: LayeredController(_deployed_tables(), seed=0, unstick_after=0),
+                       "layered", record=False).summary
+        assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+    assert sum(turned) > 0, "the sidestep acted in these runs"
+
+
 def _deployed_tables():
     from locirl_hw.tables.format import load_tables
     from pathlib import Path
@@ -284,10 +313,13 @@ def test_the_ranging_update_put_off_until_the_command_is_out_changes_no_decision
         world = world_from_scenario(sc, seed=0)
         settled = [LayeredController(tables, seed=r.id) for r in sc.robots]  # as the daemon runs it
         lazy = [LayeredController(tables, seed=r.id) for r in sc.robots]  # nobody calls settle()
+        eager = [LayeredController(tables, seed=r.id) for r in sc.robots]  # updates in decide()
+        for e in eager:
+            e.put_off_ranging = False
         for _ in range(150):
             sensing = world.sense()
             b = np.zeros((1, len(sc.robots)), dtype=np.int64)
-            for i, (a, c) in enumerate(zip(settled, lazy)):
+            for i, (a, c, e) in enumerate(zip(settled, lazy, eager)):
                 if world.reached[0, i]:
                     continue
                 o = world.observation(0, i, sensing)
@@ -299,8 +331,9 @@ def test_the_ranging_update_put_off_until_the_command_is_out_changes_no_decision
                 a.settle()
                 assert a._pending is None
                 assert c.decide(o).behaviour == da.behaviour
+                assert e.decide(o).behaviour == da.behaviour and e._pending is None
                 b[0, i] = da.behaviour
             world.step(b)
-        for a, c in zip(settled, lazy):
-            assert a.neighbour_estimates() == c.neighbour_estimates()
+        for a, c, e in zip(settled, lazy, eager):
+            assert a.neighbour_estimates() == c.neighbour_estimates() == e.neighbour_estimates()
     assert put_off > 0 and asked > 0

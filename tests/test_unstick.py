@@ -223,6 +223,46 @@ def test_a_stalled_robot_whose_every_draw_is_refused_heads_beside_its_goal():
     assert fwd.behaviour.tolist() == [d.behaviour]
 
 
+def test_a_move_with_a_parallel_robot_right_beside_sidesteps_away_from_it():
+    none = [enc.NO_OBJECT] * 8
+    beside = list(none)
+    beside[2] = enc.robot_object(enc.STRAIGHT, 3)  # 90 degrees left, moving the same way
+    ahead = enc.behaviour_index(0, 3)
+    assert _shield(ahead, beside) == enc.behaviour_index(7, 3)  # 45 degrees right, away from it
+    mirrored = list(none)
+    mirrored[6] = enc.robot_object(enc.STRAIGHT, 1)
+    assert _shield(enc.behaviour_index(0, 2), mirrored) == enc.behaviour_index(1, 2)
+    both = list(beside)
+    both[6] = enc.robot_object(enc.STRAIGHT, 1)
+    assert _shield(ahead, both) == ahead  # one on each side: no way is away
+    leaving = list(none)
+    leaving[2] = enc.robot_object(1, 3)  # beside but moving off to its left: no sidestep
+    assert _shield(ahead, leaving) == ahead
+    wall = list(beside)
+    wall[5] = enc.OBSTACLE_OBJECT  # a reflection within 90 degrees of the sidestep's direction
+    assert _shield(ahead, wall) == ahead
+    assert _shield(enc.STOP, beside) == enc.STOP
+
+
+def test_robots_of_different_orientations_crossing_side_by_side_do_not_collide():
+    # the paper's Fig. 15(c) turned by 146 degrees and mirrored, robots at 75 and 43 degrees: the
+    # ring reports them parallel while their paths close in at 32 degrees (collided before)
+    import math
+
+    from sim_bus.scenario import RobotSpec, Scenario
+    from locirl_hw.params import PhysicalParams
+
+    sc = Scenario("fig15c-turned", 60.0, PhysicalParams(),
+                  (RobotSpec(1, (2.387721, -0.727549), (-0.932623, 1.502992), math.radians(75.0)),
+                   RobotSpec(2, (-0.387721, -1.272451), (1.842820, 2.047893), math.radians(43.0))))
+    from locirl_hw.runtime.config import default_tables
+    from locirl_hw.tables.format import load_tables
+
+    t = load_tables(default_tables())
+    run = run_direct(sc, lambda spec: LayeredController(t, seed=spec.id), "layered", record=False).summary
+    assert run["collisions"] == 0 and run["success"]
+
+
 @given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, goal=st.integers(0, 7))
 @settings(max_examples=400, deadline=None)
 def test_the_runtime_shield_agrees_with_the_batched_one_without_ranging(b, objs, goal):

@@ -78,13 +78,23 @@ def _pct(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q) * 1e3) if a.size else None
 
 
-def realtime(scenario, controller, tables, align=True):
+def realtime(scenario, controller, tables, align=True, settle=True):
     """One real-time run; deadlines: a daemon cycle starting > 10 % of its period late, a
-    simulator tick > 20 % of a tick late, or heartbeats more than 1.5 periods apart."""
+    simulator tick > 20 % of a tick late, or heartbeats more than 1.5 periods apart.
+
+    ``settle`` False: the layered controllers run each cycle's ranging update in the decision,
+    before the wheel command (as before session 4), instead of putting it off until the command
+    is out (for comparison; the same decisions)."""
     held = {}
+
+    def started(sim, daemons):
+        held["d"] = daemons.daemons
+        if not settle:
+            for d in daemons.daemons:
+                d.controller.put_off_ranging = False
+
     res = run_hil(scenario, controller=controller, tables=tables, time_mode="realtime",
-                  config_overrides={"align_to_locis": align},
-                  on_started=lambda sim, daemons: held.setdefault("d", daemons.daemons))
+                  config_overrides={"align_to_locis": align}, on_started=started)
     daemons = held["d"]
     t = res.timing
     period = scenario.params.cycle
@@ -156,6 +166,7 @@ def main(argv=None) -> int:
     # 1. real time, 4 robots
     rt_sc = dataclasses.replace(fig16, duration=4.0) if quick else fig16
     rt = {"aligned to LOCISS": realtime(rt_sc, controller, tables, True),
+          "aligned, ranging before cmd": realtime(rt_sc, controller, tables, True, settle=False),
           "free timer": realtime(rt_sc, controller, tables, False)}
     out("1. real time, 4 robots (Fig. 16), in-process daemons, virtual buses")
     out(f"   {'runtime timer':<30} {'jitter p50/p99 ms':>18} {'latency p50/p99 ms':>19} "
@@ -170,6 +181,8 @@ def main(argv=None) -> int:
     sj = rt["aligned to LOCISS"]["sim_jitter"]
     out(f"   simulator-side period jitter (heartbeat intervals, aligned): p50 {_f(sj['p50_ms'])} ms, "
         f"p99 {_f(sj['p99_ms'])} ms")
+    out("   'ranging before cmd': each decision runs its ranging update before the wheel command, as before "
+        "session 4 (the default puts it off until the command is out)")
     out()
 
     # 2. lock-step speed-up

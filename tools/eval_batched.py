@@ -33,6 +33,8 @@ def main() -> None:
     ap.add_argument("--side", type=float, default=5.0, help="side of the random square, m (the family: 5)")
     ap.add_argument("--unstick-after", type=int, default=UNSTICK_AFTER)
     ap.add_argument("--no-shield", action="store_true", help="no shield (locirl_hw.controllers.shield)")
+    ap.add_argument("--no-sidestep", action="store_true",
+                    help="the shield without its sidestep away from a parallel robot right beside")
     ap.add_argument("--ir-loss", type=float, default=0.0,
                     help="per-channel IR frame loss of the random instances (scenario [params] ir_loss)")
     ap.add_argument("--random-headings", action="store_true",
@@ -49,7 +51,7 @@ def main() -> None:
         randoms = [dataclasses.replace(s, params=s.params.with_overrides({"ir_loss": args.ir_loss})) for s in randoms]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
           f"unstick_after {args.unstick_after}, "
-          f"shield {'off' if args.no_shield else 'on'}, ranging {'off' if args.no_ranging else 'on'}, "
+          f"shield {'off' if args.no_shield else 'on'}{' (no sidestep)' if args.no_sidestep else ''}, ranging {'off' if args.no_ranging else 'on'}, "
           f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
     print("| table | random success | clean | collisions | instances with collisions "
@@ -58,11 +60,11 @@ def main() -> None:
     for path in args.tables:
         t0 = time.perf_counter()
         tables = load_tables(path)
-        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield,
+        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep,
                                   ranging=not args.no_ranging))
         circles = []
         for n in (4, 8, 16):
-            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield,
+            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep,
                             ranging=not args.no_ranging)[0]
             circles.append(f"{'yes' if o.success else 'no'} / {o.collisions}")
         print(f"| {path} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% | {r['collisions']} "

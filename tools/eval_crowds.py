@@ -29,12 +29,14 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=256)
     ap.add_argument("--seed", type=int, default=424_242)
     ap.add_argument("--no-shield", action="store_true")
+    ap.add_argument("--no-sidestep", action="store_true", help="the shield without its sidestep")
     ap.add_argument("--no-ranging", action="store_true")
     args = ap.parse_args()
     phys = PhysicalParams()
     cur = RESTART_VALIDATION
     episodes = restart_episodes(args.seed, args.count, phys)
-    print(f"{args.count} crowds (seed {args.seed}), shield {'off' if args.no_shield else 'on'}, "
+    print(f"{args.count} crowds (seed {args.seed}), shield {'off' if args.no_shield else 'on'}"
+          f"{' (no sidestep)' if args.no_sidestep else ''}, "
           f"ranging {'off' if args.no_ranging else 'on'}")
     print("| table | success | clean | reached | robot contacts | static contacts | crowds with a static contact |")
     print("|---|---|---|---|---|---|---|")
@@ -46,7 +48,8 @@ def main() -> None:
         for w, ep in enumerate(episodes):
             write_episode(world, w, ep, rng, False)
         world.reset_contacts(np.ones(n, dtype=bool))
-        policy = BatchPolicy(t.scores.astype(np.float32), t.visited, shield=not args.no_shield)
+        policy = BatchPolicy(t.scores.astype(np.float32), t.visited, shield=not args.no_shield,
+                             sidestep=not args.no_sidestep)
         static = np.zeros(n, dtype=np.int64)
         per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng,
                                       UNSTICK_AFTER, ranging=not args.no_ranging, static=static)

@@ -84,12 +84,14 @@ class LayeredController:
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
                  unstick_after: int = UNSTICK_AFTER, shield: bool = True, ranging: bool = True,
-                 physical: PhysicalParams | None = None) -> None:
+                 physical: PhysicalParams | None = None, sidestep: bool = True) -> None:
         if unstick_after < 0:
             raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
         self.unstick_after = unstick_after
         self.shield = shield
+        #: the shield sidesteps away from a parallel robot right beside (shield.sidestep_batch)
+        self.sidestep = sidestep
         #: the shield and the restarts judge standing robots by ranging (False: by sectors only)
         self.ranging = ranging
         self._still = 0
@@ -118,6 +120,8 @@ class LayeredController:
         self._prev_channels: tuple | None = None
         #: this cycle's ranging update, put off until the command is out (:meth:`settle`)
         self._pending: tuple[Callable[..., None], tuple] | None = None
+        #: False: run the ranging update at once in :meth:`decide` (same decisions; benchmarks)
+        self.put_off_ranging = True
 
     def configure(self, physical: PhysicalParams) -> None:
         """The platform's physical parameters (ring range, cycle, radius) for the ranging."""
@@ -282,6 +286,8 @@ class LayeredController:
         guard = objs if held is obs.channels else sensor_objects(dataclasses.replace(obs, channels=held))
         # the ranging serves the shield and the stalled robots' restarts only
         view = self._ring_view(obs, held) if self.ranging and (self.shield or self.unstick_after > 0) else None
+        if not self.put_off_ranging:
+            self.settle()
         final, trace = self._compose(obs, objs, st)
         # with nothing received no move is unsafe (the common case)
         guard_of = OneRobotShield(guard, view) if any(o >= 0 for o in guard) else None
@@ -298,6 +304,6 @@ class LayeredController:
         if self.shield:
             chosen = final
             if guard_of is not None:
-                final = guard_of.shield(final, obs.goal_sector)
+                final = guard_of.shield(final, obs.goal_sector, self.sidestep)
             trace["shielded"] = final != chosen
         return Decision(final, trace)

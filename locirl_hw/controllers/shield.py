@@ -19,6 +19,15 @@ reaches the base:
   Before that, a move of 20 cm/s or more into the standing robot's sector is
   blocked (creeping closer stays allowed: it may be parked next to this robot's goal).
 
+* no drifting into a robot **beside**: with different body orientations the ring's
+  relative direction is right only to within a sector (SPEC 1 makes it exact for equal
+  orientations), so a robot the ring reports right beside (90 degrees off the move) and
+  moving parallel may in truth be closing in at up to 45 degrees, at a constant bearing
+  the ranging cannot see.  Such a move is turned 45 degrees away from that robot, if
+  nothing reflects within 90 degrees of the new direction and the strict test below
+  allows it (``tools/results/eval_perturbed.md``: the paper's scenarios turned, with
+  each robot's own orientation, collisions 11 -> 1 in 384 variants).
+
 A blocked move is not simply replaced by stop: the robot tries the directions next to
 it (45 degrees, then 90 degrees either side, the side of its goal first) at the same
 speed, and takes the first one that heads neither into nor beside a moving robot, a
@@ -44,6 +53,8 @@ from .ranging import FAST, RingView, standing_hazard
 
 #: the detour directions tried for a blocked move: offsets towards the goal's side first
 DETOURS = (1, -1, 2, -2)
+#: a parallel robot this many sectors (90 degrees) to the side of a move makes it sidestep
+SIDE = 2
 
 
 def held_receptions(kind: np.ndarray, sender_id: np.ndarray, code: np.ndarray, speed: np.ndarray,
@@ -117,16 +128,49 @@ def first_free(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
     return out
 
 
-def shield_batch(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
-                 view: RingView | None) -> np.ndarray:
-    """The shielded behaviours (N,): the tables' choice, a detour next to it, or stop."""
-    blocked = unsafe(behaviour, objs, view)
-    if not blocked.any():
+def parallel_side(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """(N,): +1 if the ring reports a moving robot right beside the move (90 degrees to its left)
+    moving parallel to it, -1 if one to its right, 0 if neither (or both, or no move)."""
+    d = enc.behaviour_offset(behaviour)[:, None]
+    moving = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT) & (objs % enc.N_SPEEDS > 0)
+    parallel = moving & ((objs // enc.N_SPEEDS - d) % enc.N_DIRECTIONS == 0)
+    side = (np.arange(enc.N_DIRECTIONS)[None, :] - d) % enc.N_DIRECTIONS
+    left = (parallel & (side == SIDE)).any(axis=1)
+    right = (parallel & (side == enc.N_DIRECTIONS - SIDE)).any(axis=1)
+    return np.where(left & ~right, 1, np.where(right & ~left, -1, 0)) * (enc.behaviour_speed(behaviour) > 0)
+
+
+def sidestep_batch(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None) -> np.ndarray:
+    """(N,): a move with a parallel robot right beside it turned 45 degrees away from that robot,
+    where nothing reflects within 90 degrees of the new direction and the strict test allows;
+    other moves unchanged."""
+    side = parallel_side(behaviour, objs)
+    if not side.any():
         return behaviour
+    sub = np.flatnonzero(side)
+    alt = enc.behaviour_index((enc.behaviour_offset(behaviour[sub]) - side[sub]) % enc.N_DIRECTIONS,
+                              enc.behaviour_speed(behaviour[sub]))
+    ok = ~unsafe(alt, objs[sub], None if view is None else view.subset(sub), strict=True)
+    reflection = objs[sub] == enc.OBSTACLE_OBJECT
+    rows = np.arange(sub.size)
+    for k in range(-SIDE, SIDE + 1):
+        ok &= ~reflection[rows, (enc.behaviour_offset(alt) + k) % enc.N_DIRECTIONS]
     out = behaviour.copy()
-    sub = np.flatnonzero(blocked)
-    out[sub] = first_free(behaviour[sub], objs[sub], goal_sector[sub], None if view is None else view.subset(sub))
+    out[sub[ok]] = alt[ok]
     return out
+
+
+def shield_batch(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
+                 view: RingView | None, sidestep: bool = True) -> np.ndarray:
+    """The shielded behaviours (N,): the tables' choice, a detour next to it, or stop; then
+    (``sidestep``) a sidestep away from a parallel robot right beside (:func:`sidestep_batch`)."""
+    blocked = unsafe(behaviour, objs, view)
+    out = behaviour
+    if blocked.any():
+        out = behaviour.copy()
+        sub = np.flatnonzero(blocked)
+        out[sub] = first_free(behaviour[sub], objs[sub], goal_sector[sub], None if view is None else view.subset(sub))
+    return sidestep_batch(out, objs, view) if sidestep else out
 
 
 def restart_towards_goal(objs: np.ndarray, goal_sector: np.ndarray, view: RingView | None) -> np.ndarray:
@@ -192,9 +236,30 @@ class OneRobotShield:
                 return alt
         return enc.STOP
 
-    def shield(self, b: int, goal_sector: int) -> int:
+    def sidestep(self, b: int) -> int:
+        """:func:`sidestep_batch` for one behaviour."""
+        speed = b % enc.N_SPEEDS
+        if speed == 0:
+            return b
+        d = b // enc.N_SPEEDS
+        left = right = False
+        for n, o in enumerate(self.objs):
+            if 0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0 and (o // enc.N_SPEEDS - d) % enc.N_DIRECTIONS == 0:
+                side = (n - d) % enc.N_DIRECTIONS
+                left |= side == SIDE
+                right |= side == enc.N_DIRECTIONS - SIDE
+        if left == right:
+            return b
+        alt_d = (d - (1 if left else -1)) % enc.N_DIRECTIONS
+        if any(self.objs[(alt_d + k) % enc.N_DIRECTIONS] == enc.OBSTACLE_OBJECT for k in range(-SIDE, SIDE + 1)):
+            return b
+        alt = enc.behaviour_index(alt_d, speed)
+        return b if self.unsafe(alt, strict=True) else alt
+
+    def shield(self, b: int, goal_sector: int, sidestep: bool = True) -> int:
         """:func:`shield_batch` for one behaviour."""
-        return self.first_free(b, goal_sector) if self.unsafe(b) else b
+        b = self.first_free(b, goal_sector) if self.unsafe(b) else b
+        return self.sidestep(b) if sidestep else b
 
     def restart(self, goal_sector: int) -> int:
         """:func:`restart_towards_goal` for one robot."""

@@ -109,6 +109,8 @@ class RobotConfig:
     unstick_after: int = UNSTICK_AFTER
     #: the shield between the tables and the wheels (locirl_hw.controllers.shield)
     shield: bool = True
+    #: the shield turns a move 45 degrees away from a parallel robot right beside it
+    sidestep: bool = True
     #: the shield and the restarts judge standing robots by ranging (locirl_hw.controllers.ranging)
     ranging: bool = True
     seed: int = 0
@@ -244,6 +246,7 @@ def _validate(c: RobotConfig) -> None:
     boolean("greedy")
     integer("unstick_after", 0, 10_000)
     boolean("shield")
+    boolean("sidestep")
     boolean("ranging")
     if not _is_int(c.seed):
         raise _fail(src, "seed", f"expected an integer, got {c.seed!r}")
@@ -285,7 +288,7 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
-             "unstick_after", "shield", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
+             "unstick_after", "shield", "sidestep", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
@@ -295,7 +298,7 @@ _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 #: the TOML type each plain key must have (checked before the dataclass sees it)
 _TYPES: dict[str, tuple[type, ...]] = {
     "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
-    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "ranging": (bool,),
+    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "sidestep": (bool,), "ranging": (bool,),
     "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float), "robot_radius": (int, float), "ir_loss": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
     "align_to_locis": (bool,),

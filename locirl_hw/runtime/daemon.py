@@ -148,7 +148,7 @@ def build_controller(config: RobotConfig) -> Controller:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
     return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id,
                              unstick_after=config.unstick_after, shield=config.shield, ranging=config.ranging,
-                             physical=params)
+                             physical=params, sidestep=config.sidestep)
 
 
 # --- results ------------------------------------------------------------------------------------

@@ -65,9 +65,12 @@ class BatchPolicy:
     """
 
     def __init__(self, scores: np.ndarray, visited: np.ndarray, usable_layers: int = 4,
-                 explore_layer: int | None = None, epsilon: float = 0.0, shield: bool = False) -> None:
+                 explore_layer: int | None = None, epsilon: float = 0.0, shield: bool = False,
+                 sidestep: bool = True) -> None:
         #: the deployed shield (:mod:`locirl_hw.controllers.shield`) on the final behaviour
         self.shield = shield
+        #: the shield's sidestep away from a parallel robot right beside
+        self.sidestep = sidestep
         self.scores = scores
         self.visited = visited
         self.usable_layers = usable_layers
@@ -124,7 +127,7 @@ class BatchPolicy:
         if st is not None:
             self._redraw_stalled(fwd, goal_sector, speed, objs, guard, rng, st, view)
         if self.shield:  # last, as in the runtime controller
-            fwd.behaviour = shield_batch(fwd.behaviour, guard, goal_sector, view)
+            fwd.behaviour = shield_batch(fwd.behaviour, guard, goal_sector, view, self.sidestep)
         return fwd
 
     def _redraw_stalled(self, fwd: Forward, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
