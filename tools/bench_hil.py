@@ -119,6 +119,7 @@ def realtime(scenario, controller, tables, align=True, settle=True):
         "missed_daemon": missed_daemon, "missed_hb": t.missed_cycles, "late_ticks": missed_ticks,
         "missed_fraction": missed / total if total else None, "cycles": cycles, "ticks": int(ticks_late.size),
         "success": res.summary["success"], "collisions": res.summary["collisions"],
+        "_latency": latency, "_jitter": jitter,
     }
 
 
@@ -165,9 +166,26 @@ def main(argv=None) -> int:
 
     # 1. real time, 4 robots
     rt_sc = dataclasses.replace(fig16, duration=4.0) if quick else fig16
-    rt = {"aligned to LOCISS": realtime(rt_sc, controller, tables, True),
-          "aligned, ranging before cmd": realtime(rt_sc, controller, tables, True, settle=False),
-          "free timer": realtime(rt_sc, controller, tables, False)}
+    # the two aligned variants twice, interleaved (one run can catch a hiccup of the shared
+    # machine); the figures pool both runs' samples
+    runs = []
+    for k in range(1 if quick else 2):
+        runs.append((f"aligned to LOCISS, run {k + 1}", realtime(rt_sc, controller, tables, True)))
+        runs.append((f"ranging before cmd, run {k + 1}", realtime(rt_sc, controller, tables, True, settle=False)))
+    runs.append(("free timer", realtime(rt_sc, controller, tables, False)))
+
+    def pooled(prefix: str) -> dict:
+        sel = [r for name, r in runs if name.startswith(prefix)]
+        lat = np.concatenate([r.pop("_latency") for r in sel])
+        jit = np.concatenate([r.pop("_jitter") for r in sel])
+        return {"latency_p50_ms": _pct(lat, 50), "latency_p99_ms": _pct(lat, 99),
+                "jitter_p50_ms": _pct(jit, 50), "jitter_p99_ms": _pct(jit, 99), "runs": len(sel)}
+
+    aligned_pool, before_pool = pooled("aligned to LOCISS"), pooled("ranging before cmd")
+    for _, r in runs:
+        r.pop("_latency", None)
+        r.pop("_jitter", None)
+    rt = dict(runs)
     out("1. real time, 4 robots (Fig. 16), in-process daemons, virtual buses")
     out(f"   {'runtime timer':<30} {'jitter p50/p99 ms':>18} {'latency p50/p99 ms':>19} "
         f"{'sim-side latency p50/p99':>25} {'missed (daemon/hb/tick)':>24} {'cycle cost p99':>15}")
@@ -178,11 +196,14 @@ def main(argv=None) -> int:
             f"{_f(sl['p50_ms']):>12} / {_f(sl['p99_ms']):<10} "
             f"{r['missed_daemon']:>6}/{r['missed_hb']}/{r['late_ticks']} of {r['cycles']}+{r['ticks']:<5} "
             f"{_f(r['cycle_cost_p99_ms']):>10} ms")
-    sj = rt["aligned to LOCISS"]["sim_jitter"]
+    for name, pool in (("aligned, pooled", aligned_pool), ("ranging before cmd, pooled", before_pool)):
+        out(f"   {name:<30} {_f(pool['jitter_p50_ms']):>8} / {_f(pool['jitter_p99_ms']):<7} "
+            f"{_f(pool['latency_p50_ms']):>8} / {_f(pool['latency_p99_ms']):<8}")
+    sj = rt[next(n for n in rt if n.startswith("aligned to LOCISS"))]["sim_jitter"]
     out(f"   simulator-side period jitter (heartbeat intervals, aligned): p50 {_f(sj['p50_ms'])} ms, "
         f"p99 {_f(sj['p99_ms'])} ms")
     out("   'ranging before cmd': each decision runs its ranging update before the wheel command, as before "
-        "session 4 (the default puts it off until the command is out)")
+        "session 4 (the default puts it off until the command is out); pooled: all runs' samples")
     out()
 
     # 2. lock-step speed-up
@@ -214,6 +235,8 @@ def main(argv=None) -> int:
         for n in sizes:
             sc = dataclasses.replace(circle_swap(n), duration=4.0 if quick else 10.0)
             r = realtime(sc, controller, tables, align)
+            r.pop("_latency")
+            r.pop("_jitter")
             ok = r["missed_fraction"] is not None and r["missed_fraction"] <= 0.01
             cap.append((mode, n, r, ok))
             if ok:
@@ -230,14 +253,14 @@ def main(argv=None) -> int:
             + (" (the largest size tried)" if n == sizes[-1] else ""))
     out()
 
-    al = rt["aligned to LOCISS"]
-    figures = {"rt4_jitter_p99_ms": al["jitter_p99_ms"],
-               "rt4_latency_p99_ms": al["latency_p99_ms"],
+    figures = {"rt4_jitter_p99_ms": aligned_pool["jitter_p99_ms"],
+               "rt4_latency_p99_ms": aligned_pool["latency_p99_ms"],
                "ls4_speedup": ls[0][1]["speedup"], "rt_capacity": max(best.values())}
     out("targets                               measured   target")
-    out(f"   real time 4 robots jitter p99      {_f(figures['rt4_jitter_p99_ms']):>8} ms   <= 5 ms")
+    out(f"   real time 4 robots jitter p99      {_f(figures['rt4_jitter_p99_ms']):>8} ms   <= 5 ms (aligned, pooled)")
     out(f"   real time 4 robots latency p99     {_f(figures['rt4_latency_p99_ms']):>8} ms   <= 2 ms "
-        f"(aligned; free timer: {_f(rt['free timer']['latency_p99_ms'])} ms)")
+        f"(aligned, pooled; ranging before the command: {_f(before_pool['latency_p99_ms'])} ms; "
+        f"free timer: {_f(rt['free timer']['latency_p99_ms'])} ms)")
     out(f"   lock-step speed-up, 4 robots       {_f(figures['ls4_speedup'], '{:.1f}'):>8} x    >= 20 x")
     out(f"   robots in real time                {max(best.values()):>8}      >= 32 "
         f"(aligned {best['aligned']}, free timer {best['free']})")
@@ -246,7 +269,8 @@ def main(argv=None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text("\n".join(lines) + "\n")
         Path(args.out).with_suffix(".json").write_text(json.dumps(
-            {"realtime4": rt, "lockstep": dict(ls), "capacity": [(m, n, r) for m, n, r, _ in cap],
+            {"realtime4": rt, "realtime4_pooled": {"aligned": aligned_pool, "ranging_before_cmd": before_pool},
+             "lockstep": dict(ls), "capacity": [(m, n, r) for m, n, r, _ in cap],
              "figures": figures}, indent=1, default=str) + "\n")
         print(f"wrote {args.out}", file=sys.stderr)
     return 0
