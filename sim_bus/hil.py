@@ -52,8 +52,10 @@ report on clocks of their own, as unsynchronised hardware does: the world is
 sensed at every cycle boundary and robot i's board sends that window in tick
 (i mod 4) of the cycle (``spread_locis``; the runtime aligns its timer to its
 board's windows, ``RobotConfig.align_to_locis``).  For
-the run the interpreter's thread switch interval is lowered to
-``switch_interval`` (1 ms), which in-process daemons need to start on time.
+the run the interpreter's thread switch interval is set to at most ``switch_interval``
+(5 ms, Python's default): a shorter one lets the simulator loop interrupt a daemon in the
+middle of its cycle more often (``tools/bench_switch_interval.py``: frame-to-command latency
+p99 1.84 ms at 5 ms, 2.06 ms at 1 ms, 2.20 ms at 0.5 ms, with the same jitter).
 
 Both modes: the world clock (``world.time``, the metrics, the recording)
 starts at the first step in which some daemon's heartbeat says ACTIVE; the
@@ -130,8 +132,8 @@ class HilOptions:
     log_dir: Path | None = None
     #: a :class:`locirl_hw.telemetry.Telemetry` for the ground truth (None: off)
     telemetry: Any = None
-    #: real time: the interpreter's thread switch interval during the run (s)
-    switch_interval: float = 0.001
+    #: real time: the interpreter's thread switch interval during the run, at most (s)
+    switch_interval: float = 0.005
     #: real time: the LOCISS boards' clocks are not in phase: robot i's board sends its window
     #: in tick (i mod 4) of each cycle (False: every board at the cycle boundary)
     spread_locis: bool = True
@@ -773,8 +775,8 @@ class HilSimulator:
         self._dev_time = k * T
 
     def _run_realtime(self) -> None:
-        # in-process daemons and this loop share the GIL: hand it over every 1 ms, not 5 ms, so a
-        # thread whose deadline has come waits less for the others (restored afterwards)
+        # in-process daemons and this loop share the GIL: how often a running thread hands it
+        # over (restored afterwards); shorter than 5 ms interrupts daemons mid-cycle more often
         import sys
 
         previous = sys.getswitchinterval()
