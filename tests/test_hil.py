@@ -91,21 +91,46 @@ def test_lockstep_ideal_drive_equals_the_direct_run(name, controller, tables):
                   config_overrides=_RULES_OFF if off else None)
     direct = _direct(scenario, ctl, tbl, rules_off=off)
     assert _same_outcome(hil.summary, {}) == _same_outcome(direct.summary, {})
-    np.testing.assert_array_equal(np.array(hil.recording.positions), np.array(direct.recording.positions))
-    np.testing.assert_array_equal(np.array(hil.recording.receptions), np.array(direct.recording.receptions))
-    # the behaviours, as long as a robot is on its way: once the world has it arrived the direct
-    # runner records STOP, while a daemon may need a cycle more to see it from its odometry
     pos = np.array(direct.recording.positions)
     goals = np.array([r.goal for r in scenario.robots])
+    # the daemons decide on a pose dead-reckoned from whole encoder ticks: where a robot's goal
+    # bearing lies within a hair of a sector boundary, the two runs may take neighbouring goal
+    # sectors, and from that decision on they may part (an arithmetic tie, not a fault); they
+    # must be the same up to such a tie, and part nowhere else
+    hil_pos = np.array(hil.recording.positions)
+    n = min(len(hil_pos), len(pos))
+    differ = np.flatnonzero((hil_pos[:n] != pos[:n]).any(axis=(1, 2)))
+    if differ.size == 0:
+        assert len(hil_pos) == len(pos)
+        end = len(pos)
+    else:
+        end = int(differ[0])  # positions at `end` differ: the decision made at end - 1 did
+        assert end > 0 and _boundary_tie(pos[end - 1], goals, scenario), (name, end, len(pos))
+        end -= 1
+    np.testing.assert_array_equal(np.array(hil.recording.receptions)[:end + 1],
+                                  np.array(direct.recording.receptions)[:end + 1])
+    # the behaviours, as long as a robot is on its way: once the world has it arrived the direct
+    # runner records STOP, while a daemon may need a cycle more to see it from its odometry
     on_way = np.ones(pos.shape[:2], bool)
     on_way[1:] = np.linalg.norm(pos[:-1] - goals, axis=-1) > scenario.params.goal_tolerance + 1e-9
-    np.testing.assert_array_equal(np.array(hil.recording.behaviours)[on_way],
-                                  np.array(direct.recording.behaviours)[on_way])
+    np.testing.assert_array_equal(np.array(hil.recording.behaviours)[:end][on_way[:end]],
+                                  np.array(direct.recording.behaviours)[:end][on_way[:end]])
     assert hil.summary["hil"]["timeouts"] == 0
     for dev in hil.devices:
         assert dev["commands_rejected"] == dev["configs_rejected"] == dev["watchdog_trips"] == 0
         assert dev["heartbeat_goal_id"] == 1  # the goal the simulator sent over CAN is active
         assert dev["frames_unhandled"] == {}
+
+
+def _boundary_tie(pos: np.ndarray, goals: np.ndarray, scenario, tol_deg: float = 0.5) -> bool:
+    """Some robot (positions ``pos`` (R, 2)) away from its goal has its body-frame goal bearing
+    within ``tol_deg`` of a goal-sector boundary (odd multiples of 22.5 degrees)."""
+    heading = np.array([r.heading for r in scenario.robots])
+    d = goals - pos
+    bearing = np.degrees(np.arctan2(d[:, 1], d[:, 0]) - heading)
+    to_boundary = 22.5 - np.abs((bearing - 22.5) % 45.0 - 22.5)  # 0 on a boundary, 22.5 mid-sector
+    away = np.linalg.norm(d, axis=-1) > scenario.params.goal_tolerance + 1e-9
+    return bool(((to_boundary < tol_deg) & away).any())
 
 
 def test_lockstep_equals_the_direct_run_with_ir_loss(fig16):
