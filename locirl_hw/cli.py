@@ -25,8 +25,12 @@ def _default_tables() -> Path:
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
                         unstick_after: int | None = None, shield: bool = True, ranging: bool = True,
-                        physical=None, sidestep: bool = True):
-    """(factory(robot_spec) -> controller, description) for ``--controller``."""
+                        physical=None, sidestep: bool = True, other_ranges: bool = False):
+    """(factory(robot_spec) -> controller, description) for ``--controller``.
+
+    ``physical``: the scenario's parameters, checked against the table file's; with
+    ``other_ranges`` (the direct simulator) tables learned for other sensing ranges run with a
+    warning on stderr (the daemons, like a robot, refuse them)."""
     if name == "rules":
         from .controllers.rules import RuleController
 
@@ -39,10 +43,17 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         if unstick < 0:
             raise UsageError(f"--unstick-after must be >= 0 (0: never), got {unstick}")
         path = Path(tables) if tables else _default_tables()
+        from .tables.format import COMPATIBILITY_KEYS, SENSING_KEYS, param_mismatches
+
+        check = tuple(k for k in COMPATIBILITY_KEYS if not (other_ranges and k in SENSING_KEYS))
         try:
-            tbl = load_tables(path, physical)  # physical: the scenario's, checked against the file's
+            tbl = load_tables(path, physical, check)  # physical: the scenario's, checked against the file's
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
+        if physical is not None and other_ranges:
+            for key, (have, want) in param_mismatches(path, physical, SENSING_KEYS).items():
+                print(f"warning: {path}: learned for {key}={have!r}, the scenario has {key}={want!r}; "
+                      "the tables run as learned, the ranging uses the scenario's value", file=sys.stderr)
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
                                                unstick_after=unstick, shield=shield, ranging=ranging,
                                                sidestep=sidestep)), "layered"
@@ -100,7 +111,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
                                         seed=args.seed, unstick_after=args.unstick_after,
                                         shield=not args.no_shield, ranging=not args.no_ranging,
-                                        physical=scenario.params, sidestep=not args.no_sidestep)
+                                        physical=scenario.params, sidestep=not args.no_sidestep,
+                                        other_ranges=True)
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -118,8 +130,15 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     from .telemetry import parse_spec
 
     if args.controller == "layered":  # a missing/bad table file or a bad rule switch is a usage error
-        _controller_factory("layered", args.tables, unstick_after=getattr(args, "unstick_after", None),
-                            physical=scenario.params)
+        try:
+            _controller_factory("layered", args.tables, unstick_after=getattr(args, "unstick_after", None),
+                                physical=scenario.params)
+        except UsageError as exc:
+            if "learned for" not in str(exc):
+                raise
+            raise UsageError(f"{exc} (the CAN runner's daemons refuse tables learned for other parameters, "
+                             "as a robot does; without --bus the simulator runs tables learned for other "
+                             "sensing ranges, with a warning)") from None
     if args.processes and args.bus == "virtual":
         raise UsageError("--processes: daemon processes need --bus socketcand or socketcan")
     try:

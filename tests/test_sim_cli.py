@@ -73,3 +73,21 @@ def test_sim_refuses_tables_learned_for_another_robot(tmp_path, capsys):
     for runner in (["--bus", "virtual"], []):  # the CAN runner's daemons, and the direct runner
         assert main(["sim", str(sc), *runner]) == 2
         assert "learned for robot_radius=0.2" in capsys.readouterr().err
+
+
+def test_the_direct_simulator_runs_tables_learned_for_another_ring_range_with_a_warning(tmp_path, capsys):
+    from locirl_hw.cli import main
+
+    sc = tmp_path / "far.toml"
+    sc.write_text('name = "far"\nduration = 30.0\n[params]\ncomm_range = 1.5\n'
+                  '[[robots]]\nid = 1\nstart = [0.0, 0.0]\ngoal = [3.0, 0.0]\n'
+                  '[[robots]]\nid = 2\nstart = [3.0, 0.0]\ngoal = [0.0, 0.0]\n')
+    assert main(["sim", str(sc), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "warning:" in captured.err and "learned for comm_range=1.2, the scenario has comm_range=1.5" in captured.err
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert summary["robots"] == 2
+    # a robot's daemon refuses them: the CAN runner says so, and where they would run
+    assert main(["sim", str(sc), "--bus", "virtual"]) == 2
+    err = capsys.readouterr().err
+    assert "learned for comm_range=1.2" in err and "without --bus" in err

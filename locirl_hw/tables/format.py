@@ -40,6 +40,9 @@ FORMAT_VERSION = 1
 ENCODING = "b=4*offset+speed; rows goal|single(8)|group(3)|final"
 #: physical parameters a table is only valid for (sensing and motion geometry)
 COMPATIBILITY_KEYS = ("cycle", "robot_radius", "comm_range", "obstacle_range")
+#: of those, the sensing ranges: the situations' encoding does not depend on them (sectors and
+#: codes only), so a simulation may run tables learned for other ranges, with a warning
+SENSING_KEYS = ("comm_range", "obstacle_range")
 
 
 class TableFileError(ValueError):
@@ -115,8 +118,24 @@ def read_header(path: str | Path) -> tuple[dict[str, Any], bytes]:
     return header, data[12 + hlen:]
 
 
-def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None) -> ScoreTables:
-    """Load a deployed table file, checking framing, hash, shapes and parameters."""
+def param_mismatches(path: str | Path, params: PhysicalParams,
+                     keys: tuple[str, ...] = COMPATIBILITY_KEYS) -> dict[str, tuple[Any, float]]:
+    """``{key: (the file's value, params' value)}`` for the ``keys`` in which the table file was
+    learned for other physical parameters than ``params``."""
+    physical = read_header(Path(path))[0].get("physical", {})
+    out = {}
+    for key in keys:
+        want = getattr(params, key)
+        have = physical.get(key)
+        if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
+            out[key] = (have, want)
+    return out
+
+
+def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None,
+                check: tuple[str, ...] = COMPATIBILITY_KEYS) -> ScoreTables:
+    """Load a deployed table file, checking framing, hash, shapes and the parameters ``check``
+    (default: all of :data:`COMPATIBILITY_KEYS`) against ``runtime_params``."""
     p = Path(path)
     header, payload = read_header(p)
     if header.get("format_version") != FORMAT_VERSION:
@@ -138,7 +157,7 @@ def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None) 
         raise TableFileError(f"{p}: corrupt table file (sha256 mismatch)")
     params = runtime_params or PhysicalParams()
     physical = header.get("physical", {})
-    for key in COMPATIBILITY_KEYS:
+    for key in check:
         want = getattr(params, key)
         have = physical.get(key)
         if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
