@@ -209,7 +209,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     for name in ("baseline_rate", "epsilon", "polish", "average"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
-    cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=PhysicalParams(),
+    physical = _physical_overrides(args.param)
+    cfg = TrainConfig(steps_per_layer=steps, seed=args.seed, n_worlds=args.worlds, physical=physical,
                       baseline_rate=args.baseline_rate, window=args.window,
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
@@ -225,6 +226,27 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(json.dumps(st.as_dict()))
     print(f"wrote {out} ({out.stat().st_size:,} bytes)")
     return 0
+
+
+def _physical_overrides(pairs: list[str]):
+    """PhysicalParams with ``KEY=VALUE`` overrides (``locirl train --param``), as a scenario's
+    ``[params]`` would give them."""
+    from .params import PhysicalParams
+
+    overrides: dict = {}
+    known = PhysicalParams.__dataclass_fields__
+    for kv in pairs:
+        key, sep, value = kv.partition("=")
+        if not sep or key not in known:
+            raise UsageError(f"--param: expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
+        try:
+            overrides[key] = int(value) if key == "substeps" else float(value)
+        except ValueError:
+            raise UsageError(f"--param {key}: expected a number, got {value!r}") from None
+    try:
+        return PhysicalParams().with_overrides(overrides)
+    except ValueError as exc:
+        raise UsageError(f"--param: {exc}") from None
 
 
 def cmd_tables_info(args: argparse.Namespace) -> int:
@@ -368,6 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--worlds", type=int, default=512, help="worlds simulated side by side")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a physical parameter to learn for, as a scenario's [params] gives it "
+                        "(e.g. comm_range=1.5; repeatable); the table file records them")
     t.add_argument("--baseline-rate", type=float, default=train_defaults.baseline_rate,
                    help="reinforcement comparison: rate of the per-situation running mean of E (0: the paper's rule)")
     t.add_argument("--window", type=int, default=train_defaults.window,

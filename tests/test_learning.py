@@ -123,6 +123,21 @@ def test_train_cli_writes_a_loadable_table(tmp_path):
     assert bad.returncode == 2 and "steps-per-layer" in bad.stderr
 
 
+def test_train_learns_for_other_physical_parameters(tmp_path):
+    from locirl_hw.cli import main
+    from locirl_hw.params import PhysicalParams
+    from locirl_hw.tables.format import TableFileError, load_tables
+
+    out = tmp_path / "far.lcrt"
+    assert main(["train", "--steps-per-layer", "50", "--worlds", "4", "--checkpoints", "0", "--quiet",
+                 "--validation-episodes", "2", "--param", "comm_range=1.5", "--out", str(out)]) == 0
+    load_tables(out, PhysicalParams(comm_range=1.5))  # learned for 1.5 ...
+    with pytest.raises(TableFileError, match="learned for comm_range=1.5"):
+        load_tables(out)  # ... so a runtime at the default 1.2 refuses it
+    for bad in ("comm_rang=1.5", "comm_range=-1", "comm_range=far"):
+        assert main(["train", "--param", bad, "--out", str(out)]) == 2
+
+
 @pytest.mark.parametrize("stall_cycles", [0, 3])
 def test_standing_still_too_long_disables_like_a_collision(stall_cycles):
     # stop is (nearly) the only behaviour roulette draws: it earns E = 0 and, without the

@@ -37,6 +37,8 @@ def main() -> None:
                     help="the shield without its sidestep away from a parallel robot right beside")
     ap.add_argument("--ir-loss", type=float, default=0.0,
                     help="per-channel IR frame loss of the random instances (scenario [params] ir_loss)")
+    ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a physical parameter of the random instances (scenario [params]), e.g. comm_range=1.5")
     ap.add_argument("--random-headings", action="store_true",
                     help="give every robot of the random instances a random body orientation (seeded)")
     ap.add_argument("--no-ranging", action="store_true",
@@ -47,19 +49,24 @@ def main() -> None:
         rng = np.random.default_rng(args.seed0)
         randoms = [dataclasses.replace(s, robots=tuple(dataclasses.replace(r, heading=float(rng.uniform(-math.pi, math.pi)))
                                                        for r in s.robots)) for s in randoms]
-    if args.ir_loss:
-        randoms = [dataclasses.replace(s, params=s.params.with_overrides({"ir_loss": args.ir_loss})) for s in randoms]
+    overrides = {"ir_loss": args.ir_loss} if args.ir_loss else {}
+    for kv in args.param:
+        key, _, value = kv.partition("=")
+        overrides[key] = float(value)
+    if overrides:
+        randoms = [dataclasses.replace(s, params=s.params.with_overrides(overrides)) for s in randoms]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
           f"unstick_after {args.unstick_after}, "
           f"shield {'off' if args.no_shield else 'on'}{' (no sidestep)' if args.no_sidestep else ''}, ranging {'off' if args.no_ranging else 'on'}, "
-          f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}; "
+          f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}"
+          f"{''.join(', ' + kv for kv in args.param)}; "
           "success = every robot arrived (SPEC 6), clean = success without contact")
     print("| table | random success | clean | collisions | instances with collisions "
           "| circle4 | circle8 | circle16 | seconds |")
     print("|---|---|---|---|---|---|---|---|---|")
     for path in args.tables:
         t0 = time.perf_counter()
-        tables = load_tables(path)
+        tables = load_tables(path, check=())  # any table on any instances: a comparison tool
         r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep,
                                   ranging=not args.no_ranging))
         circles = []
