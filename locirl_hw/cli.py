@@ -215,7 +215,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                       robot_credit=args.robot_credit, epsilon=args.epsilon, min_visits=args.min_visits,
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes,
-                      stall_cycles=args.stall_cycles, shield=args.shield, restarts=args.restarts)
+                      stall_cycles=args.stall_cycles, shield=args.shield, restarts=args.restarts,
+                      sidestep=not args.no_sidestep)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -417,6 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "collision (0: off)")
     t.add_argument("--restarts", type=int, default=train_defaults.restarts,
                    help="whole runs (seeds S, S+1000, ...); the best on held-out scattered crowds is kept")
+    t.add_argument("--no-sidestep", action="store_true",
+                   help="the shield of --shield training and of every validation without its sidestep "
+                        "(the table file records it)")
     t.add_argument("--shield", action="store_true",
                    help="train behind the deployed shield: a move it forbids is executed as a stop")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,

@@ -82,7 +82,9 @@ _CASES = ([pytest.param(name, "rules", id=f"{name}-rules") for name in shipped_s
 @pytest.mark.parametrize("name, controller", _CASES)
 def test_lockstep_ideal_drive_equals_the_direct_run(name, controller, tables):
     """With an ideal drive the CAN run *is* the direct run, bit for bit: every shipped scenario,
-    the rules and the layered controller (a small table trained here, and the shipped one)."""
+    the rules and the layered controller (a small table trained here, and the shipped one), up
+    to a goal bearing on a sector boundary (dead reckoning in whole ticks may fall on its other
+    side), if the runs part there at all."""
     scenario = load_scenario(resolve_scenario(name))
     tbl = {"rules": None, "small": tables, "shipped": _SHIPPED}[controller]
     ctl = "rules" if controller == "rules" else "layered"
@@ -105,7 +107,8 @@ def test_lockstep_ideal_drive_equals_the_direct_run(name, controller, tables):
         end = len(pos)
     else:
         end = int(differ[0])  # positions at `end` differ: the decision made at end - 1 did
-        assert end > 0 and _boundary_tie(pos[end - 1], goals, scenario), (name, end, len(pos))
+        parted = (hil_pos[end] != pos[end]).any(axis=-1)  # the robots that moved otherwise
+        assert end > 0 and _boundary_tie(pos[end - 1], goals, scenario, parted), (name, end, len(pos))
         end -= 1
     np.testing.assert_array_equal(np.array(hil.recording.receptions)[:end + 1],
                                   np.array(direct.recording.receptions)[:end + 1])
@@ -122,15 +125,16 @@ def test_lockstep_ideal_drive_equals_the_direct_run(name, controller, tables):
         assert dev["frames_unhandled"] == {}
 
 
-def _boundary_tie(pos: np.ndarray, goals: np.ndarray, scenario, tol_deg: float = 0.5) -> bool:
-    """Some robot (positions ``pos`` (R, 2)) away from its goal has its body-frame goal bearing
-    within ``tol_deg`` of a goal-sector boundary (odd multiples of 22.5 degrees)."""
+def _boundary_tie(pos: np.ndarray, goals: np.ndarray, scenario, robots: np.ndarray,
+                  tol_deg: float = 0.1) -> bool:
+    """One of ``robots`` (R,) bool, at ``pos`` (R, 2) and away from its goal, has its body-frame
+    goal bearing within ``tol_deg`` of a goal-sector boundary (odd multiples of 22.5 degrees)."""
     heading = np.array([r.heading for r in scenario.robots])
     d = goals - pos
     bearing = np.degrees(np.arctan2(d[:, 1], d[:, 0]) - heading)
     to_boundary = 22.5 - np.abs((bearing - 22.5) % 45.0 - 22.5)  # 0 on a boundary, 22.5 mid-sector
     away = np.linalg.norm(d, axis=-1) > scenario.params.goal_tolerance + 1e-9
-    return bool(((to_boundary < tol_deg) & away).any())
+    return bool(((to_boundary < tol_deg) & away & robots).any())
 
 
 def test_lockstep_equals_the_direct_run_with_ir_loss(fig16):

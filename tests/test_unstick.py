@@ -175,13 +175,28 @@ def test_runtime_and_batched_controllers_agree_behind_the_shield():
     assert any(d.trace["shielded"] for d in decisions)
 
 
-_objs = st.lists(st.integers(enc.NO_OBJECT, enc.N_OBJECTS - 1), min_size=8, max_size=8)
+_any_object = st.integers(enc.NO_OBJECT, enc.N_OBJECTS - 1)
+# dense rings (every code alike) and sparse ones (mostly nothing received: where detours are free
+# and the sidestep acts)
+_objs = st.one_of(st.lists(_any_object, min_size=8, max_size=8),
+                  st.lists(st.one_of(st.just(enc.NO_OBJECT), st.just(enc.NO_OBJECT), st.just(enc.NO_OBJECT),
+                                     _any_object), min_size=8, max_size=8))
 
 
 @given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, goal=st.integers(0, 7))
 @settings(max_examples=400, deadline=None)
 def test_shield_properties(b, objs, goal):
+    from locirl_hw.controllers.shield import parallel_side
+
     out = _shield(b, objs, goal)
+    before = int(shield_batch(np.array([b]), np.array([objs]), np.array([goal]), None, sidestep=False)[0])
+    if out != before:
+        # the sidestep: 45 degrees on from the shield's move, away from a parallel robot beside it
+        side = int(parallel_side(np.array([before]), np.array([objs]))[0])
+        assert side != 0 and enc.behaviour_speed(out) == enc.behaviour_speed(before) > 0
+        assert (enc.behaviour_offset(out) - enc.behaviour_offset(before)) % 8 == (-side) % 8
+        assert not _refused(out, objs)
+    out = before  # the rest holds for the shield's move before any sidestep
     fast_into_reflection = objs[enc.behaviour_offset(b)] == enc.OBSTACLE_OBJECT and enc.behaviour_speed(b) >= 2
     if enc.behaviour_speed(b) == 0 or (all(o < 0 or o == enc.OBSTACLE_OBJECT for o in objs)
                                        and not fast_into_reflection):

@@ -29,6 +29,7 @@ def main() -> None:
     ap.add_argument("tables", nargs="+")
     ap.add_argument("--count", type=int, default=500)
     ap.add_argument("--seed0", type=int, default=100_000)
+    ap.add_argument("--seed", type=int, default=0, help="controller seed (the stalled robots' draws)")
     ap.add_argument("--robots", type=int, default=6, help="robots per random instance (the family: 6)")
     ap.add_argument("--side", type=float, default=5.0, help="side of the random square, m (the family: 5)")
     ap.add_argument("--unstick-after", type=int, default=UNSTICK_AFTER)
@@ -56,7 +57,7 @@ def main() -> None:
     if overrides:
         randoms = [dataclasses.replace(s, params=s.params.with_overrides(overrides)) for s in randoms]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "
-          f"unstick_after {args.unstick_after}, "
+          f"unstick_after {args.unstick_after}, controller seed {args.seed}, "
           f"shield {'off' if args.no_shield else 'on'}{' (no sidestep)' if args.no_sidestep else ''}, ranging {'off' if args.no_ranging else 'on'}, "
           f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}"
           f"{''.join(', ' + kv for kv in args.param)}; "
@@ -67,11 +68,11 @@ def main() -> None:
     for path in args.tables:
         t0 = time.perf_counter()
         tables = load_tables(path, check=())  # any table on any instances: a comparison tool
-        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep,
+        r = summarise(run_batched(tables, randoms, args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep, seed=args.seed,
                                   ranging=not args.no_ranging))
         circles = []
         for n in (4, 8, 16):
-            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep,
+            o = run_batched(tables, [circle_swap(n)], args.unstick_after, shield=not args.no_shield, sidestep=not args.no_sidestep, seed=args.seed,
                             ranging=not args.no_ranging)[0]
             circles.append(f"{'yes' if o.success else 'no'} / {o.collisions}")
         print(f"| {path} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% | {r['collisions']} "

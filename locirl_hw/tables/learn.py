@@ -120,6 +120,8 @@ class TrainConfig:
     #: train behind the deployed shield (:mod:`locirl_hw.controllers.shield`): a move it forbids is
     #: executed (and credited) as a stop
     shield: bool = False
+    #: the deployed shield's sidestep, in ``shield`` training and in every validation (as deployed)
+    sidestep: bool = True
     #: whole runs of the curriculum (seeds seed, seed + 1000, ...); the best on held-out scattered
     #: crowds is kept (1: a single run)
     restarts: int = 1
@@ -250,7 +252,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
 
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
-             shield: bool = True) -> dict:
+             shield: bool = True, sidestep: bool = True) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
     As deployed: a robot that has stood still ``unstick_after`` cycles draws among its
@@ -269,7 +271,7 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     for w, ep in enumerate(episodes):
         write_episode(world, w, ep, rng, False)
     world.reset_contacts(np.ones(n, dtype=bool))
-    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield)
+    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield, sidestep=sidestep)
     robots = int(world.active.sum())
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after)
     collisions = int(per_world.sum())
@@ -297,7 +299,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
     policy = BatchPolicy(tables.scores, tables.visited, usable_layers=cur.layer + 1,
-                         explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield)
+                         explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield, sidestep=cfg.sidestep)
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
     t0 = time.perf_counter()
@@ -341,7 +343,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         if avg_sum is not None:
             candidate = scores.copy()
             candidate[layer_rows] = 1000.0 * avg_sum / avg_n
-        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed)
+        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, sidestep=cfg.sidestep)
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
@@ -502,7 +504,7 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
             c_base, c_vis = baseline.copy(), visits.copy()
             st = train_layer(cand, cur, cfg.steps_per_layer[layer], cfg,
                              np.random.default_rng([cfg.seed, layer, k]), progress, c_base, c_vis)
-            v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed)
+            v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed, sidestep=cfg.sidestep)
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
                 best = (v["score"], k, cand, c_base, c_vis, st)
@@ -528,7 +530,8 @@ def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
         start = None if tables is None else ScoreTables(tables.scores.copy(), tables.visited.copy())
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
-        v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed)
+        v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed,
+                     sidestep=cfg.sidestep)
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], k, t, stats)
