@@ -736,8 +736,8 @@ class RobotDaemon:
         behaviours = {"goal": trace.get("goal"), "single": single, "groups": groups,
                       "final": r.behaviour, "stalled": trace.get("stalled"), "shielded": trace.get("shielded")}
         e2e = {f"{g}.{k}": v for g, d in self.hw.e2e_totals().items() for k, v in d.items()}
-        neighbours = self._neighbours(r)
         try:
+            neighbours = self._neighbours(r)  # may run the controller's put-off update: inside the guard
             tel.log_daemon_cycle(r.now - (0.0 if self.lockstep else self._t_origin), self.config.robot_id,
                                  (r.pose.x, r.pose.y, r.pose.theta), r.state.name, behaviours, e2e,
                                  r.cost_s, r.latency_s, cycle=r.cycle, neighbours=neighbours)
