@@ -1100,6 +1100,7 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                         {"robot": d.config.robot_id, "state": s["state"], "decisions": s["decisions"],
                          "stalled_decisions": s["stalled_decisions"],
                          "shielded_decisions": s["shielded_decisions"],
+                         "sidestepped_decisions": s["sidestepped_decisions"],
                          "timing": s["timing"], "odometry": s["odometry"]}
                         for d, s in zip(daemons.daemons, daemons.summaries())]
                 return result

@@ -303,7 +303,10 @@ class LayeredController:
         trace["stalled"] = st
         if self.shield:
             chosen = final
+            guarded = final
             if guard_of is not None:
-                final = guard_of.shield(final, obs.goal_sector, self.sidestep)
+                guarded = guard_of.shield(final, obs.goal_sector, sidestep=False)
+                final = guard_of.sidestep(guarded) if self.sidestep else guarded
             trace["shielded"] = final != chosen
+            trace["sidestepped"] = final != guarded
         return Decision(final, trace)
