@@ -55,6 +55,10 @@ class BaseConfig:
     wheel_speed_limit: float = 15.0  # rad/s; commands are scaled down to it
     command_period: float = 0.1  # s, resend interval of the current command
     command_timeout: float = 0.5  # s, a set-point older than this is replaced by BRAKE
+    #: the base keeps its body orientation (SPEC 1): dead reckoning keeps the pose's heading
+    #: instead of integrating the rotation the wheel increments imply, which with noisy encoders
+    #: is only drift (a random walk of the heading that turns every later goal bearing)
+    hold_heading: bool = True
 
     def __post_init__(self) -> None:
         if self.geometry.n_wheels > MAX_WHEELS:
@@ -220,6 +224,8 @@ class BaseDriver(LifecycleComponent):
         self._baseline = ticks
         angles = ticks_to_angles(deltas, self.config.ticks_per_rev)
         dx, dy, dtheta = body_displacement(self.config.geometry, angles)
+        if self.config.hold_heading:
+            dtheta = 0.0
         self._pose = integrate_pose(self._pose, dx, dy, dtheta)
         dt = now - previous.time
         if dt > 0:

@@ -11,6 +11,7 @@ rules and prints one markdown row per instance and the totals.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 from locirl_hw.controllers.layered import LayeredController
@@ -25,7 +26,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=20)
     ap.add_argument("--seed0", type=int, default=0)
+    ap.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="a physical parameter of the instances, e.g. wheel_slip=0.1 or odom_noise=0.05 "
+                         "(the emulated bases' realism knobs act on the CAN runner only)")
+    ap.add_argument("--no-hold-heading", action="store_true",
+                    help="the daemons' dead reckoning integrates the rotation the wheel counts imply "
+                         "(base.hold_heading = false)")
     args = ap.parse_args()
+    daemon_overrides = None
+    if args.no_hold_heading:
+        from drivers.base import BaseConfig
+
+        daemon_overrides = {"base": dataclasses.replace(BaseConfig(), hold_heading=False)}
+    overrides = {k: float(v) for k, _, v in (kv.partition("=") for kv in args.param)}
     tables = load_tables(default_tables())
     print("| instance | CAN runner: success | reached | collisions | least separation m "
           "| direct: success | reached | collisions |")
@@ -34,7 +47,9 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in range(args.seed0, args.seed0 + args.count):
         s = random_instance(seed)
-        h = run_hil(s, controller="layered").summary
+        if overrides:
+            s = dataclasses.replace(s, params=s.params.with_overrides(overrides))
+        h = run_hil(s, controller="layered", config_overrides=daemon_overrides).summary
         d = run_direct(s, lambda spec: LayeredController(tables, seed=spec.id), "layered", record=False).summary
         for key, r in (("hil", h), ("direct", d)):
             tot[key][0] += bool(r["success"])

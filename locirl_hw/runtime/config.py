@@ -292,7 +292,7 @@ _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", 
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
-_BASE_KEYS = {"wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks_per_rev",
+_BASE_KEYS = {"wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks_per_rev", "hold_heading",
               "wheel_speed_limit", "command_period", "command_timeout"}
 _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 #: the TOML type each plain key must have (checked before the dataclass sees it)
@@ -360,6 +360,8 @@ def _base_config(source: str, table: Any) -> BaseConfig:
     for key in ("wheels", "ticks_per_rev"):
         if key in t:
             _check_type(source, f"base.{key}", t[key], (int,))
+    if "hold_heading" in t:
+        _check_type(source, "base.hold_heading", t["hold_heading"], (bool,))
     defaults = BaseConfig()
     g0 = defaults.geometry
     wheel_distance = float(t.get("wheel_distance", g0.wheel_distance))
@@ -388,7 +390,8 @@ def _base_config(source: str, table: Any) -> BaseConfig:
                           ticks_per_rev=t.get("ticks_per_rev", defaults.ticks_per_rev),
                           wheel_speed_limit=float(t.get("wheel_speed_limit", defaults.wheel_speed_limit)),
                           command_period=float(t.get("command_period", defaults.command_period)),
-                          command_timeout=float(t.get("command_timeout", defaults.command_timeout)))
+                          command_timeout=float(t.get("command_timeout", defaults.command_timeout)),
+                          hold_heading=t.get("hold_heading", defaults.hold_heading))
     except DriverConfigError as exc:
         raise _fail(source, "base", str(exc)) from None
 

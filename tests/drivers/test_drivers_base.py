@@ -151,7 +151,8 @@ def test_pose_follows_motion_across_counter_wrap(codec, sink, clock):
 
 
 def test_rotation_is_integrated(codec, sink, clock):
-    driver, base = make(codec, sink, clock)
+    # a base that does not hold its heading: the wheels' rotation is integrated
+    driver, base = make(codec, sink, clock, hold_heading=False)
     driver.configure()
     driver.activate()
     driver.handle(base.encoder_frame())
@@ -160,6 +161,18 @@ def test_rotation_is_integrated(codec, sink, clock):
     assert driver.pose.theta == pytest.approx(t, abs=2e-3)
     assert (driver.pose.x, driver.pose.y) == pytest.approx((r * math.sin(t), r * (1 - math.cos(t))),
                                                            abs=3e-3)
+
+
+def test_a_base_that_holds_its_heading_keeps_the_pose_heading(codec, sink, clock):
+    # SPEC 1's base keeps its orientation: whatever rotation noisy wheel increments imply is
+    # drift, and the pose keeps its heading (the default)
+    driver, base = make(codec, sink, clock)
+    driver.configure()
+    driver.activate()
+    driver.handle(base.encoder_frame())
+    drive(driver, base, clock, 0.2, 0.0, 0.05, 2.0)  # a slight rotation in the counts
+    assert driver.pose.theta == 0.0
+    assert driver.pose.x == pytest.approx(0.4, abs=3e-3) and abs(driver.pose.y) < 3e-3
 
 
 def test_lost_samples_lose_no_odometry(codec, sink, clock):
