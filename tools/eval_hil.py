@@ -32,13 +32,22 @@ def main() -> None:
     ap.add_argument("--no-hold-heading", action="store_true",
                     help="the daemons' dead reckoning integrates the rotation the wheel counts imply "
                          "(base.hold_heading = false)")
+    ap.add_argument("--calibrated", action="store_true",
+                    help="the daemons' wheel_radius calibrated to the slip, (1 - wheel_slip) x the nominal "
+                         "(what a bring-up drive over a measured distance gives)")
     args = ap.parse_args()
-    daemon_overrides = None
-    if args.no_hold_heading:
-        from drivers.base import BaseConfig
-
-        daemon_overrides = {"base": dataclasses.replace(BaseConfig(), hold_heading=False)}
     overrides = {k: float(v) for k, _, v in (kv.partition("=") for kv in args.param)}
+    from drivers.base import BaseConfig
+    from drivers.kinematics import OmniGeometry
+
+    base = BaseConfig()
+    if args.no_hold_heading:
+        base = dataclasses.replace(base, hold_heading=False)
+    if args.calibrated:
+        g = base.geometry
+        base = dataclasses.replace(base, geometry=OmniGeometry.regular(
+            g.n_wheels, g.wheel_distance, g.wheel_radius * (1.0 - overrides.get("wheel_slip", 0.0))))
+    daemon_overrides = {"base": base} if base != BaseConfig() else None
     tables = load_tables(default_tables())
     print("| instance | CAN runner: success | reached | collisions | least separation m "
           "| direct: success | reached | collisions |")
