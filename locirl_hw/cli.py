@@ -191,7 +191,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .params import PhysicalParams
     from .tables.format import TableMeta, save_tables
     from .tables.learn import DEFAULT_STEPS, TrainConfig, no_progress, tqdm_progress, train
 

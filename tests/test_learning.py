@@ -125,7 +125,6 @@ def test_train_cli_writes_a_loadable_table(tmp_path):
 
 def test_train_learns_for_other_physical_parameters(tmp_path):
     from locirl_hw.cli import main
-    from locirl_hw.params import PhysicalParams
     from locirl_hw.tables.format import TableFileError, load_tables
 
     out = tmp_path / "far.lcrt"
