@@ -62,16 +62,35 @@ def variants(sc: Scenario, count: int, orientation: str, rng: np.random.Generato
     return out
 
 
+def _direct(tables, scenarios, sidestep: bool) -> list:
+    """The runtime path, as `locirl sim` runs a file: one direct run per variant."""
+    from locirl_hw.controllers.layered import LayeredController
+    from sim_bus.batch_eval import BatchOutcome
+    from sim_bus.runner import run_direct
+
+    out = []
+    for sc in scenarios:
+        r = run_direct(sc, lambda spec: LayeredController(tables, seed=spec.id, sidestep=sidestep), "layered",
+                       record=False).summary
+        out.append(BatchOutcome(sc.name, bool(r["success"]), int(r["reached"]), len(sc.robots),
+                                int(r["collisions"]), float(r["min_separation"] or 0.0)))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tables", default="tables/default.lcrt")
     ap.add_argument("--count", type=int, default=64)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-sidestep", action="store_true", help="the shield without its sidestep")
+    ap.add_argument("--direct", action="store_true",
+                    help="each variant on the direct runner with the runtime controller (what `locirl sim` "
+                         "runs; its own random draws) instead of the batched evaluation")
     args = ap.parse_args()
     tables = load_tables(args.tables)
     print(f"{args.count} turned (every second one mirrored) variants of each paper scenario, seed {args.seed}, "
-          f"tables {args.tables}{', no sidestep' if args.no_sidestep else ''}; body orientation: zero = all 0, common = one random for all, each = own random")
+          f"tables {args.tables}{', no sidestep' if args.no_sidestep else ''}"
+          f"{', direct runner' if args.direct else ''}; body orientation: zero = all 0, common = one random for all, each = own random")
     print("| scenario | orientation | success | clean | collisions | variants with collisions |")
     print("|---|---|---|---|---|---|")
     totals = {o: [] for o in ORIENTATIONS}
@@ -79,7 +98,9 @@ def main() -> None:
         sc = load_scenario(resolve_scenario(name))
         for k, orientation in enumerate(ORIENTATIONS):
             rng = np.random.default_rng([args.seed, PAPER.index(name), k])
-            outcomes = run_batched(tables, variants(sc, args.count, orientation, rng), sidestep=not args.no_sidestep)
+            vs = variants(sc, args.count, orientation, rng)
+            outcomes = (_direct(tables, vs, not args.no_sidestep) if args.direct
+                        else run_batched(tables, vs, sidestep=not args.no_sidestep))
             totals[orientation] += outcomes
             r = summarise(outcomes)
             print(f"| {name} | {orientation} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% "
