@@ -25,12 +25,14 @@ def _default_tables() -> Path:
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
                         unstick_after: int | None = None, shield: bool = True, ranging: bool = True,
-                        physical=None, sidestep: bool = True, other_ranges: bool = False):
+                        physical=None, sidestep: bool = True, other_ranges: bool = False,
+                        params_hint: str = ""):
     """(factory(robot_spec) -> controller, description) for ``--controller``.
 
     ``physical``: the scenario's parameters, checked against the table file's; with
     ``other_ranges`` (the direct simulator) tables learned for other sensing ranges run with a
-    warning on stderr (the daemons, like a robot, refuse them)."""
+    warning on stderr (the daemons, like a robot, refuse them); ``params_hint`` is added to
+    the message when the file was learned for other parameters."""
     if name == "rules":
         from .controllers.rules import RuleController
 
@@ -43,11 +45,13 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
         if unstick < 0:
             raise UsageError(f"--unstick-after must be >= 0 (0: never), got {unstick}")
         path = Path(tables) if tables else _default_tables()
-        from .tables.format import COMPATIBILITY_KEYS, SENSING_KEYS, param_mismatches
+        from .tables.format import COMPATIBILITY_KEYS, SENSING_KEYS, TableParamsError, param_mismatches
 
         check = tuple(k for k in COMPATIBILITY_KEYS if not (other_ranges and k in SENSING_KEYS))
         try:
             tbl = load_tables(path, physical, check)  # physical: the scenario's, checked against the file's
+        except TableParamsError as exc:
+            raise UsageError(f"{exc}{params_hint}") from None
         except TableFileError as exc:
             raise UsageError(str(exc)) from None
         if physical is not None and other_ranges:
@@ -109,10 +113,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from sim_bus.runner import run_direct
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette,
-                                        seed=args.seed, unstick_after=args.unstick_after,
-                                        shield=not args.no_shield, ranging=not args.no_ranging,
-                                        physical=scenario.params, sidestep=not args.no_sidestep,
-                                        other_ranges=True)
+                                        seed=args.seed, physical=scenario.params, other_ranges=True,
+                                        **_rule_switches(args))
     result = run_direct(scenario, factory, name, seed=args.seed)
     if args.out:
         for p in write_run_outputs(Path(args.out), scenario, result):
@@ -129,16 +131,12 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     from sim_bus.hil import run_hil, write_outputs
     from .telemetry import parse_spec
 
+    rules = _rule_switches(args)
     if args.controller == "layered":  # a missing/bad table file or a bad rule switch is a usage error
-        try:
-            _controller_factory("layered", args.tables, unstick_after=getattr(args, "unstick_after", None),
-                                physical=scenario.params)
-        except UsageError as exc:
-            if "learned for" not in str(exc):
-                raise
-            raise UsageError(f"{exc} (the CAN runner's daemons refuse tables learned for other parameters, "
-                             "as a robot does; without --bus the simulator runs tables learned for other "
-                             "sensing ranges, with a warning)") from None
+        _controller_factory("layered", args.tables, physical=scenario.params, **rules,
+                            params_hint=" (the CAN runner's daemons refuse tables learned for other "
+                                        "parameters, as a robot does; without --bus the simulator runs "
+                                        "tables learned for other sensing ranges, with a warning)")
     if args.processes and args.bus == "virtual":
         raise UsageError("--processes: daemon processes need --bus socketcand or socketcan")
     try:
@@ -150,17 +148,7 @@ def _run_hil(args: argparse.Namespace, scenario, out: str | None = None) -> int:
     from .runtime.config import RobotConfigError
 
     out = out or args.out
-    # the deployment rules' switches reach every daemon's configuration, as on the direct runner
-    rules: dict = {}
-    if getattr(args, "unstick_after", None) is not None:
-        rules["unstick_after"] = args.unstick_after
-    if getattr(args, "no_shield", False):
-        rules["shield"] = False
-    if getattr(args, "no_ranging", False):
-        rules["ranging"] = False
-    if getattr(args, "no_sidestep", False):
-        rules["sidestep"] = False
-    try:
+    try:  # the deployment rules' switches reach every daemon's configuration, as on the direct runner
         result = run_hil(scenario, controller=args.controller, tables=args.tables, bus=args.bus,
                          processes=args.processes, time_mode=args.time_mode or "lockstep",
                          telemetry=args.telemetry, seed=args.seed, log_dir=out,
@@ -231,22 +219,25 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _physical_overrides(pairs: list[str]):
     """PhysicalParams with ``KEY=VALUE`` overrides (``locirl train --param``), as a scenario's
     ``[params]`` would give them."""
-    from .params import PhysicalParams
+    from .params import PhysicalParams, parse_overrides
 
-    overrides: dict = {}
-    known = PhysicalParams.__dataclass_fields__
-    for kv in pairs:
-        key, sep, value = kv.partition("=")
-        if not sep or key not in known:
-            raise UsageError(f"--param: expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
-        try:
-            overrides[key] = int(value) if key == "substeps" else float(value)
-        except ValueError:
-            raise UsageError(f"--param {key}: expected a number, got {value!r}") from None
     try:
-        return PhysicalParams().with_overrides(overrides)
+        return PhysicalParams().with_overrides(parse_overrides(pairs))
     except ValueError as exc:
         raise UsageError(f"--param: {exc}") from None
+
+
+def _rule_switches(args: argparse.Namespace) -> dict:
+    """The deployment rules' switches given on the command line (``sim``, ``eval``, ``demo``),
+    by the names both the controller factory and the robot config use; absent ones keep
+    their defaults."""
+    rules: dict = {}
+    if getattr(args, "unstick_after", None) is not None:
+        rules["unstick_after"] = args.unstick_after
+    for rule in ("shield", "ranging", "sidestep"):
+        if getattr(args, f"no_{rule}", False):
+            rules[rule] = False
+    return rules
 
 
 def cmd_tables_info(args: argparse.Namespace) -> int:
@@ -291,8 +282,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from sim_bus.families import families
 
     factory, name = _controller_factory(args.controller, args.tables, greedy=not args.roulette, seed=args.seed,
-                                        unstick_after=args.unstick_after, shield=not args.no_shield,
-                                        ranging=not args.no_ranging, sidestep=not args.no_sidestep)
+                                        **_rule_switches(args))
     fams = families(random_count=args.random, circles=tuple(args.circles), random_seed0=args.random_seed0)
     results = evaluate(factory, name, fams, seed=args.seed)
     print(format_table(results, name))

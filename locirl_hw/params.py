@@ -77,6 +77,22 @@ class PhysicalParams:
         return asdict(self)
 
 
+def parse_overrides(pairs: list[str]) -> dict[str, float | int]:
+    """``KEY=VALUE`` strings (command-line ``--param``) as :meth:`PhysicalParams.with_overrides`
+    takes them; raises ``ValueError`` naming the bad pair."""
+    known = PhysicalParams.__dataclass_fields__
+    out: dict[str, float | int] = {}
+    for kv in pairs:
+        key, sep, value = kv.partition("=")
+        if not sep or key not in known:
+            raise ValueError(f"expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
+        try:
+            out[key] = int(value) if key == "substeps" else float(value)
+        except ValueError:
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
+    return out
+
+
 @dataclass(frozen=True)
 class LearningParams:
     """The score-learning rule of SPEC section 3."""

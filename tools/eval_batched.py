@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from locirl_hw.controllers.layered import UNSTICK_AFTER
+from locirl_hw.params import parse_overrides
 from locirl_hw.tables.format import load_tables
 from sim_bus.batch_eval import run_batched, summarise
 from sim_bus.families import circle_swap, random_instance
@@ -51,9 +52,7 @@ def main() -> None:
         randoms = [dataclasses.replace(s, robots=tuple(dataclasses.replace(r, heading=float(rng.uniform(-math.pi, math.pi)))
                                                        for r in s.robots)) for s in randoms]
     overrides = {"ir_loss": args.ir_loss} if args.ir_loss else {}
-    for kv in args.param:
-        key, _, value = kv.partition("=")
-        overrides[key] = float(value)
+    overrides.update(parse_overrides(args.param))
     if overrides:
         randoms = [dataclasses.replace(s, params=s.params.with_overrides(overrides)) for s in randoms]
     print(f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, seeds {args.seed0}..{args.seed0 + args.count - 1}, "

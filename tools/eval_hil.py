@@ -15,6 +15,7 @@ import dataclasses
 import time
 
 from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.params import parse_overrides
 from locirl_hw.runtime.config import default_tables
 from locirl_hw.tables.format import load_tables
 from sim_bus.families import random_instance
@@ -36,7 +37,7 @@ def main() -> None:
                     help="the daemons' wheel_radius calibrated to the slip, (1 - wheel_slip) x the nominal "
                          "(what a bring-up drive over a measured distance gives)")
     args = ap.parse_args()
-    overrides = {k: float(v) for k, _, v in (kv.partition("=") for kv in args.param)}
+    overrides = parse_overrides(args.param)
     from drivers.base import BaseConfig
     from drivers.kinematics import OmniGeometry
 

@@ -49,6 +49,10 @@ class TableFileError(ValueError):
     """A table file that cannot be used; the message names the file and the reason."""
 
 
+class TableParamsError(TableFileError):
+    """A sound table file learned for other physical parameters than the runtime's."""
+
+
 @dataclass
 class TableMeta:
     """The header of a table file."""
@@ -118,11 +122,7 @@ def read_header(path: str | Path) -> tuple[dict[str, Any], bytes]:
     return header, data[12 + hlen:]
 
 
-def param_mismatches(path: str | Path, params: PhysicalParams,
-                     keys: tuple[str, ...] = COMPATIBILITY_KEYS) -> dict[str, tuple[Any, float]]:
-    """``{key: (the file's value, params' value)}`` for the ``keys`` in which the table file was
-    learned for other physical parameters than ``params``."""
-    physical = read_header(Path(path))[0].get("physical", {})
+def _mismatches(physical: dict, params: PhysicalParams, keys: tuple[str, ...]) -> dict[str, tuple[Any, float]]:
     out = {}
     for key in keys:
         want = getattr(params, key)
@@ -130,6 +130,13 @@ def param_mismatches(path: str | Path, params: PhysicalParams,
         if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
             out[key] = (have, want)
     return out
+
+
+def param_mismatches(path: str | Path, params: PhysicalParams,
+                     keys: tuple[str, ...] = COMPATIBILITY_KEYS) -> dict[str, tuple[Any, float]]:
+    """``{key: (the file's value, params' value)}`` for the ``keys`` in which the table file was
+    learned for other physical parameters than ``params``."""
+    return _mismatches(read_header(Path(path))[0].get("physical", {}), params, keys)
 
 
 def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None,
@@ -155,13 +162,10 @@ def load_tables(path: str | Path, runtime_params: PhysicalParams | None = None,
                              f"expected {n_scores + n_visited}")
     if hashlib.sha256(payload).hexdigest() != header.get("sha256"):
         raise TableFileError(f"{p}: corrupt table file (sha256 mismatch)")
-    params = runtime_params or PhysicalParams()
-    physical = header.get("physical", {})
-    for key in check:
-        want = getattr(params, key)
-        have = physical.get(key)
-        if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
-            raise TableFileError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
+    mismatched = _mismatches(header.get("physical", {}), runtime_params or PhysicalParams(), check)
+    if mismatched:  # the first one names the problem
+        key, (have, want) = next(iter(mismatched.items()))
+        raise TableParamsError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
     scores = np.frombuffer(payload, dtype=np.uint8, count=n_scores).reshape(N_SITUATIONS, enc.N_BEHAVIOURS)
     visited = np.unpackbits(np.frombuffer(payload, dtype=np.uint8, offset=n_scores),
                             count=N_SITUATIONS).astype(bool)
