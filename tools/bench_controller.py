@@ -87,9 +87,8 @@ def time_decisions(ctl, obs: list[Observation], repeats: int = 3, with_settle: b
             ctl.decide(o)
             if with_settle:
                 settle()
-                samples.append((time.perf_counter_ns() - t0) / 1000.0)
-            else:
-                samples.append((time.perf_counter_ns() - t0) / 1000.0)
+            samples.append((time.perf_counter_ns() - t0) / 1000.0)
+            if not with_settle:
                 settle()
     return samples
 
