@@ -25,7 +25,8 @@ def _default_tables() -> Path:
 
 def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed: int = 0,
                         unstick_after: int | None = None, shield: bool = True, ranging: bool = True,
-                        physical=None, sidestep: bool = True, other_ranges: bool = False,
+                        physical=None, sidestep: bool = True, wall_follow: bool = True,
+                        other_ranges: bool = False,
                         params_hint: str = ""):
     """(factory(robot_spec) -> controller, description) for ``--controller``.
 
@@ -60,7 +61,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
                       "the tables run as learned, the ranging uses the scenario's value", file=sys.stderr)
         return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
                                                unstick_after=unstick, shield=shield, ranging=ranging,
-                                               sidestep=sidestep)), "layered"
+                                               sidestep=sidestep, wall_follow=wall_follow)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")
 
 
@@ -203,7 +204,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes,
                       stall_cycles=args.stall_cycles, shield=args.shield, restarts=args.restarts,
-                      sidestep=not args.no_sidestep)
+                      sidestep=not args.no_sidestep, wall_follow=not args.no_wall_follow)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -234,7 +235,7 @@ def _rule_switches(args: argparse.Namespace) -> dict:
     rules: dict = {}
     if getattr(args, "unstick_after", None) is not None:
         rules["unstick_after"] = args.unstick_after
-    for rule in ("shield", "ranging", "sidestep"):
+    for rule in ("shield", "ranging", "sidestep", "wall_follow"):
         if getattr(args, f"no_{rule}", False):
             rules[rule] = False
     return rules
@@ -329,6 +330,9 @@ def _add_deployment_rules(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-ranging", action="store_true",
                         help="the shield and the restarts judge standing robots by sectors only, without "
                              "ranging (locirl_hw.controllers.ranging)")
+    parser.add_argument("--no-wall-follow", action="store_true",
+                        help="a stalled robot whose way to the goal reflects does not follow the obstacle "
+                             "(locirl_hw.controllers.wall_follow)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -410,6 +414,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--no-sidestep", action="store_true",
                    help="the shield of --shield training and of every validation without its sidestep "
                         "(the table file records it)")
+    t.add_argument("--no-wall-follow", action="store_true",
+                   help="every validation without wall following (the table file records it)")
     t.add_argument("--shield", action="store_true",
                    help="train behind the deployed shield: a move it forbids is executed as a stop")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,

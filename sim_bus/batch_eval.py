@@ -44,7 +44,7 @@ class BatchOutcome:
 
 def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: int = UNSTICK_AFTER,
                 seed: int = 0, shield: bool = True, ranging: bool = True,
-                sidestep: bool = True) -> list[BatchOutcome]:
+                sidestep: bool = True, wall_follow: bool = True) -> list[BatchOutcome]:
     """Run every scenario (same robot count and physical parameters) to its end, greedily."""
     if not scenarios:
         return []
@@ -62,7 +62,8 @@ def run_batched(tables: ScoreTables, scenarios: list[Scenario], unstick_after: i
     policy = BatchPolicy(q.scores.astype(np.float32), q.visited, shield=shield, sidestep=sidestep)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
-    collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), unstick_after, ranging)
+    collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), unstick_after, ranging,
+                                     wall_follow=wall_follow)
     done = world.reached | ~world.active
     return [BatchOutcome(s.name, bool(done[w].all()), int((world.reached[w] & world.active[w]).sum()),
                          len(s.robots), int(collisions[w]), float(gap[w]))

@@ -897,7 +897,7 @@ def config_toml(config) -> str:
     d = config.as_dict()
     lines = []
     for key in ("robot_id", "bus", "time_mode", "controller", "tables", "greedy", "unstick_after", "shield",
-                "sidestep", "ranging", "seed", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius",
+                "sidestep", "wall_follow", "ranging", "seed", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius",
                 "ir_loss",
                 "cycle", "sync_producer", "sync_period",
                 "align_to_locis", "telemetry", "recording_id", "log", "log_level", "summary_period"):

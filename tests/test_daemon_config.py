@@ -69,6 +69,7 @@ def test_minimal_file_and_relative_paths(tmp_path):
     (MINIMAL + "unstick_after = 2.5\n", "unstick_after", "expected"),
     (MINIMAL + 'shield = "yes"\n', "shield", "true or false"),
     (MINIMAL + "ranging = 0\n", "ranging", "true or false"),
+    (MINIMAL + "wall_follow = 1\n", "wall_follow", "true or false"),
     (MINIMAL + "comm_range = 0\n", "comm_range", "> 0"),
     (MINIMAL + "robot_radius = -0.2\n", "robot_radius", "> 0"),
     (MINIMAL + "ir_loss = 1.0\n", "ir_loss", "< 1"),
@@ -152,10 +153,10 @@ def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
     from sim_bus.hil import config_toml
 
     c = RobotConfig(robot_id=3, bus="socketcand:127.0.0.1:29536/vcan0", unstick_after=0, shield=False,
-                    ranging=False, comm_range=1.0, robot_radius=0.25, ir_loss=0.05, goal=(1.0, 2.0))
+                    ranging=False, wall_follow=False, comm_range=1.0, robot_radius=0.25, ir_loss=0.05, goal=(1.0, 2.0))
     p = tmp_path / "r3.toml"
     p.write_text(config_toml(c))
     back = load_config(p)
-    for key in ("unstick_after", "shield", "ranging", "comm_range", "robot_radius", "ir_loss", "goal",
+    for key in ("unstick_after", "shield", "ranging", "wall_follow", "comm_range", "robot_radius", "ir_loss", "goal",
                 "robot_id"):
         assert getattr(back, key) == getattr(c, key), key

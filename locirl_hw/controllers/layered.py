@@ -32,6 +32,11 @@ or a standing robot of unknown range, or near a ranged standing one) is drawn ag
 goal, or 45 / 90 degrees beside it, whichever the strict test lets through, and
 stands only if none is (:func:`locirl_hw.controllers.shield.restart_towards_goal`).
 
+Wall following (:mod:`locirl_hw.controllers.wall_follow`, ``wall_follow=True`` by
+default): a stalled robot whose way to the goal reflects slides along the obstacle on
+one side until the way is clear and it is nearer its goal than where it began (Bug2's
+rule, in sectors); its moves pass the shield's strict test like a restart.
+
 Every final behaviour then passes the shield (:mod:`locirl_hw.controllers.shield`,
 ``shield=True`` by default): no move towards a moving robot, none that could touch a
 standing one (judged from the ranging of :mod:`locirl_hw.controllers.ranging`), a
@@ -58,6 +63,7 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
+from .wall_follow import FOLLOWING, Following, follow_walls
 
 
 UNVISITED = 255
@@ -84,7 +90,8 @@ class LayeredController:
 
     def __init__(self, tables: ScoreTables, greedy: bool = True, seed: int = 0,
                  unstick_after: int = UNSTICK_AFTER, shield: bool = True, ranging: bool = True,
-                 physical: PhysicalParams | None = None, sidestep: bool = True) -> None:
+                 physical: PhysicalParams | None = None, sidestep: bool = True,
+                 wall_follow: bool = True) -> None:
         if unstick_after < 0:
             raise ValueError(f"unstick_after must be >= 0 (0 = never), got {unstick_after}")
         self.greedy = greedy
@@ -92,6 +99,9 @@ class LayeredController:
         self.shield = shield
         #: the shield sidesteps away from a parallel robot right beside (shield.sidestep_batch)
         self.sidestep = sidestep
+        #: a stalled robot whose way to the goal reflects follows the obstacle (wall_follow)
+        self.wall_follow = wall_follow
+        self._follow = Following.none(1)
         #: the shield and the restarts judge standing robots by ranging (False: by sectors only)
         self.ranging = ranging
         self._still = 0
@@ -135,6 +145,7 @@ class LayeredController:
         self._slots.clear()
         self._prev_channels = None
         self._pending = None
+        self._follow = Following.none(1)
 
     def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
         """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
@@ -301,6 +312,14 @@ class LayeredController:
             if guard_of.unsafe(final, strict=True):
                 final = guard_of.restart(obs.goal_sector)
         trace["stalled"] = st
+        if self.wall_follow and (abs(int(self._follow.state[0])) == FOLLOWING or enc.OBSTACLE_OBJECT in guard):
+            move, self._follow = follow_walls(np.array([guard]), np.array([obs.goal_sector]),
+                                              np.array([obs.goal_distance]), np.array([st]), self._follow,
+                                              self.physical.obstacle_range)
+            # like a restart, a following move must pass the shield's strict test (robots)
+            if move[0] >= 0 and (guard_of is None or not guard_of.unsafe(int(move[0]), strict=True)):
+                final = int(move[0])
+        trace["following"] = abs(int(self._follow.state[0])) == FOLLOWING
         if self.shield:
             chosen = final
             guarded = final

@@ -111,6 +111,8 @@ class RobotConfig:
     shield: bool = True
     #: the shield turns a move 45 degrees away from a parallel robot right beside it
     sidestep: bool = True
+    #: a stalled robot whose way to the goal reflects follows the obstacle (controllers.wall_follow)
+    wall_follow: bool = True
     #: the shield and the restarts judge standing robots by ranging (locirl_hw.controllers.ranging)
     ranging: bool = True
     seed: int = 0
@@ -247,6 +249,7 @@ def _validate(c: RobotConfig) -> None:
     integer("unstick_after", 0, 10_000)
     boolean("shield")
     boolean("sidestep")
+    boolean("wall_follow")
     boolean("ranging")
     if not _is_int(c.seed):
         raise _fail(src, "seed", f"expected an integer, got {c.seed!r}")
@@ -288,7 +291,7 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 _TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
-             "unstick_after", "shield", "sidestep", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
+             "unstick_after", "shield", "sidestep", "wall_follow", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
 _REQUIRED = {"robot_id", "bus"}
@@ -298,7 +301,7 @@ _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 #: the TOML type each plain key must have (checked before the dataclass sees it)
 _TYPES: dict[str, tuple[type, ...]] = {
     "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
-    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "sidestep": (bool,), "ranging": (bool,),
+    "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "sidestep": (bool,), "wall_follow": (bool,), "ranging": (bool,),
     "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float), "robot_radius": (int, float), "ir_loss": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),
     "align_to_locis": (bool,),

@@ -148,7 +148,7 @@ def build_controller(config: RobotConfig) -> Controller:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
     return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id,
                              unstick_after=config.unstick_after, shield=config.shield, ranging=config.ranging,
-                             physical=params, sidestep=config.sidestep)
+                             physical=params, sidestep=config.sidestep, wall_follow=config.wall_follow)
 
 
 # --- results ------------------------------------------------------------------------------------

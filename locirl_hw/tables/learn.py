@@ -48,6 +48,7 @@ from ..controllers.layered import UNSTICK_AFTER
 from ..controllers.ranging import RangingState, RingView, own_position, sender_motion
 from ..controllers.ranging import update as update_ranging
 from ..controllers.shield import held_receptions
+from ..controllers.wall_follow import Following
 from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -122,6 +123,8 @@ class TrainConfig:
     shield: bool = False
     #: the deployed shield's sidestep, in ``shield`` training and in every validation (as deployed)
     sidestep: bool = True
+    #: wall following (:mod:`locirl_hw.controllers.wall_follow`) in every validation (as deployed)
+    wall_follow: bool = True
     #: whole runs of the curriculum (seeds seed, seed + 1000, ...); the best on held-out scattered
     #: crowds is kept (1: a single run)
     restarts: int = 1
@@ -204,7 +207,7 @@ def ring_view(world, sensing, idx, state: RangingState, deciding: np.ndarray,
 
 def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.random.Generator,
                    unstick_after: int = UNSTICK_AFTER, ranging: bool = True,
-                   static: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   static: np.ndarray | None = None, wall_follow: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
     Robots decide until they reach their goals, as deployed: one that has stood still
@@ -212,7 +215,8 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     0: never) counts as stalled, and every robot keeps the ranging its shield judges by
     (:mod:`locirl_hw.controllers.ranging`; ``ranging`` False: none).  A world past its cycles just stands.  Returns
     the contact events per world (robot pairs and static) and the least robot gap per world (m);
-    ``static`` (W,), if given, accumulates the static ones alone.
+    ``static`` (W,), if given, accumulates the static ones alone.  ``wall_follow``: stalled
+    robots at a reflection follow it (:mod:`locirl_hw.controllers.wall_follow`).
     """
     n = world.n_worlds
     still = np.zeros((n, world.n_robots), dtype=np.int64)
@@ -221,6 +225,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
     state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
+    follow = Following.none(n * world.n_robots) if wall_follow else None
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -238,8 +243,13 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
         shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
-        behaviour[idx] = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view,
-                                        shield_objs).behaviour
+        rows = idx[0] * world.n_robots + idx[1]
+        fwd = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view, shield_objs,
+                             None if follow is None else follow[rows], polar[1], world.params.obstacle_range)
+        behaviour[idx] = fwd.behaviour
+        if follow is not None:
+            follow.state[rows] = fwd.follow.state
+            follow.hit[rows] = fwd.follow.hit
         res = world.step(behaviour)
         with_statics = res.new_static_contacts.sum(axis=1)
         events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + with_statics
@@ -252,7 +262,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
 
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
-             shield: bool = True, sidestep: bool = True) -> dict:
+             shield: bool = True, sidestep: bool = True, wall_follow: bool = True) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
     As deployed: a robot that has stood still ``unstick_after`` cycles draws among its
@@ -273,7 +283,8 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     world.reset_contacts(np.ones(n, dtype=bool))
     policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield, sidestep=sidestep)
     robots = int(world.active.sum())
-    per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after)
+    per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after,
+                                  wall_follow=wall_follow)
     collisions = int(per_world.sum())
     clean = per_world == 0
     reached = int((world.reached & world.active).sum())
@@ -343,7 +354,8 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         if avg_sum is not None:
             candidate = scores.copy()
             candidate[layer_rows] = 1000.0 * avg_sum / avg_n
-        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, sidestep=cfg.sidestep)
+        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, sidestep=cfg.sidestep,
+                     wall_follow=cfg.wall_follow)
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
@@ -504,7 +516,8 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
             c_base, c_vis = baseline.copy(), visits.copy()
             st = train_layer(cand, cur, cfg.steps_per_layer[layer], cfg,
                              np.random.default_rng([cfg.seed, layer, k]), progress, c_base, c_vis)
-            v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed, sidestep=cfg.sidestep)
+            v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed, sidestep=cfg.sidestep,
+                         wall_follow=cfg.wall_follow)
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
                 best = (v["score"], k, cand, c_base, c_vis, st)
@@ -531,7 +544,7 @@ def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
         v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed,
-                     sidestep=cfg.sidestep)
+                     sidestep=cfg.sidestep, wall_follow=cfg.wall_follow)
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], k, t, stats)

@@ -14,6 +14,7 @@ import numpy as np
 from .. import encoding as enc
 from ..controllers.ranging import RingView
 from ..controllers.shield import restart_towards_goal, shield_batch, unsafe
+from ..controllers.wall_follow import Following, follow_walls
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -29,6 +30,8 @@ class Forward:
     group_rows: np.ndarray  # (N, 3)
     group_b: np.ndarray  # (N, 3)
     final_rows: np.ndarray  # (N,)
+    #: (N,) wall-following state after this cycle (:mod:`locirl_hw.controllers.wall_follow`); None: off
+    follow: Following | None = None
 
     def rows_of_layer(self, layer: int) -> np.ndarray:
         """(N, k) rows of one layer (k = 1, 8, 3, 1), -1 where not looked up."""
@@ -112,20 +115,32 @@ class BatchPolicy:
 
     def forward(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                 rng: np.random.Generator, stalled: np.ndarray | None = None,
-                view: RingView | None = None, shield_objs: np.ndarray | None = None) -> Forward:
+                view: RingView | None = None, shield_objs: np.ndarray | None = None,
+                follow: Following | None = None, goal_distance: np.ndarray | None = None,
+                reach: float = 0.0) -> Forward:
         """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8).
 
         ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
         draw among each row's best moving behaviours (see :mod:`locirl_hw.controllers.layered`).
         ``view``: the ranging of the N robots for the shield (None: no ranging, every standing
         robot counts as unranged).  ``shield_objs`` (N, 8): the object codes the shield and the
-        restarts judge (this cycle's and held ones; default ``objs``).
+        restarts judge (this cycle's and held ones; default ``objs``).  ``follow``: the robots'
+        wall-following state (:mod:`locirl_hw.controllers.wall_follow`; None: no wall
+        following), which needs ``goal_distance`` (N,) and the ring's ``obstacle_range`` as
+        ``reach``; the new state is in ``Forward.follow``.
         """
         guard = objs if shield_objs is None else shield_objs
         st = stalled if stalled is not None and stalled.any() else None
         fwd = self._compose(goal_sector, speed, objs, rng, st)
         if st is not None:
             self._redraw_stalled(fwd, goal_sector, speed, objs, guard, rng, st, view)
+        if follow is not None:
+            stuck = np.zeros(goal_sector.shape[0], dtype=bool) if stalled is None else stalled
+            move, fwd.follow = follow_walls(guard, goal_sector, goal_distance, stuck, follow, reach)
+            on = np.flatnonzero(move >= 0)
+            if on.size:  # like a restart, a following move must pass the strict test (robots)
+                ok = ~unsafe(move[on], guard[on], None if view is None else view.subset(on), strict=True)
+                fwd.behaviour[on[ok]] = move[on[ok]]
         if self.shield:  # last, as in the runtime controller
             fwd.behaviour = shield_batch(fwd.behaviour, guard, goal_sector, view, self.sidestep)
         return fwd

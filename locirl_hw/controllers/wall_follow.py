@@ -1,0 +1,113 @@
+"""Wall following: a stalled robot whose way to the goal reflects slides along the obstacle.
+
+The tables are reactive: a robot in front of a wall across its path sees the same
+reflections every cycle and learned to stop there (a wall it cannot see the end of
+earns nothing whichever way it turns), and the stalled robots' restart draws make it
+random-walk along the wall.  In crowds with walls and discs 274 of the 334 robots that
+never arrived stood at a reflection (``tools/results/eval_walls.md``).  This is the
+bug algorithms' answer, in sectors (the ring reports a reflection per sector, not
+its range):
+
+* a robot that has **stalled** (stood still ``unstick_after`` cycles) with a
+  reflection in its goal's sector or either neighbour *enters* following, on a side
+  (+1: turning counter-clockwise from the goal's direction, -1: clockwise): the side
+  it followed last time, else the one whose first reflection-free direction is nearer
+  the goal's (counter-clockwise on ties);
+* while following it moves at 20 cm/s in the first direction, from the goal's turning
+  to that side, whose sector and both neighbours receive no reflection (so it keeps
+  its distance: a direction with a reflection right beside it may graze an edge the
+  sector itself does not see); with none such, the tables and the restarts decide as
+  without following.  Like a restart, the move must pass the shield's strict test
+  (robots), else the tables and the restarts decide;
+* it *leaves* once the goal's sector and both neighbours are clear of reflections and
+  it is nearer its goal than where it began to follow (Bug2's leave rule: at the end
+  of a wall across the path the goal's direction clears while the robot is still
+  beside the wall, and the tables would turn it back into it).  A robot within
+  ``obstacle_range`` of its goal does not begin to follow (the reflection may be
+  beyond the goal).  It keeps the side: a robot that stalls at the same obstacle again
+  goes on the same way instead of back and forth.
+
+A robot's state (:class:`Following`) is one small integer, 0 never followed, +-1 the
+side followed last (not following now), +-2 following on that side, and the goal
+distance where the present following began.  The functions are pure and vectorised
+over robots; the runtime controller calls them with one robot.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import encoding as enc
+
+#: state values: following now on side s is 2 * s; having followed on side s is s
+FOLLOWING = 2
+#: speed level of a following move (20 cm/s)
+FOLLOW_SPEED = 2
+
+
+@dataclass(frozen=True)
+class Following:
+    """Wall-following state of N robots (see the module docstring)."""
+
+    state: np.ndarray  # (N,) int: 0, +-1, +-2
+    hit: np.ndarray  # (N,) float: goal distance (m) where the present following began
+
+    @classmethod
+    def none(cls, n: int) -> "Following":
+        """N robots that never followed."""
+        return cls(np.zeros(n, dtype=np.int64), np.full(n, np.inf))
+
+    def __getitem__(self, idx) -> "Following":
+        return Following(self.state[idx], self.hit[idx])
+
+
+def goal_blocked(objs: np.ndarray, goal_sector: np.ndarray) -> np.ndarray:
+    """(N,): a reflection in the goal's sector or either neighbour (``objs`` (N, 8) by sensor)."""
+    refl = objs == enc.OBSTACLE_OBJECT
+    n = np.arange(objs.shape[0])
+    g = goal_sector % enc.N_DIRECTIONS
+    return refl[n, g] | refl[n, (g + 1) % enc.N_DIRECTIONS] | refl[n, (g - 1) % enc.N_DIRECTIONS]
+
+
+def _first_clear(refl: np.ndarray, goal_sector: np.ndarray, side: np.ndarray) -> np.ndarray:
+    """(N,): the least k in 0..7 such that sector goal + side * k and both its neighbours are
+    clear of reflections (8: none)."""
+    n = np.arange(refl.shape[0])
+    out = np.full(refl.shape[0], enc.N_DIRECTIONS, dtype=np.int64)
+    for k in range(enc.N_DIRECTIONS - 1, -1, -1):
+        d = goal_sector + side * k
+        clear = ~(refl[n, d % enc.N_DIRECTIONS] | refl[n, (d + 1) % enc.N_DIRECTIONS]
+                  | refl[n, (d - 1) % enc.N_DIRECTIONS])
+        out = np.where(clear, k, out)
+    return out
+
+
+def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.ndarray,
+                 stalled: np.ndarray, prev: Following, reach: float) -> tuple[np.ndarray, Following]:
+    """One cycle of wall following for N robots.
+
+    ``objs`` (N, 8) layer-2 object codes by sensor number, ``goal_sector`` (N,) in the motion
+    frame, ``goal_distance`` (N,) m, ``stalled`` (N,) bool, ``prev`` the state after the
+    last cycle, ``reach`` the ring's ``obstacle_range`` (m).  Returns the following move per robot (behaviour index; -1 where the robot
+    does not follow this cycle) and the new state.
+    """
+    state = prev.state
+    refl = objs == enc.OBSTACLE_OBJECT
+    side = np.sign(state)
+    was = np.abs(state) == FOLLOWING
+    # stay while the way to the goal reflects or the robot is no nearer than where it began
+    stay = was & (goal_blocked(objs, goal_sector) | (goal_distance >= prev.hit))
+    # a goal within the ring's reach may lie before the reflection: no reason to go round it
+    enter = ~was & stalled & goal_blocked(objs, goal_sector) & (goal_distance > reach)
+    ccw = _first_clear(refl, goal_sector, np.ones_like(side))
+    cw = _first_clear(refl, goal_sector, -np.ones_like(side))
+    chosen = np.where(side != 0, side, np.where(cw < ccw, -1, 1))
+    following = stay | enter
+    new_state = np.where(following, FOLLOWING * chosen, side)
+    hit = np.where(enter, goal_distance, np.where(following, prev.hit, np.inf))
+    k = np.where(chosen > 0, ccw, cw)
+    move = enc.behaviour_index((goal_sector + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED)
+    # nowhere clear enough: the tables and the restarts decide, as without following
+    behaviour = np.where(following & (k < enc.N_DIRECTIONS), move, -1)
+    return behaviour, Following(new_state, hit)

@@ -1,0 +1,96 @@
+"""Wall following: stalled robots at a reflection go round the obstacle, on one side."""
+import math
+
+import numpy as np
+
+from locirl_hw import encoding as enc
+from locirl_hw.controllers.layered import LayeredController
+from locirl_hw.controllers.wall_follow import FOLLOWING, FOLLOW_SPEED, Following, follow_walls
+from locirl_hw.params import PhysicalParams
+from sim_bus.runner import run_direct
+from sim_bus.scenario import RobotSpec, Scenario, Wall
+
+PHYS = PhysicalParams()
+R = enc.OBSTACLE_OBJECT
+REACH = PHYS.obstacle_range
+
+
+def _ring(*reflecting: int) -> np.ndarray:
+    objs = np.full((1, enc.N_DIRECTIONS), enc.NO_OBJECT)
+    objs[0, list(reflecting)] = R
+    return objs
+
+
+def _step(objs, goal_sector=0, distance=3.0, stalled=True, prev=None):
+    move, state = follow_walls(objs, np.array([goal_sector]), np.array([distance]), np.array([stalled]),
+                               prev if prev is not None else Following.none(1), REACH)
+    return int(move[0]), state
+
+
+def test_a_stalled_robot_facing_a_wall_enters_and_keeps_its_distance():
+    # the wall ahead reflects in sensors 7, 0, 1: the first direction whose sector and both
+    # neighbours are clear, counter-clockwise on a tie, is 90 degrees left
+    move, state = _step(_ring(7, 0, 1))
+    assert move == enc.behaviour_index(3, FOLLOW_SPEED)
+    assert state.state[0] == FOLLOWING and state.hit[0] == 3.0
+
+
+def test_the_side_with_the_nearer_clear_direction_is_chosen():
+    move, state = _step(_ring(0, 1, 2, 3))  # the right side is clear sooner
+    assert move == enc.behaviour_index(6, FOLLOW_SPEED) and state.state[0] == -FOLLOWING
+
+
+def test_no_following_without_a_stall_a_reflection_on_the_way_or_with_the_goal_in_reach():
+    assert _step(_ring(7, 0, 1), stalled=False)[0] == -1
+    assert _step(_ring(4), stalled=True)[0] == -1  # the reflection is behind
+    assert _step(_ring(7, 0, 1), distance=0.5)[0] == -1  # the wall may be beyond the goal
+
+
+def test_it_stays_until_nearer_than_where_it_began_then_keeps_its_side():
+    _, following = _step(_ring(7, 0, 1), distance=3.0)
+    # the way to the goal is clear, but the robot is no nearer: it goes on, straight at the goal
+    move, state = _step(_ring(), distance=3.2, stalled=False, prev=following)
+    assert move == enc.behaviour_index(0, FOLLOW_SPEED) and state.state[0] == FOLLOWING
+    move, state = _step(_ring(), distance=2.9, stalled=False, prev=state)
+    assert move == -1 and state.state[0] == 1 and math.isinf(state.hit[0])
+    # stalled at a wall again: the same side, although the other one is clear sooner now
+    move, state = _step(_ring(0, 1, 2, 3), prev=state)
+    assert state.state[0] == FOLLOWING and move == enc.behaviour_index(5, FOLLOW_SPEED)
+
+
+def test_nowhere_clear_leaves_the_decision_to_the_tables():
+    move, state = _step(_ring(0, 2, 4, 6))
+    assert move == -1 and abs(state.state[0]) == FOLLOWING
+
+
+def _wall_across(half: float, degrees: float) -> Scenario:
+    a = math.radians(degrees)
+
+    def turn(p):
+        return (round(math.cos(a) * p[0] - math.sin(a) * p[1], 6), round(math.sin(a) * p[0] + math.cos(a) * p[1], 6))
+
+    return Scenario(f"wall{half}@{degrees}", 100.0, PHYS, (RobotSpec(1, turn((0, 0)), turn((4, 0))),),
+                    walls=(Wall(turn((2, -half)), turn((2, half))),))
+
+
+def _deployed_tables():
+    from pathlib import Path
+
+    from locirl_hw.tables.format import load_tables
+
+    return load_tables(Path(__file__).resolve().parent.parent / "tables" / "default.lcrt")
+
+
+def test_a_robot_goes_round_a_long_wall_across_its_path_on_both_code_paths():
+    from sim_bus.batch_eval import run_batched
+
+    tables = _deployed_tables()
+    scens = [_wall_across(1.5, d) for d in (0, 90, 200)]
+    for follow in (True, False):
+        batched = run_batched(tables, scens, wall_follow=follow)
+        for s, b in zip(scens, batched):
+            d = run_direct(s, lambda spec: LayeredController(tables, seed=0, wall_follow=follow), "layered",
+                           record=False).summary
+            assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+            # the tables alone stop in front of a 3 m wall and random-walk along it
+            assert d["success"] is follow and d["collisions"] == 0, (s.name, follow)
