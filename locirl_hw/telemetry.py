@@ -100,8 +100,9 @@ BEHAVIOUR_SERIES: tuple[tuple[str, tuple[str, ...]], ...] = (
 _BEHAVIOUR_NAMES = [name for _, names in BEHAVIOUR_SERIES for name in names]
 #: the layered controller's deployment rules, per cycle 0/1 (``robots/<id>/rules``): the robot
 #: was stalled and drew a move; the shield replaced the tables' choice (stop, a detour or a
-#: sidestep); the shield's sidestep turned the move away from a parallel robot beside
-RULE_SERIES = ("stalled", "shielded", "sidestepped")
+#: sidestep); the shield's sidestep turned the move away from a parallel robot beside; the
+#: robot was following an obstacle (controllers.wall_follow)
+RULE_SERIES = ("stalled", "shielded", "sidestepped", "following")
 
 Point = Sequence[float]
 
@@ -210,7 +211,7 @@ class Telemetry(Protocol):
                          neighbours: Sequence[tuple[int, float, float, float]] | None = None) -> None:
         """One daemon cycle: dead-reckoned ``pose (x, y, theta)``, lifecycle ``state``,
         ``behaviours`` per layer (``goal``: b, ``single``: 8, ``groups``: 3, ``final``: b;
-        missing layers or None entries are NaN; optional ``stalled`` / ``shielded`` / ``sidestepped`` flags go to
+        missing layers or None entries are NaN; optional ``stalled`` / ``shielded`` / ``sidestepped`` / ``following`` flags go to
         ``robots/<id>/rules``), E2E counters, timing; ``neighbours``: where the ranging puts the
         robots around, (ID, x, y, range spread m) in the odometry frame
         (``robots/<id>/ranging``, a disc per robot as wide as the spread)."""

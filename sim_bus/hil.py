@@ -1101,6 +1101,7 @@ def run_hil(scenario: Scenario, *, controller: str = "layered", tables: str | Pa
                          "stalled_decisions": s["stalled_decisions"],
                          "shielded_decisions": s["shielded_decisions"],
                          "sidestepped_decisions": s["sidestepped_decisions"],
+                         "following_decisions": s["following_decisions"],
                          "timing": s["timing"], "odometry": s["odometry"]}
                         for d, s in zip(daemons.daemons, daemons.summaries())]
                 return result

@@ -395,13 +395,14 @@ def test_layered_controller_in_lockstep_cycle_cost_and_telemetry(rigs, goal_tabl
     rec = tel.cycles[-1]
     assert rec["robot_id"] == 1 and rec["state"] == "ACTIVE" and rec["t"] == pytest.approx(62 * PERIOD)
     b = rec["behaviours"]
-    assert set(b) == {"goal", "single", "groups", "final", "stalled", "shielded", "sidestepped"}
+    assert set(b) == {"goal", "single", "groups", "final", "stalled", "shielded", "sidestepped", "following"}
     assert len(b["single"]) == 8 and len(b["groups"]) == 3
     assert any(c["behaviours"]["shielded"] for c in tel.cycles), "random robots around: the shield acts"
     summary = rig.daemon.summary()
     assert summary["shielded_decisions"] == sum(bool(c["behaviours"]["shielded"]) for c in tel.cycles) > 0
     assert summary["stalled_decisions"] == sum(bool(c["behaviours"]["stalled"]) for c in tel.cycles)
     assert summary["sidestepped_decisions"] == sum(bool(c["behaviours"]["sidestepped"]) for c in tel.cycles)
+    assert summary["following_decisions"] == sum(bool(c["behaviours"]["following"]) for c in tel.cycles)
     assert {type(c["behaviours"]["stalled"]) for c in tel.cycles} <= {bool, type(None)}  # None: no decision
     assert b["final"] == s.heartbeat.behaviour
     assert rec["e2e"]["locis.ok"] >= 120 and "encoders.error" in rec["e2e"]

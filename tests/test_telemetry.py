@@ -173,7 +173,7 @@ def run_files(tmp_path):
         state = "INIT" if k < 2 else "ACTIVE"
         d1.log_daemon_cycle(t, 1, (0.1 * k + 0.01, 0.02, 0.0), state,
                             {**BEHAVIOURS, "stalled": k >= 8, "shielded": k in (3, 5),
-                             "sidestepped": k == 5},
+                             "sidestepped": k == 5, "following": k == 9},
                             {"crc_errors": 0, "lost": k // 5}, 0.2, 0.003, cycle=k,
                             neighbours=[(2, 4.0 - 0.1 * k, 0.05, 0.06)] if k < 6 else [])
         d2.log_daemon_cycle(t, 2, (4.0 - 0.1 * k, 0.0, math.pi), "ACTIVE", {"final": 1},
@@ -220,9 +220,10 @@ def test_daemon_view_round_trip(run_files):
     assert beh[:3] == [9, 9, 9] and beh[3] == 17 and math.isnan(beh[4]) and beh[-4:] == [17, 9, 9, 17]
     timing = temporal(ch, "/robots/1/timing", "Scalars:scalars")
     assert timing[0][2] == pytest.approx([0.2, 0.003])
-    assert static(ch, "/robots/1/rules", "SeriesLines:names") == ["stalled", "shielded", "sidestepped"]
+    assert static(ch, "/robots/1/rules", "SeriesLines:names") == ["stalled", "shielded", "sidestepped", "following"]
     rules = [v for _, _, v in temporal(ch, "/robots/1/rules", "Scalars:scalars")]
-    assert rules[3] == [0.0, 1.0, 0.0] and rules[5] == [0.0, 1.0, 1.0] and rules[9] == [1.0, 0.0, 0.0]
+    assert rules[3] == [0.0, 1.0, 0.0, 0.0] and rules[5] == [0.0, 1.0, 1.0, 0.0]
+    assert rules[9] == [1.0, 0.0, 0.0, 1.0]
     assert len(rules) == 11
     seen = temporal(ch, "/robots/1/ranging", "Points2D:positions")
     assert len(seen) == 11 and seen[2][2][0] == pytest.approx([3.8, 0.05])

@@ -182,6 +182,8 @@ class _Counters:
     stalled: int = 0
     shielded: int = 0
     sidestepped: int = 0
+    #: decisions taken while following an obstacle (controllers.wall_follow)
+    following: int = 0
     safe_stop_cycles: int = 0
     state_cycles: dict[str, int] = field(default_factory=dict)
 
@@ -659,6 +661,7 @@ class RobotDaemon:
                 self.counters.stalled += bool(decision.trace.get("stalled"))
                 self.counters.shielded += bool(decision.trace.get("shielded"))
                 self.counters.sidestepped += bool(decision.trace.get("sidestepped"))
+                self.counters.following += bool(decision.trace.get("following"))
             command = self.hw.write(setpoint, now)
             if command is not None and decision is not None and math.isfinite(hs.locis_time):
                 latency = (now if self.lockstep else self._clock()) - hs.locis_time
@@ -737,7 +740,7 @@ class RobotDaemon:
             groups = [b if on else None for b, on in zip(groups, trace["group_active"])]
         behaviours = {"goal": trace.get("goal"), "single": single, "groups": groups,
                       "final": r.behaviour, "stalled": trace.get("stalled"), "shielded": trace.get("shielded"),
-                      "sidestepped": trace.get("sidestepped")}
+                      "sidestepped": trace.get("sidestepped"), "following": trace.get("following")}
         e2e = {f"{g}.{k}": v for g, d in self.hw.e2e_totals().items() for k, v in d.items()}
         try:
             neighbours = self._neighbours(r)  # may run the controller's put-off update: inside the guard
@@ -760,6 +763,7 @@ class RobotDaemon:
                 "goal_state": self.hw.goal_state.name, "decisions": self.counters.decisions,
                 "stalled_decisions": self.counters.stalled, "shielded_decisions": self.counters.shielded,
                 "sidestepped_decisions": self.counters.sidestepped,
+                "following_decisions": self.counters.following,
                 "state_cycles": dict(self.counters.state_cycles),
                 "timing": self.stats.summary(), "e2e": self.hw.e2e_totals(),
                 "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs,
