@@ -910,7 +910,7 @@ def config_toml(config) -> str:
     b = d["base"]
     lines.append("")
     lines.append("[base]")
-    for key in ("wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks_per_rev",
+    for key in ("wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks_per_rev", "hold_heading",
                 "wheel_speed_limit", "command_period", "command_timeout"):
         lines.append(f"{key} = {_toml_value(b[key])}")
     lines.append("")

@@ -1,6 +1,7 @@
 """Daemon config: the dataclass and the TOML loader; every mistake is one message naming file and key."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import subprocess
 import sys
@@ -153,10 +154,11 @@ def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
     from sim_bus.hil import config_toml
 
     c = RobotConfig(robot_id=3, bus="socketcand:127.0.0.1:29536/vcan0", unstick_after=0, shield=False,
-                    ranging=False, wall_follow=False, comm_range=1.0, robot_radius=0.25, ir_loss=0.05, goal=(1.0, 2.0))
+                    ranging=False, wall_follow=False, base=dataclasses.replace(BaseConfig(), hold_heading=False, ticks_per_rev=2048), comm_range=1.0, robot_radius=0.25, ir_loss=0.05, goal=(1.0, 2.0))
     p = tmp_path / "r3.toml"
     p.write_text(config_toml(c))
     back = load_config(p)
     for key in ("unstick_after", "shield", "ranging", "wall_follow", "comm_range", "robot_radius", "ir_loss", "goal",
                 "robot_id"):
         assert getattr(back, key) == getattr(c, key), key
+    assert back.as_dict()["base"] == c.as_dict()["base"] and back.base.hold_heading is False

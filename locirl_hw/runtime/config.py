@@ -174,7 +174,8 @@ class RobotConfig:
                      "mount_angles": [round(math.degrees(a), 6) for a in g.mount_angles],
                      "wheel_distance": g.wheel_distance, "wheel_radius": g.wheel_radius,
                      "ticks_per_rev": v.ticks_per_rev, "wheel_speed_limit": v.wheel_speed_limit,
-                     "command_period": v.command_period, "command_timeout": v.command_timeout}
+                     "command_period": v.command_period, "command_timeout": v.command_timeout,
+                     "hold_heading": v.hold_heading}
             elif isinstance(v, tuple):
                 v = list(v)
             out[f.name] = v
