@@ -787,7 +787,6 @@ class HilSimulator:
             sys.setswitchinterval(previous)
 
     def _realtime_loop(self) -> None:
-        T = self.params.cycle
         tpc = self._ticks_per_cycle
         t0 = time.monotonic() + 0.02
         tick = 0

@@ -108,7 +108,6 @@ that is blocked before the point of arrival does not arrive.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -7,7 +7,6 @@ wheel command and heartbeat - the protocol of the HIL simulator.
 from __future__ import annotations
 
 import math
-import statistics
 import time
 
 import numpy as np

@@ -1,5 +1,4 @@
 """The learning rule and the curriculum trainer: determinism, the update, collision disabling."""
-import json
 import subprocess
 import sys
 

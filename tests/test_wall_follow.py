@@ -5,7 +5,8 @@ import numpy as np
 
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
-from locirl_hw.controllers.wall_follow import FOLLOWING, FOLLOW_SPEED, Following, follow_walls
+from locirl_hw.controllers.wall_follow import (APPROACH_SPEED, FOLLOWING, FOLLOW_SPEED, Following, approach_goal,
+                                               follow_walls, without_reflections)
 from locirl_hw.params import PhysicalParams
 from sim_bus.runner import run_direct
 from sim_bus.scenario import RobotSpec, Scenario, Wall
@@ -63,6 +64,28 @@ def test_nowhere_clear_leaves_the_decision_to_the_tables():
     assert move == -1 and abs(state.state[0]) == FOLLOWING
 
 
+def test_near_its_goal_a_robot_approaches_it_instead_of_following():
+    ring = _ring(1, 2, 3)  # the goal at sensor 2, 0.3 m away, a wall behind it
+
+    def approach(ring, distance, chosen, stalled=False):
+        return int(approach_goal(ring, np.array([2]), np.array([distance]), REACH, np.array([chosen]),
+                                 np.array([stalled]))[0])
+
+    fast_in, creep_in, aside = enc.behaviour_index(2, 3), enc.behaviour_index(2, 1), enc.behaviour_index(5, 3)
+    assert approach(ring, 0.3, fast_in) == enc.behaviour_index(2, APPROACH_SPEED)
+    assert approach(ring, 0.3, aside, stalled=True) == enc.behaviour_index(2, APPROACH_SPEED)
+    assert approach(ring, 0.3, creep_in) == -1 and approach(ring, 0.3, aside) == -1  # the tables' business
+    assert approach(ring, 0.7, fast_in) == -1  # beyond reach
+    assert approach(_ring(2), 0.3, enc.behaviour_index(2, 3)) == enc.behaviour_index(2, APPROACH_SPEED)
+    assert approach(_ring(6), 0.3, enc.behaviour_index(6, 3)) == -1  # nothing on the way to the goal
+    # a follower that comes within reach of its goal stops following
+    _, following = _step(_ring(7, 0, 1), distance=3.0)
+    move, state = _step(_ring(7, 0, 1), distance=0.5, stalled=False, prev=following)
+    assert move == -1 and state.state[0] == 1
+    robots = np.array([[enc.robot_object(0, 0), R, -1, -1, -1, -1, -1, R]])
+    assert without_reflections(robots).tolist() == [[enc.robot_object(0, 0)] + [-1] * 7]
+
+
 def _wall_across(half: float, degrees: float) -> Scenario:
     a = math.radians(degrees)
 
@@ -81,16 +104,29 @@ def _deployed_tables():
     return load_tables(Path(__file__).resolve().parent.parent / "tables" / "default.lcrt")
 
 
-def test_a_robot_goes_round_a_long_wall_across_its_path_on_both_code_paths():
+def _succeed_only_with_wall_following(scens: list[Scenario]) -> None:
+    """Both code paths agree on every scenario, which succeeds without a contact with wall
+    following and fails without it."""
     from sim_bus.batch_eval import run_batched
 
     tables = _deployed_tables()
-    scens = [_wall_across(1.5, d) for d in (0, 90, 200)]
     for follow in (True, False):
         batched = run_batched(tables, scens, wall_follow=follow)
         for s, b in zip(scens, batched):
             d = run_direct(s, lambda spec: LayeredController(tables, seed=0, wall_follow=follow), "layered",
                            record=False).summary
             assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
-            # the tables alone stop in front of a 3 m wall and random-walk along it
             assert d["success"] is follow and d["collisions"] == 0, (s.name, follow)
+
+
+def test_a_robot_goes_round_a_long_wall_across_its_path_on_both_code_paths():
+    # the tables alone stop in front of a 3 m wall and random-walk along it
+    _succeed_only_with_wall_following([_wall_across(1.5, d) for d in (0, 90, 200)])
+
+
+def test_a_goal_next_to_a_wall_is_reached_on_both_code_paths():
+    # goals 0.3 m from a wall beside the path and 0.35 m before a wall across it (0.1 / 0.15 m
+    # clearance): the shield detours the tables' fast moves into the reflection, for ever
+    _succeed_only_with_wall_following([
+        Scenario("beside", 60.0, PHYS, (RobotSpec(1, (0, 0), (4, 0)),), walls=(Wall((-1, 0.3), (6, 0.3)),)),
+        Scenario("before", 60.0, PHYS, (RobotSpec(1, (0, 0), (4, 0)),), walls=(Wall((4.35, -2), (4.35, 2)),))])

@@ -9,7 +9,8 @@ This runs, greedily and batched as deployed, with wall following
   0.3-2 m), a goal 0.3-0.45 m from a wall beside the path or across it, two robots
   head-on with a disc between them, two robots head-on in a corridor 1.4-2 m wide;
 * scattered crowds of 4-8 robots with walls and discs (the trainer's restart sampler,
-  five seeded sets of 256 that training never uses).
+  five seeded sets of 256 that training never uses), with the body orientations the
+  sampler gives (half the robots their own) and with all robots at orientation 0.
 
     .venv/bin/python tools/eval_walls.py [--tables tables/default.lcrt] [--sets 5]
 
@@ -81,11 +82,14 @@ def courses(phys: PhysicalParams) -> dict[str, list[Scenario]]:
     return fam
 
 
-def crowds(tables, phys: PhysicalParams, seed: int, wall_follow: bool) -> np.ndarray:
+def crowds(tables, phys: PhysicalParams, seed: int, wall_follow: bool, equal: bool = False) -> np.ndarray:
     """[success, crowds with a robot contact, robot contact events, crowds with a static
-    contact, static contact events, robots arrived, robots] for one seeded set of 256."""
+    contact, static contact events, robots arrived, robots] for one seeded set of 256;
+    ``equal``: every robot at body orientation 0 (the sampler gives half of them their own)."""
     cur = RESTART_VALIDATION
     episodes = restart_episodes(seed, 256, phys)
+    if equal:
+        episodes = [(st, gl, [0.0] * len(hd), walls, discs) for st, gl, hd, walls, discs in episodes]
     n = len(episodes)
     world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=0)
     rng = np.random.default_rng(0)
@@ -121,19 +125,21 @@ def main() -> None:
         print(f"| {name} | {len(scs)} | {cells[0]} | {cells[1]} |", flush=True)
     seeds = CROWD_SEEDS[:max(1, min(args.sets, len(CROWD_SEEDS)))]
     q = tables.quantised()
-    total = {True: np.zeros(7, dtype=np.int64), False: np.zeros(7, dtype=np.int64)}
-    print(f"\nCrowds of 4-8 robots with walls and discs, {len(seeds)} sets of 256 (seeds {', '.join(map(str, seeds))}):\n")
-    print("| wall following | success | robots arrived | crowds with a robot contact (events) "
+    print(f"\nCrowds of 4-8 robots with walls and discs, {len(seeds)} sets of 256 (seeds {', '.join(map(str, seeds))});"
+          " body orientations as sampled (half the robots their own) or all 0:\n")
+    print("| orientations | wall following | success | robots arrived | crowds with a robot contact (events) "
           "| crowds with a static contact (events) |")
-    print("|---|---|---|---|---|")
-    for seed in seeds:
+    print("|---|---|---|---|---|---|")
+    for equal in (False, True):
+        total = {True: np.zeros(7, dtype=np.int64), False: np.zeros(7, dtype=np.int64)}
+        for seed in seeds:
+            for follow in (True, False):
+                total[follow] += crowds(q, phys, seed, follow, equal)
         for follow in (True, False):
-            total[follow] += crowds(q, phys, seed, follow)
-    for follow in (True, False):
-        t = total[follow]
-        n = 256 * len(seeds)
-        print(f"| {'on' if follow else 'off'} | {100 * t[0] / n:.1f}% | {t[5]}/{t[6]} | {t[1]} ({t[2]}) "
-              f"| {t[3]} ({t[4]}) |")
+            t = total[follow]
+            n = 256 * len(seeds)
+            print(f"| {'all 0' if equal else 'sampled'} | {'on' if follow else 'off'} | {100 * t[0] / n:.1f}% "
+                  f"| {t[5]}/{t[6]} | {t[1]} ({t[2]}) | {t[3]} ({t[4]}) |", flush=True)
 
 
 if __name__ == "__main__":

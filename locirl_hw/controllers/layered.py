@@ -35,7 +35,10 @@ stands only if none is (:func:`locirl_hw.controllers.shield.restart_towards_goal
 Wall following (:mod:`locirl_hw.controllers.wall_follow`, ``wall_follow=True`` by
 default): a stalled robot whose way to the goal reflects slides along the obstacle on
 one side until the way is clear and it is nearer its goal than where it began (Bug2's
-rule, in sectors); its moves pass the shield's strict test like a restart.
+rule, in sectors); its moves pass the shield's strict test like a restart.  Within
+``obstacle_range`` of its goal, with a reflection on the way, a robot that has stalled or
+whose tables choose a fast move into the reflection makes its final approach straight at
+the goal at 10 cm/s instead, if no robot is in the way.
 
 Every final behaviour then passes the shield (:mod:`locirl_hw.controllers.shield`,
 ``shield=True`` by default): no move towards a moving robot, none that could touch a
@@ -63,7 +66,7 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
-from .wall_follow import FOLLOWING, Following, follow_walls
+from .wall_follow import FOLLOWING, Following, approach_goal, follow_walls
 
 
 UNVISITED = 255
@@ -312,6 +315,13 @@ class LayeredController:
             if guard_of.unsafe(final, strict=True):
                 final = guard_of.restart(obs.goal_sector)
         trace["stalled"] = st
+        if self.wall_follow and enc.OBSTACLE_OBJECT in guard:
+            close = int(approach_goal(np.array([guard]), np.array([obs.goal_sector]), np.array([obs.goal_distance]),
+                                      self.physical.obstacle_range, np.array([final]), np.array([st]))[0])
+            # the final approach minds the robots around as the strict test does
+            if close >= 0 and not OneRobotShield([enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard],
+                                                 view).unsafe(close, strict=True):
+                final = close
         if self.wall_follow and (abs(int(self._follow.state[0])) == FOLLOWING or enc.OBSTACLE_OBJECT in guard):
             move, self._follow = follow_walls(np.array([guard]), np.array([obs.goal_sector]),
                                               np.array([obs.goal_distance]), np.array([st]), self._follow,

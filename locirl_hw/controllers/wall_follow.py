@@ -23,8 +23,10 @@ its range):
   it is nearer its goal than where it began to follow (Bug2's leave rule: at the end
   of a wall across the path the goal's direction clears while the robot is still
   beside the wall, and the tables would turn it back into it).  A robot within
-  ``obstacle_range`` of its goal does not begin to follow (the reflection may be
-  beyond the goal).  It keeps the side: a robot that stalls at the same obstacle again
+  ``obstacle_range`` of its goal does not follow (the reflection may be beyond the
+  goal): when it has stalled or the tables choose a fast move into the reflection (which
+  the shield would turn away), it makes its final approach, straight at the goal at 10
+  cm/s, if no robot is in the way (:func:`approach_goal`).  It keeps the side: a robot that stalls at the same obstacle again
   goes on the same way instead of back and forth.
 
 A robot's state (:class:`Following`) is one small integer, 0 never followed, +-1 the
@@ -39,11 +41,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import encoding as enc
+from .ranging import FAST
 
 #: state values: following now on side s is 2 * s; having followed on side s is s
 FOLLOWING = 2
 #: speed level of a following move (20 cm/s)
 FOLLOW_SPEED = 2
+#: speed level of the final approach to a goal near a reflection (10 cm/s)
+APPROACH_SPEED = 1
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,32 @@ def _first_clear(refl: np.ndarray, goal_sector: np.ndarray, side: np.ndarray) ->
     return out
 
 
+def approach_goal(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.ndarray,
+                  reach: float, chosen: np.ndarray, stalled: np.ndarray) -> np.ndarray:
+    """(N,): the final approach of robots within ``reach`` (the ring's ``obstacle_range``) of
+    their goal with a reflection in or beside the goal's sector, that have stalled or whose
+    ``chosen`` behaviour is a fast move into a reflection: straight at the goal at
+    ``APPROACH_SPEED`` (behaviour index; -1 for the others).
+
+    The reflection may as well lie beyond the goal, and the shield forbids fast moves into it,
+    so the tables' fast moves there are detoured and the robot circles its goal for ever
+    (goals within 0.2 m of a wall were never reached).  Where the tables do not choose such a
+    move they are left alone (approaching every goal near a reflection so made robots in
+    crowds meet more: ``tools/results/eval_walls.md``).  The caller checks the move against
+    the robots around (:func:`without_reflections` and the shield's strict test).
+    """
+    n = np.arange(objs.shape[0])
+    into = (objs[n, enc.behaviour_offset(chosen) % enc.N_DIRECTIONS] == enc.OBSTACLE_OBJECT) \
+        & (enc.behaviour_speed(chosen) >= FAST)
+    near = (goal_distance <= reach) & goal_blocked(objs, goal_sector) & (stalled | into)
+    return np.where(near, enc.behaviour_index(goal_sector % enc.N_DIRECTIONS, APPROACH_SPEED), -1)
+
+
+def without_reflections(objs: np.ndarray) -> np.ndarray:
+    """``objs`` with every reflection taken out (the robots alone, for the strict test)."""
+    return np.where(objs == enc.OBSTACLE_OBJECT, enc.NO_OBJECT, objs)
+
+
 def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.ndarray,
                  stalled: np.ndarray, prev: Following, reach: float) -> tuple[np.ndarray, Following]:
     """One cycle of wall following for N robots.
@@ -97,7 +128,8 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     side = np.sign(state)
     was = np.abs(state) == FOLLOWING
     # stay while the way to the goal reflects or the robot is no nearer than where it began
-    stay = was & (goal_blocked(objs, goal_sector) | (goal_distance >= prev.hit))
+    # (within reach of the goal the final approach takes over: :func:`approach_goal`)
+    stay = was & (goal_blocked(objs, goal_sector) | (goal_distance >= prev.hit)) & (goal_distance > reach)
     # a goal within the ring's reach may lie before the reflection: no reason to go round it
     enter = ~was & stalled & goal_blocked(objs, goal_sector) & (goal_distance > reach)
     ccw = _first_clear(refl, goal_sector, np.ones_like(side))

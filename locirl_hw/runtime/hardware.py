@@ -43,7 +43,7 @@ from drivers.messages import (
     WheelCommand,
 )
 from drivers.node import EmergencyProducer, GoalReceiver, HeartbeatProducer, SyncMonitor, SyncProducer
-from drivers.transport import BusConfig, BusSupervisor, LinkState, open_bus, state_from_error_frame
+from drivers.transport import BusConfig, BusSupervisor, LinkState, state_from_error_frame
 from locirl_hw.observation import ChannelReport
 
 from .config import RobotConfig

@@ -14,7 +14,7 @@ import numpy as np
 from .. import encoding as enc
 from ..controllers.ranging import RingView
 from ..controllers.shield import restart_towards_goal, shield_batch, unsafe
-from ..controllers.wall_follow import Following, follow_walls
+from ..controllers.wall_follow import Following, approach_goal, follow_walls, without_reflections
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -136,6 +136,12 @@ class BatchPolicy:
             self._redraw_stalled(fwd, goal_sector, speed, objs, guard, rng, st, view)
         if follow is not None:
             stuck = np.zeros(goal_sector.shape[0], dtype=bool) if stalled is None else stalled
+            close = approach_goal(guard, goal_sector, goal_distance, reach, fwd.behaviour, stuck)
+            on = np.flatnonzero(close >= 0)
+            if on.size:  # the final approach minds the robots around as the strict test does
+                ok = ~unsafe(close[on], without_reflections(guard[on]), None if view is None else view.subset(on),
+                             strict=True)
+                fwd.behaviour[on[ok]] = close[on[ok]]
             move, fwd.follow = follow_walls(guard, goal_sector, goal_distance, stuck, follow, reach)
             on = np.flatnonzero(move >= 0)
             if on.size:  # like a restart, a following move must pass the strict test (robots)

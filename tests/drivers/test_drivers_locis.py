@@ -10,7 +10,6 @@ import pytest
 import serial
 
 from drivers.codec import Codec
-from drivers.e2e import E2EResult
 from drivers.endpoint import FrameSender
 from drivers.errors import ConfigError, EncodeError, LifecycleError
 from drivers.framing import FrameDecoder, encode_packet
