@@ -2,7 +2,9 @@
 
 * circle swaps: N robots evenly on a circle, each goal the antipodal point;
 * random: seeded instances of 6 robots in a 5 m x 5 m square, starts and goals
-  pairwise >= 0.8 m apart, each goal >= 1 m from its start.
+  pairwise >= 0.8 m apart, each goal >= 1 m from its start;
+* random with obstacles (not in ``families()``: ``tools/eval_walls.py``): a random
+  instance plus two discs and a wall placed clear of every start and goal.
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import numpy as np
 
 from locirl_hw.params import PhysicalParams
 
-from .scenario import RobotSpec, Scenario, load_scenario, resolve_scenario, shipped_scenarios
+from .scenario import Obstacle, RobotSpec, Scenario, Wall, load_scenario, resolve_scenario, shipped_scenarios
 
 
 def circle_swap(n: int, radius: float | None = None, duration: float | None = None) -> Scenario:
@@ -45,6 +47,37 @@ def random_instance(seed: int, n: int = 6, side: float = 5.0, min_gap: float = 0
     robots = tuple(RobotSpec(i + 1, (float(starts[i, 0]), float(starts[i, 1])),
                              (float(goals[i, 0]), float(goals[i, 1]))) for i in range(n))
     return Scenario(f"random6-{seed}", duration, PhysicalParams(), robots, source=f"<random seed {seed}>")
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    d = b - a
+    t = min(1.0, max(0.0, float(np.dot(p - a, d) / np.dot(d, d))))
+    return float(np.linalg.norm(p - a - t * d))
+
+
+def random_obstacle_instance(seed: int, n_discs: int = 2, n_walls: int = 1, clearance: float = 0.5,
+                             side: float = 5.0) -> Scenario:
+    """:func:`random_instance` ``seed`` plus ``n_discs`` discs (radius 0.15-0.4 m) and ``n_walls``
+    walls (1-2 m long), each at least ``clearance`` from every robot's disc at its start and
+    goal (deterministic for ``seed``; nothing guarantees a free path)."""
+    sc = random_instance(seed, side=side)
+    rng = np.random.default_rng(seed + 777)
+    points = [np.asarray(p) for r in sc.robots for p in (r.start, r.goal)]
+    radius = sc.params.robot_radius
+    discs: list[Obstacle] = []
+    walls: list[Wall] = []
+    while len(discs) < n_discs:
+        c, r = rng.uniform(0.1 * side, 0.9 * side, 2), float(rng.uniform(0.15, 0.4))
+        if all(np.linalg.norm(c - p) >= r + radius + clearance for p in points):
+            discs.append(Obstacle((float(c[0]), float(c[1])), r))
+    while len(walls) < n_walls:
+        c, a, half = rng.uniform(0.1 * side, 0.9 * side, 2), rng.uniform(0, math.pi), rng.uniform(0.5, 1.0)
+        u = np.array([math.cos(a), math.sin(a)])
+        ends = c - half * u, c + half * u
+        if all(_segment_distance(p, *ends) >= radius + clearance for p in points):
+            walls.append(Wall((float(ends[0][0]), float(ends[0][1])), (float(ends[1][0]), float(ends[1][1]))))
+    return Scenario(f"random6obs-{seed}", sc.duration, sc.params, sc.robots, tuple(walls), tuple(discs),
+                    source=f"<random seed {seed} with obstacles>")
 
 
 def families(random_count: int = 20, circles: tuple[int, ...] = (4, 8, 16),

@@ -5,8 +5,9 @@ import numpy as np
 
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
-from locirl_hw.controllers.wall_follow import (APPROACH_SPEED, FOLLOWING, FOLLOW_SPEED, Following, approach_goal,
-                                               follow_walls, without_reflections)
+from locirl_hw.controllers.wall_follow import (APPROACH_SPEED, FOLLOW_SPEED, FOLLOWING, LOST_CYCLES,
+                                               NO_PROGRESS_CYCLES, Following, approach_goal, follow_walls,
+                                               without_reflections)
 from locirl_hw.params import PhysicalParams
 from sim_bus.runner import run_direct
 from sim_bus.scenario import RobotSpec, Scenario, Wall
@@ -49,14 +50,36 @@ def test_no_following_without_a_stall_a_reflection_on_the_way_or_with_the_goal_i
 
 def test_it_stays_until_nearer_than_where_it_began_then_keeps_its_side():
     _, following = _step(_ring(7, 0, 1), distance=3.0)
-    # the way to the goal is clear, but the robot is no nearer: it goes on, straight at the goal
+    # the way to the goal is clear, but the robot is no nearer: it goes on, turning one sector
+    # back towards the obstacle's side of its motion (the wall on its right: clockwise)
     move, state = _step(_ring(), distance=3.2, stalled=False, prev=following)
-    assert move == enc.behaviour_index(0, FOLLOW_SPEED) and state.state[0] == FOLLOWING
+    assert move == enc.behaviour_index(7, FOLLOW_SPEED) and state.state[0] == FOLLOWING
     move, state = _step(_ring(), distance=2.9, stalled=False, prev=state)
     assert move == -1 and state.state[0] == 1 and math.isinf(state.hit[0])
     # stalled at a wall again: the same side, although the other one is clear sooner now
     move, state = _step(_ring(0, 1, 2, 3), prev=state)
     assert state.state[0] == FOLLOWING and move == enc.behaviour_index(5, FOLLOW_SPEED)
+
+
+def test_a_follower_that_stalls_turns_round_and_one_that_lost_its_obstacle_stops():
+    _, following = _step(_ring(7, 0, 1))
+    assert following.state[0] == FOLLOWING
+    _, turned = _step(_ring(6, 7, 0), stalled=True, prev=following)  # a robot in its way
+    assert turned.state[0] == -FOLLOWING
+    state = following
+    for _ in range(LOST_CYCLES - 1):
+        _, state = _step(_ring(), distance=3.5, stalled=False, prev=state)
+        assert state.state[0] == FOLLOWING
+    _, state = _step(_ring(), distance=3.5, stalled=False, prev=state)
+    assert state.state[0] == 1
+
+
+def test_no_progress_for_long_counts_as_stuck():
+    state = Following.none(1)
+    for k in range(NO_PROGRESS_CYCLES + 1):  # dancing in front of the wall, never nearer
+        move, state = _step(_ring(7, 0, 1), distance=3.0 + 0.01 * (k % 2), stalled=False, prev=state)
+        assert (move >= 0) == (k == NO_PROGRESS_CYCLES), k
+    assert state.state[0] == FOLLOWING
 
 
 def test_nowhere_clear_leaves_the_decision_to_the_tables():

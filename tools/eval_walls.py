@@ -8,11 +8,14 @@ This runs, greedily and batched as deployed, with wall following
   path (radius 0.1-0.8 m, offset 0-0.25 m), a wall across the path (half-length
   0.3-2 m), a goal 0.3-0.45 m from a wall beside the path or across it, two robots
   head-on with a disc between them, two robots head-on in a corridor 1.4-2 m wide;
+* random6 with obstacles: 300 instances of the random family (seeds 200000..) with two
+  discs and a wall each, clear of every start and goal
+  (:func:`sim_bus.families.random_obstacle_instance`);
 * scattered crowds of 4-8 robots with walls and discs (the trainer's restart sampler,
   five seeded sets of 256 that training never uses), with the body orientations the
   sampler gives (half the robots their own) and with all robots at orientation 0.
 
-    .venv/bin/python tools/eval_walls.py [--tables tables/default.lcrt] [--sets 5]
+    .venv/bin/python tools/eval_walls.py [--tables tables/default.lcrt] [--sets 5] [--random 300]
 
 Results: tools/results/eval_walls.md.
 """
@@ -29,7 +32,8 @@ from locirl_hw.tables.curriculum import write_episode
 from locirl_hw.tables.format import load_tables
 from locirl_hw.tables.learn import RESTART_VALIDATION, greedy_rollout, restart_episodes
 from locirl_hw.tables.policy import BatchPolicy
-from sim_bus.batch_eval import run_batched
+from sim_bus.batch_eval import run_batched, summarise
+from sim_bus.families import random_obstacle_instance
 from sim_bus.scenario import Obstacle, RobotSpec, Scenario, Wall
 from sim_bus.world import World
 
@@ -110,6 +114,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tables", default="tables/default.lcrt")
     ap.add_argument("--sets", type=int, default=len(CROWD_SEEDS), help="crowd sets of 256 (at most 5)")
+    ap.add_argument("--random", type=int, default=300, help="random6 instances with obstacles")
     args = ap.parse_args()
     phys = PhysicalParams()
     tables = load_tables(args.tables)
@@ -123,6 +128,14 @@ def main() -> None:
             out = run_batched(tables, scs, wall_follow=follow)
             cells.append(f"{sum(o.success for o in out)}/{len(out)} / {sum(o.collisions for o in out)}")
         print(f"| {name} | {len(scs)} | {cells[0]} | {cells[1]} |", flush=True)
+    randoms = [random_obstacle_instance(s) for s in range(200_000, 200_000 + args.random)]
+    print(f"\nrandom6 with two discs and a wall, {len(randoms)} instances (seeds 200000..):\n")
+    print("| wall following | success | clean | collisions | instances with collisions |")
+    print("|---|---|---|---|---|")
+    for follow in (True, False):
+        r = summarise(run_batched(tables, randoms, wall_follow=follow))
+        print(f"| {'on' if follow else 'off'} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% "
+              f"| {r['collisions']} | {r['instances_with_collisions']} |", flush=True)
     seeds = CROWD_SEEDS[:max(1, min(args.sets, len(CROWD_SEEDS)))]
     q = tables.quantised()
     print(f"\nCrowds of 4-8 robots with walls and discs, {len(seeds)} sets of 256 (seeds {', '.join(map(str, seeds))});"

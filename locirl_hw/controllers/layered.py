@@ -329,6 +329,8 @@ class LayeredController:
             # like a restart, a following move must pass the shield's strict test (robots)
             if move[0] >= 0 and (guard_of is None or not guard_of.unsafe(int(move[0]), strict=True)):
                 final = int(move[0])
+        elif self.wall_follow:  # nothing to follow: only the progress is kept
+            self._follow = self._follow.progressed(np.array([obs.goal_distance]))
         trace["following"] = abs(int(self._follow.state[0])) == FOLLOWING
         if self.shield:
             chosen = final

@@ -8,8 +8,9 @@ never arrived stood at a reflection (``tools/results/eval_walls.md``).  This is 
 bug algorithms' answer, in sectors (the ring reports a reflection per sector, not
 its range):
 
-* a robot that has **stalled** (stood still ``unstick_after`` cycles) with a
-  reflection in its goal's sector or either neighbour *enters* following, on a side
+* a robot that has **stalled** (stood still ``unstick_after`` cycles), or has not come
+  10 cm nearer its goal in 5 s, with a reflection in its goal's sector or either
+  neighbour *enters* following, on a side
   (+1: turning counter-clockwise from the goal's direction, -1: clockwise): the side
   it followed last time, else the one whose first reflection-free direction is nearer
   the goal's (counter-clockwise on ties);
@@ -27,7 +28,8 @@ its range):
   goal): when it has stalled or the tables choose a fast move into the reflection (which
   the shield would turn away), it makes its final approach, straight at the goal at 10
   cm/s, if no robot is in the way (:func:`approach_goal`).  It keeps the side: a robot that stalls at the same obstacle again
-  goes on the same way instead of back and forth.
+  goes on the same way instead of back and forth; a follower that stalls (a robot in its
+  way) turns to the other side.
 
 A robot's state (:class:`Following`) is one small integer, 0 never followed, +-1 the
 side followed last (not following now), +-2 following on that side, and the goal
@@ -49,6 +51,13 @@ FOLLOWING = 2
 FOLLOW_SPEED = 2
 #: speed level of the final approach to a goal near a reflection (10 cm/s)
 APPROACH_SPEED = 1
+#: a robot that has not come this much (m) nearer its goal for ``NO_PROGRESS_CYCLES`` cycles
+#: (5 s) counts as stuck for following, even if it never stands still that long (robots at a
+#: wall often dance back and forth between the tables' choice and the shield's detour)
+PROGRESS = 0.1
+NO_PROGRESS_CYCLES = 25
+#: a follower that has received no reflection for this many cycles has lost its obstacle
+LOST_CYCLES = 8
 
 
 @dataclass(frozen=True)
@@ -57,14 +66,29 @@ class Following:
 
     state: np.ndarray  # (N,) int: 0, +-1, +-2
     hit: np.ndarray  # (N,) float: goal distance (m) where the present following began
+    best: np.ndarray  # (N,) float: least goal distance (m) so far (progress)
+    since: np.ndarray  # (N,) int: cycles since it last came PROGRESS nearer (0 while following)
+    lost: np.ndarray  # (N,) int: cycles without any reflection while following
 
     @classmethod
     def none(cls, n: int) -> "Following":
         """N robots that never followed."""
-        return cls(np.zeros(n, dtype=np.int64), np.full(n, np.inf))
+        return cls(np.zeros(n, dtype=np.int64), np.full(n, np.inf), np.full(n, np.inf), np.zeros(n, dtype=np.int64),
+                   np.zeros(n, dtype=np.int64))
 
     def __getitem__(self, idx) -> "Following":
-        return Following(self.state[idx], self.hit[idx])
+        return Following(self.state[idx], self.hit[idx], self.best[idx], self.since[idx], self.lost[idx])
+
+    def assign(self, idx, other: "Following") -> None:
+        """Write ``other`` into robots ``idx`` (in place)."""
+        self.state[idx], self.hit[idx], self.best[idx] = other.state, other.hit, other.best
+        self.since[idx], self.lost[idx] = other.since, other.lost
+
+    def progressed(self, goal_distance: np.ndarray) -> "Following":
+        """The state after a cycle in which nothing but the progress changed."""
+        improved = goal_distance < self.best - PROGRESS
+        return Following(self.state, self.hit, np.where(improved, goal_distance, self.best),
+                         np.where(improved, 0, self.since + 1), self.lost)
 
 
 def goal_blocked(objs: np.ndarray, goal_sector: np.ndarray) -> np.ndarray:
@@ -76,8 +100,8 @@ def goal_blocked(objs: np.ndarray, goal_sector: np.ndarray) -> np.ndarray:
 
 
 def _first_clear(refl: np.ndarray, goal_sector: np.ndarray, side: np.ndarray) -> np.ndarray:
-    """(N,): the least k in 0..7 such that sector goal + side * k and both its neighbours are
-    clear of reflections (8: none)."""
+    """(N,): the least k in 0..7 such that sector ``goal_sector`` + side * k and both its
+    neighbours are clear of reflections (8: none)."""
     n = np.arange(refl.shape[0])
     out = np.full(refl.shape[0], enc.N_DIRECTIONS, dtype=np.int64)
     for k in range(enc.N_DIRECTIONS - 1, -1, -1):
@@ -120,9 +144,12 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
 
     ``objs`` (N, 8) layer-2 object codes by sensor number, ``goal_sector`` (N,) in the motion
     frame, ``goal_distance`` (N,) m, ``stalled`` (N,) bool, ``prev`` the state after the
-    last cycle, ``reach`` the ring's ``obstacle_range`` (m).  Returns the following move per robot (behaviour index; -1 where the robot
-    does not follow this cycle) and the new state.
+    last cycle, ``reach`` the ring's ``obstacle_range`` (m).  Returns the following move per
+    robot (behaviour index; -1 where the robot does not follow this cycle) and the new state.
+    A robot enters when it has stalled or made no progress for ``NO_PROGRESS_CYCLES``.
     """
+    tracked = prev.progressed(goal_distance)
+    stuck = stalled | (tracked.since >= NO_PROGRESS_CYCLES)
     state = prev.state
     refl = objs == enc.OBSTACLE_OBJECT
     side = np.sign(state)
@@ -131,15 +158,26 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     # (within reach of the goal the final approach takes over: :func:`approach_goal`)
     stay = was & (goal_blocked(objs, goal_sector) | (goal_distance >= prev.hit)) & (goal_distance > reach)
     # a goal within the ring's reach may lie before the reflection: no reason to go round it
-    enter = ~was & stalled & goal_blocked(objs, goal_sector) & (goal_distance > reach)
+    enter = ~was & stuck & goal_blocked(objs, goal_sector) & (goal_distance > reach)
+    # the obstacle out of reach for LOST_CYCLES while following: it is gone, stop following
+    lost = np.where(was & ~refl.any(axis=1), prev.lost + 1, 0)
+    stay &= lost < LOST_CYCLES
     ccw = _first_clear(refl, goal_sector, np.ones_like(side))
     cw = _first_clear(refl, goal_sector, -np.ones_like(side))
     chosen = np.where(side != 0, side, np.where(cw < ccw, -1, 1))
+    # a follower that has stalled (a robot in its way, which the strict test minds) goes round
+    # the other way
+    chosen = np.where(was & stalled, -chosen, chosen)
     following = stay | enter
     new_state = np.where(following, FOLLOWING * chosen, side)
     hit = np.where(enter, goal_distance, np.where(following, prev.hit, np.inf))
-    k = np.where(chosen > 0, ccw, cw)
-    move = enc.behaviour_index((goal_sector + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED)
+    # entering: the first direction from the goal's; following on: from one sector towards the
+    # obstacle's side of the present motion (sensor 0), so that a robot that has lost the wall
+    # at a corner turns back to it instead of heading for the goal and meeting the wall again
+    start = np.where(enter, goal_sector, -chosen) % enc.N_DIRECTIONS
+    k = _first_clear(refl, start, chosen)
+    move = enc.behaviour_index((start + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED)
     # nowhere clear enough: the tables and the restarts decide, as without following
     behaviour = np.where(following & (k < enc.N_DIRECTIONS), move, -1)
-    return behaviour, Following(new_state, hit)
+    return behaviour, Following(new_state, hit, tracked.best, np.where(following, 0, tracked.since),
+                                np.where(following, lost, 0))

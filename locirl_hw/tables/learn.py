@@ -248,8 +248,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
                              None if follow is None else follow[rows], polar[1], world.params.obstacle_range)
         behaviour[idx] = fwd.behaviour
         if follow is not None:
-            follow.state[rows] = fwd.follow.state
-            follow.hit[rows] = fwd.follow.hit
+            follow.assign(rows, fwd.follow)
         res = world.step(behaviour)
         with_statics = res.new_static_contacts.sum(axis=1)
         events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + with_statics
