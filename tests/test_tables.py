@@ -102,7 +102,7 @@ def random_observation(rng):
 
 def test_runtime_and_batched_controllers_agree():
     t = random_tables(3).quantised()
-    ctl = LayeredController(t, greedy=True, unstick_after=0, shield=False)  # those two: test_unstick
+    ctl = LayeredController(t, greedy=True, unstick_after=0, shield=False, wall_follow=False)  # test_unstick, test_wall_follow
     pol = BatchPolicy(t.scores, t.visited, usable_layers=4, explore_layer=None)
     rng = np.random.default_rng(7)
     obs = [random_observation(rng) for _ in range(3000)]

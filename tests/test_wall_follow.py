@@ -2,12 +2,14 @@
 import math
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
 from locirl_hw.controllers.wall_follow import (APPROACH_SPEED, FOLLOW_SPEED, FOLLOWING, LOST_CYCLES,
-                                               NO_PROGRESS_CYCLES, Following, approach_goal, follow_walls,
-                                               without_reflections)
+                                               NO_PROGRESS_CYCLES, Following, OneRobotFollower, approach_goal,
+                                               follow_walls, without_reflections)
 from locirl_hw.params import PhysicalParams
 from sim_bus.runner import run_direct
 from sim_bus.scenario import RobotSpec, Scenario, Wall
@@ -153,3 +155,43 @@ def test_a_goal_next_to_a_wall_is_reached_on_both_code_paths():
     _succeed_only_with_wall_following([
         Scenario("beside", 60.0, PHYS, (RobotSpec(1, (0, 0), (4, 0)),), walls=(Wall((-1, 0.3), (6, 0.3)),)),
         Scenario("before", 60.0, PHYS, (RobotSpec(1, (0, 0), (4, 0)),), walls=(Wall((4.35, -2), (4.35, 2)),))])
+
+
+_OBJECT = st.sampled_from([enc.NO_OBJECT, enc.NO_OBJECT, R, R, enc.robot_object(3, 0), enc.robot_object(5, 2)])
+# an empty ring often: a follower loses its obstacle only after LOST_CYCLES without reflections
+_RING = st.one_of(st.just([enc.NO_OBJECT] * 8), st.lists(_OBJECT, min_size=8, max_size=8))
+_CYCLE = st.tuples(_RING, st.integers(0, 7),
+                   st.sampled_from([0.3, 0.6, 0.61, 1.0, 1.05, 2.0, 2.2]), st.booleans(),
+                   st.integers(0, enc.N_BEHAVIOURS - 1))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.lists(_CYCLE, min_size=1, max_size=60))
+def test_the_one_robot_follower_is_the_vectorised_rule(cycles):
+    one = OneRobotFollower()
+    many = Following.none(1)
+    for objs, goal, distance, stalled, chosen in cycles:
+        ring = np.array([objs])
+        assert one.approach(objs, goal, distance, REACH, chosen, stalled) == int(
+            approach_goal(ring, np.array([goal]), np.array([distance]), REACH, np.array([chosen]),
+                          np.array([stalled]))[0])
+        move, many = follow_walls(ring, np.array([goal]), np.array([distance]), np.array([stalled]), many, REACH)
+        assert one.step(objs, goal, distance, stalled, REACH) == int(move[0])
+        assert (one.state, one.hit, one.best, one.since, one.lost) == (
+            int(many.state[0]), float(many.hit[0]), float(many.best[0]), int(many.since[0]), int(many.lost[0]))
+
+
+def _same_on_both(cycles) -> None:
+    one, many = OneRobotFollower(), Following.none(1)
+    for objs, goal, distance, stalled in cycles:
+        move, many = follow_walls(np.array([objs]), np.array([goal]), np.array([distance]), np.array([stalled]),
+                                  many, REACH)
+        assert one.step(list(objs), goal, distance, stalled, REACH) == int(move[0])
+        assert (one.state, one.since, one.lost) == (int(many.state[0]), int(many.since[0]), int(many.lost[0]))
+
+
+def test_the_one_robot_follower_loses_turns_and_stalls_as_the_vectorised_rule():
+    wall, empty = list(_ring(7, 0, 1)[0]), [enc.NO_OBJECT] * 8
+    _same_on_both([(wall, 0, 3.0, True)] + [(empty, 0, 3.5, False)] * (LOST_CYCLES + 2))  # loses the wall
+    _same_on_both([(wall, 0, 3.0, True), (list(_ring(6, 7, 0)[0]), 0, 3.0, True)] * 3)  # turns round
+    _same_on_both([(wall, 0, 3.0 + 0.01 * (k % 2), False) for k in range(NO_PROGRESS_CYCLES + 3)])  # no progress

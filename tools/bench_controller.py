@@ -121,7 +121,7 @@ def main() -> None:
     roulette, roulette_bytes = resident(False)
     stalled, _ = resident(True, unstick_after=1)
     tables = load_tables(args.tables)
-    bare = LayeredController(tables, unstick_after=0, shield=False)
+    bare = LayeredController(tables, unstick_after=0, shield=False, wall_follow=False)
     st = greedy._ranging
     ranging_bytes = sum(a.nbytes for a in (st.cand, st.valid, st.tracked, st.unseen, st.velocity,
                                              st.prev_pos, st.prev_robot, st.started))
@@ -151,7 +151,8 @@ def main() -> None:
         med = statistics.median(s)
         p99 = s[int(0.99 * (len(s) - 1))]
         lines.append(f"{name:<18} {med:>10.2f} {p99:>10.2f} {med / rules_med:>8.2f}x")
-    lines.append("tables only: the 13 look-ups and the selection; deployed: + ranging, shield, stalled rule; "
+    lines.append("tables only: the 13 look-ups and the selection; deployed: + ranging, shield, stalled rule, "
+                 "wall following and final approach (random observations: reflections on many channels); "
                  "recorded: deployed, on real cycles in order (decide + the ranging update it puts off); "
                  "to cmd: the same without the update the daemon runs after the command is out")
     lines.append(f"target: one decision (13 look-ups and a selection) median <= 20 us -> "

@@ -66,7 +66,7 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
-from .wall_follow import FOLLOWING, Following, approach_goal, follow_walls
+from .wall_follow import OneRobotFollower
 
 
 UNVISITED = 255
@@ -104,7 +104,7 @@ class LayeredController:
         self.sidestep = sidestep
         #: a stalled robot whose way to the goal reflects follows the obstacle (wall_follow)
         self.wall_follow = wall_follow
-        self._follow = Following.none(1)
+        self._follow = OneRobotFollower()
         #: the shield and the restarts judge standing robots by ranging (False: by sectors only)
         self.ranging = ranging
         self._still = 0
@@ -148,7 +148,7 @@ class LayeredController:
         self._slots.clear()
         self._prev_channels = None
         self._pending = None
-        self._follow = Following.none(1)
+        self._follow = OneRobotFollower()
 
     def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
         """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
@@ -291,6 +291,24 @@ class LayeredController:
             final = b_goal
         return final, {"goal": b_goal, "single": single, "groups": groups, "group_active": group_active}
 
+    def _follow_walls(self, obs: Observation, guard: list[int], final: int, st: bool, view,
+                      guard_of: OneRobotShield | None) -> int:
+        """The final approach and wall following (:mod:`locirl_hw.controllers.wall_follow`)."""
+        follower, reach = self._follow, self.physical.obstacle_range
+        if enc.OBSTACLE_OBJECT not in guard and not follower.following:
+            follower.progressed(obs.goal_distance)  # nothing to follow: only the progress is kept
+            return final
+        close = follower.approach(guard, obs.goal_sector, obs.goal_distance, reach, final, st)
+        # the final approach minds the robots around as the strict test does
+        if close >= 0 and not OneRobotShield([enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard],
+                                             view).unsafe(close, strict=True):
+            final = close
+        move = follower.step(guard, obs.goal_sector, obs.goal_distance, st, reach)
+        # like a restart, a following move must pass the shield's strict test (robots)
+        if move >= 0 and (guard_of is None or not guard_of.unsafe(move, strict=True)):
+            final = move
+        return final
+
     def decide(self, obs: Observation) -> Decision:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
@@ -315,23 +333,9 @@ class LayeredController:
             if guard_of.unsafe(final, strict=True):
                 final = guard_of.restart(obs.goal_sector)
         trace["stalled"] = st
-        if self.wall_follow and enc.OBSTACLE_OBJECT in guard:
-            close = int(approach_goal(np.array([guard]), np.array([obs.goal_sector]), np.array([obs.goal_distance]),
-                                      self.physical.obstacle_range, np.array([final]), np.array([st]))[0])
-            # the final approach minds the robots around as the strict test does
-            if close >= 0 and not OneRobotShield([enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard],
-                                                 view).unsafe(close, strict=True):
-                final = close
-        if self.wall_follow and (abs(int(self._follow.state[0])) == FOLLOWING or enc.OBSTACLE_OBJECT in guard):
-            move, self._follow = follow_walls(np.array([guard]), np.array([obs.goal_sector]),
-                                              np.array([obs.goal_distance]), np.array([st]), self._follow,
-                                              self.physical.obstacle_range)
-            # like a restart, a following move must pass the shield's strict test (robots)
-            if move[0] >= 0 and (guard_of is None or not guard_of.unsafe(int(move[0]), strict=True)):
-                final = int(move[0])
-        elif self.wall_follow:  # nothing to follow: only the progress is kept
-            self._follow = self._follow.progressed(np.array([obs.goal_distance]))
-        trace["following"] = abs(int(self._follow.state[0])) == FOLLOWING
+        if self.wall_follow:
+            final = self._follow_walls(obs, guard, final, st, view, guard_of)
+            trace["following"] = self._follow.following
         if self.shield:
             chosen = final
             guarded = final

@@ -38,6 +38,7 @@ over robots; the runtime controller calls them with one robot.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,3 +182,76 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     behaviour = np.where(following & (k < enc.N_DIRECTIONS), move, -1)
     return behaviour, Following(new_state, hit, tracked.best, np.where(following, 0, tracked.since),
                                 np.where(following, lost, 0))
+
+
+class OneRobotFollower:
+    """:func:`follow_walls` and :func:`approach_goal` for one robot in plain Python, with the
+    state as numbers (the runtime's code path: numpy on one-element arrays costs ~0.3 ms a
+    cycle; property-tested against the vectorised functions)."""
+
+    __slots__ = ("state", "hit", "best", "since", "lost")
+
+    def __init__(self) -> None:
+        self.state, self.hit, self.best, self.since, self.lost = 0, math.inf, math.inf, 0, 0
+
+    @property
+    def following(self) -> bool:
+        return abs(self.state) == FOLLOWING
+
+    @staticmethod
+    def _in_or_beside(refl: list[bool], d: int) -> bool:
+        n = enc.N_DIRECTIONS
+        return refl[d % n] or refl[(d + 1) % n] or refl[(d - 1) % n]
+
+    @classmethod
+    def _first_clear(cls, refl: list[bool], start: int, side: int) -> int:
+        for k in range(enc.N_DIRECTIONS):
+            if not cls._in_or_beside(refl, start + side * k):
+                return k
+        return enc.N_DIRECTIONS
+
+    def approach(self, objs: list[int], goal_sector: int, goal_distance: float, reach: float, chosen: int,
+                 stalled: bool) -> int:
+        """:func:`approach_goal` for this robot."""
+        refl = [o == enc.OBSTACLE_OBJECT for o in objs]
+        into = refl[(chosen // enc.N_SPEEDS) % enc.N_DIRECTIONS] and chosen % enc.N_SPEEDS >= FAST
+        if goal_distance <= reach and self._in_or_beside(refl, goal_sector) and (stalled or into):
+            return enc.behaviour_index(goal_sector % enc.N_DIRECTIONS, APPROACH_SPEED)
+        return -1
+
+    def progressed(self, goal_distance: float) -> None:
+        """:meth:`Following.progressed`: a cycle in which nothing but the progress changed."""
+        if goal_distance < self.best - PROGRESS:
+            self.best, self.since = goal_distance, 0
+        else:
+            self.since += 1
+
+    def step(self, objs: list[int], goal_sector: int, goal_distance: float, stalled: bool, reach: float) -> int:
+        """:func:`follow_walls` for this robot: the following move, or -1."""
+        self.progressed(goal_distance)
+        stuck = stalled or self.since >= NO_PROGRESS_CYCLES
+        refl = [o == enc.OBSTACLE_OBJECT for o in objs]
+        side = (self.state > 0) - (self.state < 0)
+        was = abs(self.state) == FOLLOWING
+        blocked = self._in_or_beside(refl, goal_sector)
+        lost = self.lost + 1 if was and not any(refl) else 0
+        stay = was and (blocked or goal_distance >= self.hit) and goal_distance > reach and lost < LOST_CYCLES
+        enter = not was and stuck and blocked and goal_distance > reach
+        if side != 0:
+            chosen = side
+        else:
+            chosen = -1 if self._first_clear(refl, goal_sector, -1) < self._first_clear(refl, goal_sector, 1) else 1
+        if was and stalled:
+            chosen = -chosen
+        following = stay or enter
+        self.state = FOLLOWING * chosen if following else side
+        self.hit = goal_distance if enter else (self.hit if following else math.inf)
+        if following:
+            self.since, self.lost = 0, lost
+        else:
+            self.lost = 0
+        if not following:
+            return -1
+        start = (goal_sector if enter else -chosen) % enc.N_DIRECTIONS
+        k = self._first_clear(refl, start, chosen)
+        return enc.behaviour_index((start + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED) if k < enc.N_DIRECTIONS else -1
