@@ -78,20 +78,23 @@ def _pct(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q) * 1e3) if a.size else None
 
 
-def realtime(scenario, controller, tables, align=True, settle=True):
+def realtime(scenario, controller, tables, align=True, settle=True, wall_follow=True):
     """One real-time run; deadlines: a daemon cycle starting > 10 % of its period late, a
     simulator tick > 20 % of a tick late, or heartbeats more than 1.5 periods apart.
 
     ``settle`` False: the layered controllers run each cycle's ranging update in the decision,
     before the wheel command (as before session 4), instead of putting it off until the command
-    is out (for comparison; the same decisions)."""
+    is out (for comparison; the same decisions); ``wall_follow`` False: without wall following
+    (for comparison)."""
     held = {}
 
     def started(sim, daemons):
         held["d"] = daemons.daemons
-        if not settle:
-            for d in daemons.daemons:
+        for d in daemons.daemons:
+            if not settle:
                 d.controller.put_off_ranging = False
+            if not wall_follow:
+                d.controller.wall_follow = False
 
     res = run_hil(scenario, controller=controller, tables=tables, time_mode="realtime",
                   config_overrides={"align_to_locis": align}, on_started=started)
@@ -172,6 +175,7 @@ def main(argv=None) -> int:
     for k in range(1 if quick else 2):
         runs.append((f"aligned to LOCISS, run {k + 1}", realtime(rt_sc, controller, tables, True)))
         runs.append((f"ranging before cmd, run {k + 1}", realtime(rt_sc, controller, tables, True, settle=False)))
+        runs.append((f"no wall following, run {k + 1}", realtime(rt_sc, controller, tables, True, wall_follow=False)))
     runs.append(("free timer", realtime(rt_sc, controller, tables, False)))
 
     def pooled(prefix: str) -> dict:
@@ -182,6 +186,7 @@ def main(argv=None) -> int:
                 "jitter_p50_ms": _pct(jit, 50), "jitter_p99_ms": _pct(jit, 99), "runs": len(sel)}
 
     aligned_pool, before_pool = pooled("aligned to LOCISS"), pooled("ranging before cmd")
+    nofollow_pool = pooled("no wall following")
     for _, r in runs:
         r.pop("_latency", None)
         r.pop("_jitter", None)
@@ -196,14 +201,17 @@ def main(argv=None) -> int:
             f"{_f(sl['p50_ms']):>12} / {_f(sl['p99_ms']):<10} "
             f"{r['missed_daemon']:>6}/{r['missed_hb']}/{r['late_ticks']} of {r['cycles']}+{r['ticks']:<5} "
             f"{_f(r['cycle_cost_p99_ms']):>10} ms")
-    for name, pool in (("aligned, pooled", aligned_pool), ("ranging before cmd, pooled", before_pool)):
+    for name, pool in (("aligned, pooled", aligned_pool), ("ranging before cmd, pooled", before_pool),
+                       ("no wall following, pooled", nofollow_pool)):
         out(f"   {name:<30} {_f(pool['jitter_p50_ms']):>8} / {_f(pool['jitter_p99_ms']):<7} "
             f"{_f(pool['latency_p50_ms']):>8} / {_f(pool['latency_p99_ms']):<8}")
     sj = rt[next(n for n in rt if n.startswith("aligned to LOCISS"))]["sim_jitter"]
     out(f"   simulator-side period jitter (heartbeat intervals, aligned): p50 {_f(sj['p50_ms'])} ms, "
         f"p99 {_f(sj['p99_ms'])} ms")
     out("   'ranging before cmd': each decision runs its ranging update before the wheel command, as before "
-        "session 4 (the default puts it off until the command is out); pooled: all runs' samples")
+        "session 4 (the default puts it off until the command is out); 'no wall following': the daemons "
+        "without session 5's wall following (Fig. 16 gives no reflection: only its progress count runs); "
+        "pooled: all runs' samples")
     out()
 
     # 2. lock-step speed-up
@@ -260,6 +268,7 @@ def main(argv=None) -> int:
     out(f"   real time 4 robots jitter p99      {_f(figures['rt4_jitter_p99_ms']):>8} ms   <= 5 ms (aligned, pooled)")
     out(f"   real time 4 robots latency p99     {_f(figures['rt4_latency_p99_ms']):>8} ms   <= 2 ms "
         f"(aligned, pooled; ranging before the command: {_f(before_pool['latency_p99_ms'])} ms; "
+        f"no wall following: {_f(nofollow_pool['latency_p99_ms'])} ms; "
         f"free timer: {_f(rt['free timer']['latency_p99_ms'])} ms)")
     out(f"   lock-step speed-up, 4 robots       {_f(figures['ls4_speedup'], '{:.1f}'):>8} x    >= 20 x")
     out(f"   robots in real time                {max(best.values()):>8}      >= 32 "
@@ -269,7 +278,8 @@ def main(argv=None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text("\n".join(lines) + "\n")
         Path(args.out).with_suffix(".json").write_text(json.dumps(
-            {"realtime4": rt, "realtime4_pooled": {"aligned": aligned_pool, "ranging_before_cmd": before_pool},
+            {"realtime4": rt, "realtime4_pooled": {"aligned": aligned_pool, "ranging_before_cmd": before_pool,
+                                                        "no_wall_following": nofollow_pool},
              "lockstep": dict(ls), "capacity": [(m, n, r) for m, n, r, _ in cap],
              "figures": figures}, indent=1, default=str) + "\n")
         print(f"wrote {args.out}", file=sys.stderr)
