@@ -9,32 +9,37 @@ bug algorithms' answer, in sectors (the ring reports a reflection per sector, no
 its range):
 
 * a robot that has **stalled** (stood still ``unstick_after`` cycles), or has not come
-  10 cm nearer its goal in 5 s, with a reflection in its goal's sector or either
-  neighbour *enters* following, on a side
-  (+1: turning counter-clockwise from the goal's direction, -1: clockwise): the side
-  it followed last time, else the one whose first reflection-free direction is nearer
-  the goal's (counter-clockwise on ties);
-* while following it moves at 20 cm/s in the first direction, from the goal's turning
-  to that side, whose sector and both neighbours receive no reflection (so it keeps
-  its distance: a direction with a reflection right beside it may graze an edge the
-  sector itself does not see); with none such, the tables and the restarts decide as
-  without following.  Like a restart, the move must pass the shield's strict test
-  (robots), else the tables and the restarts decide;
+  10 cm nearer its goal in 5 s (robots at a wall often dance between the tables' choice
+  and the shield's detour), with a reflection in its goal's sector or either neighbour
+  *enters* following, on a side (+1: turning counter-clockwise from the goal's
+  direction, -1: clockwise): the side it followed last time, else the one whose first
+  reflection-free direction is nearer the goal's (counter-clockwise on ties);
+* while following it moves at 20 cm/s in the first direction whose sector and both
+  neighbours receive no reflection (so it keeps its distance: a direction with a
+  reflection right beside it may graze an edge the sector itself does not see),
+  turning to its side from the goal's direction when it enters, and afterwards from
+  one sector towards the obstacle's side of its present motion (so it turns round
+  corners instead of heading back into the wall); with nothing in reach for more than
+  a cycle it goes straight on (turning every cycle circled at the edge of the ring's
+  reach).  With no direction clear, or where the shield's strict test (robots) refuses
+  the move, the tables and the restarts decide as without following; a follower that
+  stalls (a robot in its way) turns to the other side;
 * it *leaves* once the goal's sector and both neighbours are clear of reflections and
-  it is nearer its goal than where it began to follow (Bug2's leave rule: at the end
-  of a wall across the path the goal's direction clears while the robot is still
-  beside the wall, and the tables would turn it back into it).  A robot within
-  ``obstacle_range`` of its goal does not follow (the reflection may be beyond the
-  goal): when it has stalled or the tables choose a fast move into the reflection (which
-  the shield would turn away), it makes its final approach, straight at the goal at 10
-  cm/s, if no robot is in the way (:func:`approach_goal`).  It keeps the side: a robot that stalls at the same obstacle again
-  goes on the same way instead of back and forth; a follower that stalls (a robot in its
-  way) turns to the other side.
+  it is nearer its goal than where it began to follow (Bug2's leave rule: at the end of
+  a wall across the path the goal's direction clears while the robot is still beside
+  the wall, and the tables would turn it back into it), or after ``LOST_CYCLES`` without
+  any reflection.  It keeps the side: a robot that stalls at the same obstacle again
+  goes on the same way instead of back and forth;
+* a robot within ``obstacle_range`` of its goal does not follow (the reflection may lie
+  beyond the goal): when it has stalled or the tables choose a fast move into the
+  reflection (which the shield would turn away), it makes its final approach, straight
+  at the goal at 10 cm/s, if no robot is in the way (:func:`approach_goal`).
 
-A robot's state (:class:`Following`) is one small integer, 0 never followed, +-1 the
-side followed last (not following now), +-2 following on that side, and the goal
-distance where the present following began.  The functions are pure and vectorised
-over robots; the runtime controller calls them with one robot.
+A robot's state (:class:`Following`): the side (0 never followed, +-1 the side followed
+last, +-2 following on that side now), the goal distance where the present following
+began, the progress (least goal distance, cycles since) and the cycles without a
+reflection.  The functions are pure and vectorised over robots; the runtime controller
+uses their plain-Python twin :class:`OneRobotFollower`.
 """
 from __future__ import annotations
 
@@ -68,7 +73,7 @@ class Following:
     state: np.ndarray  # (N,) int: 0, +-1, +-2
     hit: np.ndarray  # (N,) float: goal distance (m) where the present following began
     best: np.ndarray  # (N,) float: least goal distance (m) so far (progress)
-    since: np.ndarray  # (N,) int: cycles since it last came PROGRESS nearer (0 while following)
+    since: np.ndarray  # (N,) int: cycles since it last came PROGRESS nearer (0 on entering)
     lost: np.ndarray  # (N,) int: cycles without any reflection while following
 
     @classmethod
@@ -161,7 +166,8 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     # a goal within the ring's reach may lie before the reflection: no reason to go round it
     enter = ~was & stuck & goal_blocked(objs, goal_sector) & (goal_distance > reach)
     # the obstacle out of reach for LOST_CYCLES while following: it is gone, stop following
-    lost = np.where(was & ~refl.any(axis=1), prev.lost + 1, 0)
+    seen = refl.any(axis=1)
+    lost = np.where(was & ~seen, prev.lost + 1, 0)
     stay &= lost < LOST_CYCLES
     ccw = _first_clear(refl, goal_sector, np.ones_like(side))
     cw = _first_clear(refl, goal_sector, -np.ones_like(side))
@@ -173,14 +179,15 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     new_state = np.where(following, FOLLOWING * chosen, side)
     hit = np.where(enter, goal_distance, np.where(following, prev.hit, np.inf))
     # entering: the first direction from the goal's; following on: from one sector towards the
-    # obstacle's side of the present motion (sensor 0), so that a robot that has lost the wall
-    # at a corner turns back to it instead of heading for the goal and meeting the wall again
-    start = np.where(enter, goal_sector, -chosen) % enc.N_DIRECTIONS
+    # obstacle's side of the present motion (sensor 0), so that a robot that has just lost the
+    # wall at a corner turns back to it instead of heading for the goal and meeting the wall
+    # again; with nothing in reach for longer, straight on (turning every cycle circled)
+    start = np.where(enter, goal_sector, np.where(seen | (lost == 1), -chosen, 0)) % enc.N_DIRECTIONS
     k = _first_clear(refl, start, chosen)
     move = enc.behaviour_index((start + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED)
     # nowhere clear enough: the tables and the restarts decide, as without following
     behaviour = np.where(following & (k < enc.N_DIRECTIONS), move, -1)
-    return behaviour, Following(new_state, hit, tracked.best, np.where(following, 0, tracked.since),
+    return behaviour, Following(new_state, hit, tracked.best, np.where(enter, 0, tracked.since),
                                 np.where(following, lost, 0))
 
 
@@ -234,7 +241,8 @@ class OneRobotFollower:
         side = (self.state > 0) - (self.state < 0)
         was = abs(self.state) == FOLLOWING
         blocked = self._in_or_beside(refl, goal_sector)
-        lost = self.lost + 1 if was and not any(refl) else 0
+        seen = any(refl)
+        lost = self.lost + 1 if was and not seen else 0
         stay = was and (blocked or goal_distance >= self.hit) and goal_distance > reach and lost < LOST_CYCLES
         enter = not was and stuck and blocked and goal_distance > reach
         if side != 0:
@@ -246,12 +254,11 @@ class OneRobotFollower:
         following = stay or enter
         self.state = FOLLOWING * chosen if following else side
         self.hit = goal_distance if enter else (self.hit if following else math.inf)
-        if following:
-            self.since, self.lost = 0, lost
-        else:
-            self.lost = 0
+        if enter:
+            self.since = 0
+        self.lost = lost if following else 0
         if not following:
             return -1
-        start = (goal_sector if enter else -chosen) % enc.N_DIRECTIONS
+        start = (goal_sector if enter else (-chosen if seen or lost == 1 else 0)) % enc.N_DIRECTIONS
         k = self._first_clear(refl, start, chosen)
         return enc.behaviour_index((start + chosen * k) % enc.N_DIRECTIONS, FOLLOW_SPEED) if k < enc.N_DIRECTIONS else -1
