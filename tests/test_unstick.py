@@ -151,10 +151,13 @@ def test_shield_rules_without_ranging():
     reflection = list(none)
     reflection[0] = enc.OBSTACLE_OBJECT
     # no fast move into a reflection (an obstacle of unknown range): a detour, 90 degrees off (45
-    # degrees is beside it); creeping on, or passing beside it, stays the tables' business
+    # degrees is beside it); creeping on stays the tables' business, and passing beside it too,
+    # at 20 cm/s at most (its edge may lie in the band the body sweeps)
     assert _shield(enc.behaviour_index(0, 3), reflection) == enc.behaviour_index(2, 3)
     assert _shield(enc.behaviour_index(0, 1), reflection) == enc.behaviour_index(0, 1)
-    assert _shield(enc.behaviour_index(1, 3), reflection) == enc.behaviour_index(1, 3)
+    assert _shield(enc.behaviour_index(1, 3), reflection) == enc.behaviour_index(1, 2)
+    assert _shield(enc.behaviour_index(1, 1), reflection) == enc.behaviour_index(1, 1)
+    assert _shield(enc.behaviour_index(2, 3), reflection) == enc.behaviour_index(2, 3)  # 90 degrees off
 
 
 def test_runtime_and_batched_controllers_agree_behind_the_shield():
@@ -186,10 +189,19 @@ _objs = st.one_of(st.lists(_any_object, min_size=8, max_size=8),
 @given(b=st.integers(0, enc.N_BEHAVIOURS - 1), objs=_objs, goal=st.integers(0, 7))
 @settings(max_examples=400, deadline=None)
 def test_shield_properties(b, objs, goal):
-    from locirl_hw.controllers.shield import parallel_side
+    from locirl_hw.controllers.shield import BESIDE_REFLECTION_SPEED, first_free, parallel_side, sidestep_batch
 
+    ring = np.array([objs])
+    blocked = bool(unsafe(np.array([b]), ring, None)[0])
+    # the shield's three steps: a detour (or stop) for a blocked move, the sidestep, the slow-down
+    before = int(first_free(np.array([b]), ring, np.array([goal]), None)[0]) if blocked else b
+    stepped = int(sidestep_batch(np.array([before]), ring, None)[0])
     out = _shield(b, objs, goal)
-    before = int(shield_batch(np.array([b]), np.array([objs]), np.array([goal]), None, sidestep=False)[0])
+    d = enc.behaviour_offset(stepped)
+    beside = enc.OBSTACLE_OBJECT in (objs[(d + 1) % 8], objs[(d - 1) % 8])
+    speed = min(enc.behaviour_speed(stepped), BESIDE_REFLECTION_SPEED) if beside else enc.behaviour_speed(stepped)
+    assert out == enc.behaviour_index(d, speed)  # slowed to 10 cm/s beside a reflection, and only there
+    out = stepped
     if out != before:
         # the sidestep: 45 degrees on from the shield's move, away from a parallel robot beside it
         side = int(parallel_side(np.array([before]), np.array([objs]))[0])

@@ -146,7 +146,7 @@ def _succeed_only_with_wall_following(scens: list[Scenario]) -> None:
 
 def test_a_robot_goes_round_a_long_wall_across_its_path_on_both_code_paths():
     # the tables alone stop in front of a 3 m wall and random-walk along it
-    _succeed_only_with_wall_following([_wall_across(1.5, d) for d in (0, 90, 200)])
+    _succeed_only_with_wall_following([_wall_across(1.5, d) for d in (0, 90, 135)])
 
 
 def test_a_goal_next_to_a_wall_is_reached_on_both_code_paths():

@@ -338,10 +338,11 @@ class LayeredController:
             trace["following"] = self._follow.following
         if self.shield:
             chosen = final
-            guarded = final
+            guarded = stepped = final
             if guard_of is not None:
-                guarded = guard_of.shield(final, obs.goal_sector, sidestep=False)
-                final = guard_of.sidestep(guarded) if self.sidestep else guarded
+                guarded = guard_of.guard(final, obs.goal_sector)
+                stepped = guard_of.sidestep(guarded) if self.sidestep else guarded
+                final = guard_of.slow(stepped)
             trace["shielded"] = final != chosen
-            trace["sidestepped"] = final != guarded
+            trace["sidestepped"] = stepped != guarded
         return Decision(final, trace)

@@ -36,7 +36,9 @@ block; if there is none, it stops.  The same strict test guards the stalled robo
 restart draws (:mod:`locirl_hw.controllers.layered`).  A reflection (a static obstacle
 within ``obstacle_range``, range unknown) is treated as an unranged standing robot: no
 move of 20 cm/s or more into its sector; creeping on, and passing beside it, stay the
-tables' business (they learned the Fig. 15 obstacles, and goals may lie near walls).  In
+tables' business (they learned the Fig. 15 obstacles, and goals may lie near walls), but
+last of all a move with a reflection in a neighbouring sector is slowed to 20 cm/s
+(:func:`slow_beside_reflections`: the nearest point may lie in the band the body sweeps).  In
 crowds with walls and discs this rule took the static contacts from 205 to 5 in 256
 crowds (``tools/results/eval_crowds.md``).  Stopping is always allowed.  Measured on 500 held-out random instances
 (``tools/results/eval_batched.md``), see README "Evaluation".
@@ -55,6 +57,8 @@ from .ranging import FAST, RingView, standing_hazard
 DETOURS = (1, -1, 2, -2)
 #: a parallel robot this many sectors (90 degrees) to the side of a move makes it sidestep
 SIDE = 2
+#: the fastest speed level (20 cm/s) of a move with a reflection in a neighbouring sector
+BESIDE_REFLECTION_SPEED = 2
 
 
 def held_receptions(kind: np.ndarray, sender_id: np.ndarray, code: np.ndarray, speed: np.ndarray,
@@ -160,17 +164,36 @@ def sidestep_batch(behaviour: np.ndarray, objs: np.ndarray, view: RingView | Non
     return out
 
 
+def slow_beside_reflections(behaviour: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """(N,): moves with a reflection in a neighbouring sector slowed to 20 cm/s.
+
+    The reflection's nearest point may lie anywhere in that sector within ``obstacle_range``:
+    close and near the sector's edge it is inside the band the robot's body sweeps, which its
+    own sector never sees (random6 with two discs and a wall: every contact of 300 instances
+    was such a graze at 20-30 cm/s; slowed to 20 cm/s: 2 instances with a contact instead of
+    4 and more successes; to 10 cm/s: none, but fewer successes, README learning log).
+    """
+    d = enc.behaviour_offset(behaviour)
+    speed = enc.behaviour_speed(behaviour)
+    n = np.arange(behaviour.shape[0])
+    beside = (objs[n, (d + 1) % enc.N_DIRECTIONS] == enc.OBSTACLE_OBJECT) | \
+        (objs[n, (d - 1) % enc.N_DIRECTIONS] == enc.OBSTACLE_OBJECT)
+    return np.where(beside & (speed > BESIDE_REFLECTION_SPEED), enc.behaviour_index(d, BESIDE_REFLECTION_SPEED),
+                    behaviour)
+
+
 def shield_batch(behaviour: np.ndarray, objs: np.ndarray, goal_sector: np.ndarray,
                  view: RingView | None, sidestep: bool = True) -> np.ndarray:
     """The shielded behaviours (N,): the tables' choice, a detour next to it, or stop; then
-    (``sidestep``) a sidestep away from a parallel robot right beside (:func:`sidestep_batch`)."""
+    (``sidestep``) a sidestep away from a parallel robot right beside (:func:`sidestep_batch`);
+    last, slowed beside a reflection (:func:`slow_beside_reflections`)."""
     blocked = unsafe(behaviour, objs, view)
     out = behaviour
     if blocked.any():
         out = behaviour.copy()
         sub = np.flatnonzero(blocked)
         out[sub] = first_free(behaviour[sub], objs[sub], goal_sector[sub], None if view is None else view.subset(sub))
-    return sidestep_batch(out, objs, view) if sidestep else out
+    return slow_beside_reflections(sidestep_batch(out, objs, view) if sidestep else out, objs)
 
 
 def restart_towards_goal(objs: np.ndarray, goal_sector: np.ndarray, view: RingView | None) -> np.ndarray:
@@ -256,10 +279,22 @@ class OneRobotShield:
         alt = enc.behaviour_index(alt_d, speed)
         return b if self.unsafe(alt, strict=True) else alt
 
+    def slow(self, b: int) -> int:
+        """:func:`slow_beside_reflections` for one behaviour."""
+        d, speed = b // enc.N_SPEEDS, b % enc.N_SPEEDS
+        if speed > BESIDE_REFLECTION_SPEED and enc.OBSTACLE_OBJECT in (
+                self.objs[(d + 1) % enc.N_DIRECTIONS], self.objs[(d - 1) % enc.N_DIRECTIONS]):
+            return enc.behaviour_index(d, BESIDE_REFLECTION_SPEED)
+        return b
+
+    def guard(self, b: int, goal_sector: int) -> int:
+        """The first step of :func:`shield_batch`: ``b``, or a detour next to it, or stop."""
+        return self.first_free(b, goal_sector) if self.unsafe(b) else b
+
     def shield(self, b: int, goal_sector: int, sidestep: bool = True) -> int:
         """:func:`shield_batch` for one behaviour."""
-        b = self.first_free(b, goal_sector) if self.unsafe(b) else b
-        return self.sidestep(b) if sidestep else b
+        b = self.guard(b, goal_sector)
+        return self.slow(self.sidestep(b) if sidestep else b)
 
     def restart(self, goal_sector: int) -> int:
         """:func:`restart_towards_goal` for one robot."""
