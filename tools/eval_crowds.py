@@ -16,11 +16,9 @@ import numpy as np
 
 from locirl_hw.controllers.layered import UNSTICK_AFTER
 from locirl_hw.params import PhysicalParams
-from locirl_hw.tables.curriculum import write_episode
 from locirl_hw.tables.format import load_tables
-from locirl_hw.tables.learn import RESTART_VALIDATION, greedy_rollout, restart_episodes
+from locirl_hw.tables.learn import RESTART_VALIDATION, episode_world, greedy_rollout, restart_episodes
 from locirl_hw.tables.policy import BatchPolicy
-from sim_bus.world import World
 
 
 def main() -> None:
@@ -43,11 +41,8 @@ def main() -> None:
     for path in args.tables:
         t = load_tables(path).quantised()
         n = len(episodes)
-        world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=0)
         rng = np.random.default_rng(0)
-        for w, ep in enumerate(episodes):
-            write_episode(world, w, ep, rng, False)
-        world.reset_contacts(np.ones(n, dtype=bool))
+        world = episode_world(episodes, cur, phys, rng)
         policy = BatchPolicy(t.scores.astype(np.float32), t.visited, shield=not args.no_shield,
                              sidestep=not args.no_sidestep)
         static = np.zeros(n, dtype=np.int64)

@@ -15,7 +15,7 @@ This runs, greedily and batched as deployed, with wall following
   five seeded sets of 256 that training never uses), with the body orientations the
   sampler gives (half the robots their own) and with all robots at orientation 0.
 
-    .venv/bin/python tools/eval_walls.py [--tables tables/default.lcrt] [--sets 5] [--random 300]
+    .venv/bin/python tools/eval_walls.py [--tables tables/default.lcrt] [--sets 5] [--random 300] [--direct]
 
 Results: tools/results/eval_walls.md.
 """
@@ -26,16 +26,15 @@ import math
 
 import numpy as np
 
-from locirl_hw.controllers.layered import UNSTICK_AFTER
+from locirl_hw.controllers.layered import UNSTICK_AFTER, LayeredController
 from locirl_hw.params import PhysicalParams
-from locirl_hw.tables.curriculum import write_episode
 from locirl_hw.tables.format import load_tables
-from locirl_hw.tables.learn import RESTART_VALIDATION, greedy_rollout, restart_episodes
+from locirl_hw.tables.learn import RESTART_VALIDATION, episode_world, greedy_rollout, restart_episodes
 from locirl_hw.tables.policy import BatchPolicy
 from sim_bus.batch_eval import run_batched, summarise
 from sim_bus.families import random_obstacle_instance
+from sim_bus.runner import run_direct
 from sim_bus.scenario import Obstacle, RobotSpec, Scenario, Wall
-from sim_bus.world import World
 
 CROWD_SEEDS = (424_242, 1, 2, 3, 4)
 
@@ -95,11 +94,8 @@ def crowds(tables, phys: PhysicalParams, seed: int, wall_follow: bool, equal: bo
     if equal:
         episodes = [(st, gl, [0.0] * len(hd), walls, discs) for st, gl, hd, walls, discs in episodes]
     n = len(episodes)
-    world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=0)
     rng = np.random.default_rng(0)
-    for w, ep in enumerate(episodes):
-        write_episode(world, w, ep, rng, False)
-    world.reset_contacts(np.ones(n, dtype=bool))
+    world = episode_world(episodes, cur, phys, rng)
     policy = BatchPolicy(tables.scores.astype(np.float32), tables.visited, shield=True)
     static = np.zeros(n, dtype=np.int64)
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, UNSTICK_AFTER,
@@ -115,6 +111,9 @@ def main() -> None:
     ap.add_argument("--tables", default="tables/default.lcrt")
     ap.add_argument("--sets", type=int, default=len(CROWD_SEEDS), help="crowd sets of 256 (at most 5)")
     ap.add_argument("--random", type=int, default=300, help="random6 instances with obstacles")
+    ap.add_argument("--direct", action="store_true",
+                    help="also run random6 with obstacles through the runtime controller on the direct runner, "
+                         "as `locirl sim` runs a file (wall following on)")
     args = ap.parse_args()
     phys = PhysicalParams()
     tables = load_tables(args.tables)
@@ -136,6 +135,17 @@ def main() -> None:
         r = summarise(run_batched(tables, randoms, wall_follow=follow))
         print(f"| {'on' if follow else 'off'} | {100 * r['success_rate']:.1f}% | {100 * r['clean_rate']:.1f}% "
               f"| {r['collisions']} | {r['instances_with_collisions']} |", flush=True)
+    if args.direct:
+        ok = clean = events = hit = 0
+        for sc in randoms:
+            d = run_direct(sc, lambda spec: LayeredController(tables, seed=spec.id), "layered", record=False).summary
+            ok += d["success"]
+            clean += d["success"] and d["collisions"] == 0
+            events += d["collisions"]
+            hit += d["collisions"] > 0
+        n = len(randoms)
+        print(f"| on, direct runner (as `locirl sim`) | {100 * ok / n:.1f}% | {100 * clean / n:.1f}% | {events} | {hit} |",
+              flush=True)
     seeds = CROWD_SEEDS[:max(1, min(args.sets, len(CROWD_SEEDS)))]
     q = tables.quantised()
     print(f"\nCrowds of 4-8 robots with walls and discs, {len(seeds)} sets of 256 (seeds {', '.join(map(str, seeds))});"

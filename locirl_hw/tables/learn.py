@@ -259,6 +259,20 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     return collisions, gap
 
 
+def episode_world(episodes: list, cur: LayerCurriculum, phys: PhysicalParams, rng: np.random.Generator,
+                  seed: int = 0):
+    """A batch of worlds (:class:`sim_bus.world.World`, shaped by ``cur``) holding ``episodes``
+    (from :func:`curriculum.sample_episode`), one per world, contacts reset."""
+    from sim_bus.world import World  # the trainer drives the simulator's world model
+
+    n = len(episodes)
+    world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+    for w, ep in enumerate(episodes):
+        write_episode(world, w, ep, rng, False)
+    world.reset_contacts(np.ones(n, dtype=bool))
+    return world
+
+
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
              shield: bool = True, sidestep: bool = True, wall_follow: bool = True) -> dict:
@@ -272,14 +286,9 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     collision (what the evaluation calls success), with the share of robots that
     arrived and the collisions per robot as tie-breakers.
     """
-    from sim_bus.world import World
-
     n = len(episodes)
-    world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
     rng = np.random.default_rng(seed)
-    for w, ep in enumerate(episodes):
-        write_episode(world, w, ep, rng, False)
-    world.reset_contacts(np.ones(n, dtype=bool))
+    world = episode_world(episodes, cur, phys, rng, seed)
     policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield, sidestep=sidestep)
     robots = int(world.active.sum())
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after,
