@@ -91,3 +91,22 @@ def test_the_direct_simulator_runs_tables_learned_for_another_ring_range_with_a_
     assert main(["sim", str(sc), "--bus", "virtual"]) == 2
     err = capsys.readouterr().err
     assert "learned for comm_range=1.2" in err and "without --bus" in err
+
+
+def test_wall_following_is_switched_on_both_runners(tmp_path, capsys):
+    import json
+
+    from locirl_hw.cli import main
+
+    sc = tmp_path / "wall.toml"  # a 3 m wall across the path: the tables alone stop in front of it
+    sc.write_text('name = "wall"\nduration = 100.0\n[[walls]]\nfrom = [2.0, -1.5]\nto = [2.0, 1.5]\n'
+                  '[[robots]]\nid = 1\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n')
+    for flags in ([], ["--no-wall-follow"]):
+        assert main(["sim", str(sc), "--json", *flags]) == 0
+        direct = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert direct["success"] is not bool(flags) and direct["collisions"] == 0, flags
+    for flags in ([], ["--no-wall-follow"]):
+        assert main(["sim", str(sc), "--bus", "virtual", "--json", *flags]) == 0
+        summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        following = sum(d["following_decisions"] for d in summary["daemons"])
+        assert (following > 0) is not bool(flags) and summary["collisions"] == 0, flags
