@@ -83,7 +83,7 @@ def held_receptions(kind: np.ndarray, sender_id: np.ndarray, code: np.ndarray, s
             np.where(hold, prev_code, code), np.where(hold, prev_speed, speed))
 
 
-def _in_or_beside(mask: np.ndarray, d: np.ndarray) -> np.ndarray:
+def in_or_beside(mask: np.ndarray, d: np.ndarray) -> np.ndarray:
     """(N,): ``mask`` (N, 8 sensors) holds in sensor ``d[i]`` or either neighbour of it."""
     n = np.arange(mask.shape[0])
     return mask[n, d % enc.N_DIRECTIONS] | mask[n, (d + 1) % enc.N_DIRECTIONS] | mask[n, (d - 1) % enc.N_DIRECTIONS]
@@ -102,14 +102,14 @@ def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, stric
     moving = robot & (objs % enc.N_SPEEDS > 0)
     reflection = objs == enc.OBSTACLE_OBJECT
     avoid = moving | reflection if strict else moving
-    bad = _in_or_beside(avoid, d)
+    bad = in_or_beside(avoid, d)
     if not strict:  # a reflection is an object of unknown range (up to obstacle_range): no fast move into it
         bad |= reflection[np.arange(d.shape[0]), d] & (speed >= FAST)
     if view is not None:
         bad |= standing_hazard(view, d, speed, strict)
     else:
         standing = robot & ~moving
-        bad |= _in_or_beside(standing, d) if strict else standing[np.arange(d.shape[0]), d] & (speed >= FAST)
+        bad |= in_or_beside(standing, d) if strict else standing[np.arange(d.shape[0]), d] & (speed >= FAST)
     return bad & (speed > 0)
 
 

@@ -50,6 +50,7 @@ import numpy as np
 
 from .. import encoding as enc
 from .ranging import FAST
+from .shield import in_or_beside
 
 #: state values: following now on side s is 2 * s; having followed on side s is s
 FOLLOWING = 2
@@ -99,22 +100,15 @@ class Following:
 
 def goal_blocked(objs: np.ndarray, goal_sector: np.ndarray) -> np.ndarray:
     """(N,): a reflection in the goal's sector or either neighbour (``objs`` (N, 8) by sensor)."""
-    refl = objs == enc.OBSTACLE_OBJECT
-    n = np.arange(objs.shape[0])
-    g = goal_sector % enc.N_DIRECTIONS
-    return refl[n, g] | refl[n, (g + 1) % enc.N_DIRECTIONS] | refl[n, (g - 1) % enc.N_DIRECTIONS]
+    return in_or_beside(objs == enc.OBSTACLE_OBJECT, goal_sector)
 
 
 def _first_clear(refl: np.ndarray, goal_sector: np.ndarray, side: np.ndarray) -> np.ndarray:
     """(N,): the least k in 0..7 such that sector ``goal_sector`` + side * k and both its
     neighbours are clear of reflections (8: none)."""
-    n = np.arange(refl.shape[0])
     out = np.full(refl.shape[0], enc.N_DIRECTIONS, dtype=np.int64)
     for k in range(enc.N_DIRECTIONS - 1, -1, -1):
-        d = goal_sector + side * k
-        clear = ~(refl[n, d % enc.N_DIRECTIONS] | refl[n, (d + 1) % enc.N_DIRECTIONS]
-                  | refl[n, (d - 1) % enc.N_DIRECTIONS])
-        out = np.where(clear, k, out)
+        out = np.where(in_or_beside(refl, goal_sector + side * k), out, k)
     return out
 
 
@@ -160,11 +154,12 @@ def follow_walls(objs: np.ndarray, goal_sector: np.ndarray, goal_distance: np.nd
     refl = objs == enc.OBSTACLE_OBJECT
     side = np.sign(state)
     was = np.abs(state) == FOLLOWING
+    blocked = in_or_beside(refl, goal_sector)
     # stay while the way to the goal reflects or the robot is no nearer than where it began
     # (within reach of the goal the final approach takes over: :func:`approach_goal`)
-    stay = was & (goal_blocked(objs, goal_sector) | (goal_distance >= prev.hit)) & (goal_distance > reach)
+    stay = was & (blocked | (goal_distance >= prev.hit)) & (goal_distance > reach)
     # a goal within the ring's reach may lie before the reflection: no reason to go round it
-    enter = ~was & stuck & goal_blocked(objs, goal_sector) & (goal_distance > reach)
+    enter = ~was & stuck & blocked & (goal_distance > reach)
     # the obstacle out of reach for LOST_CYCLES while following: it is gone, stop following
     seen = refl.any(axis=1)
     lost = np.where(was & ~seen, prev.lost + 1, 0)
