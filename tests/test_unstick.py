@@ -57,7 +57,8 @@ def test_moving_resets_the_count_and_zero_means_never():
     for _ in range(5):
         assert not ctl.decide(head_on()).trace["stalled"]
         assert not ctl.decide(moving).trace["stalled"]  # a cycle in motion resets the count
-    never = LayeredController(t, unstick_after=0)
+    # (wall following off: after PARKED_CYCLES the standing robot counts as parked and is gone round)
+    never = LayeredController(t, unstick_after=0, wall_follow=False)
     assert all(never.decide(head_on()).behaviour == enc.STOP for _ in range(50))
     with pytest.raises(ValueError, match="unstick_after"):
         LayeredController(t, unstick_after=-1)

@@ -8,8 +8,9 @@ from hypothesis import strategies as st
 from locirl_hw import encoding as enc
 from locirl_hw.controllers.layered import LayeredController
 from locirl_hw.controllers.wall_follow import (APPROACH_SPEED, FOLLOW_SPEED, FOLLOWING, LOST_CYCLES,
-                                               NO_PROGRESS_CYCLES, Following, OneRobotFollower, approach_goal,
-                                               follow_walls, without_reflections)
+                                               NO_PROGRESS_CYCLES, PARKED_CYCLES, Following, OneRobotFollower,
+                                               approach_goal, follow_walls, parked_as_obstacles, parked_sensors,
+                                               standing_counts, without_reflections)
 from locirl_hw.params import PhysicalParams
 from sim_bus.runner import run_direct
 from sim_bus.scenario import RobotSpec, Scenario, Wall
@@ -195,3 +196,78 @@ def test_the_one_robot_follower_loses_turns_and_stalls_as_the_vectorised_rule():
     _same_on_both([(wall, 0, 3.0, True)] + [(empty, 0, 3.5, False)] * (LOST_CYCLES + 2))  # loses the wall
     _same_on_both([(wall, 0, 3.0, True), (list(_ring(6, 7, 0)[0]), 0, 3.0, True)] * 3)  # turns round
     _same_on_both([(wall, 0, 3.0 + 0.01 * (k % 2), False) for k in range(NO_PROGRESS_CYCLES + 3)])  # no progress
+
+
+def _standing_robot_ahead(speed: int = 0, sender_id: int = 2):
+    from locirl_hw.observation import ChannelReport, Observation, Reception
+
+    ch = [ChannelReport(Reception.NONE, 0, 0, 0)] * enc.N_DIRECTIONS
+    ch[0] = ChannelReport(Reception.ROBOT, sender_id, 4, speed)  # ahead, on the way to the goal
+    return Observation(tuple(ch), 0, 0, 0.0, 3.0)
+
+
+def test_a_robot_standing_for_long_on_the_way_is_gone_round_like_a_disc():
+    from locirl_hw.tables.scores import ScoreTables
+
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    t.scores[:, enc.STOP] = 10.0  # tables that always stop: only the rules can move the robot
+    ctl = LayeredController(t, unstick_after=0)
+    # it follows once the robot is parked and it has made no progress for NO_PROGRESS_CYCLES
+    first = max(PARKED_CYCLES, NO_PROGRESS_CYCLES + 1)
+    before = [ctl.decide(_standing_robot_ahead()) for _ in range(first - 1)]
+    assert all(d.behaviour == enc.STOP and not d.trace["following"] for d in before)
+    d = ctl.decide(_standing_robot_ahead())
+    assert d.trace["following"] and enc.behaviour_speed(d.behaviour) == FOLLOW_SPEED
+    assert enc.behaviour_offset(d.behaviour) not in (7, 0, 1)  # not into the robot's sector or beside it
+    # a robot that moves now and then is not parked; without wall following nobody goes round
+    moving = LayeredController(t, unstick_after=0)
+    for k in range(3 * PARKED_CYCLES):
+        d = moving.decide(_standing_robot_ahead(speed=int(k % PARKED_CYCLES == 0)))
+        assert d.behaviour == enc.STOP and not d.trace["following"]
+    off = LayeredController(t, unstick_after=0, wall_follow=False)
+    assert all(off.decide(_standing_robot_ahead()).behaviour == enc.STOP for _ in range(2 * PARKED_CYCLES))
+
+
+def test_standing_counts_and_parked_sensors():
+    sender = np.array([[1, -1, -1, -1, -1, -1, -1, 0], [-1] * 8])
+    speed = np.array([[0, 0, 0, 0, 0, 0, 0, 2], [0] * 8])
+    counts = np.zeros((2, 2), dtype=np.int64)
+    for _ in range(PARKED_CYCLES):
+        counts = standing_counts(counts, sender, speed)
+    assert counts.tolist() == [[0, PARKED_CYCLES], [0, 0]]  # moving or unseen: 0
+    # robot 0 moving at 45 degrees (motion sector 1): the parked sender on channel 0 is its sensor 7
+    parked = parked_sensors(counts, sender, np.array([1, 0]))
+    assert parked.tolist() == [[False] * 7 + [True], [False] * 8]
+    assert parked_as_obstacles(np.full((1, 8), enc.NO_OBJECT), parked[:1])[0, 7] == R
+    lost = standing_counts(counts, np.full((2, 8), -1), speed)  # not received: starts again
+    assert not lost.any()
+
+
+_CHANNEL = st.tuples(st.sampled_from([0, 0, 1, 2, 3]), st.sampled_from([0, 0, 0, 1]))  # sender id (0 none), speed
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.lists(_CHANNEL, min_size=8, max_size=8), st.integers(0, 7)), min_size=1,
+                max_size=2 * PARKED_CYCLES + 5))
+def test_the_runtime_parked_robots_are_the_vectorised_ones(cycles):
+    from locirl_hw.observation import ChannelReport, Observation, Reception
+    from locirl_hw.tables.scores import ScoreTables
+
+    ctl = LayeredController(ScoreTables.fresh())
+    counts = np.zeros((1, 4), dtype=np.int64)  # sender slot = sender id
+    for channels, motion in cycles:
+        seen: set[int] = set()
+        reports, sender, speed = [], np.full((1, 8), -1), np.zeros((1, 8), dtype=np.int64)
+        for k, (sid, spd) in enumerate(channels):
+            if sid and sid not in seen:  # the world model receives a robot on one channel
+                seen.add(sid)
+                reports.append(ChannelReport(Reception.ROBOT, sid, 0, spd))
+                sender[0, k], speed[0, k] = sid, spd
+            else:
+                reports.append(ChannelReport(Reception.NONE, 0, 0, 0))
+        counts = standing_counts(counts, sender, speed)
+        want = parked_sensors(counts, sender, np.array([motion]))[0].tolist()
+        got = ctl._parked(Observation(tuple(reports), motion, 0, 0.0, 3.0))
+        assert (got or [False] * 8) == want

@@ -66,7 +66,7 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
-from .wall_follow import OneRobotFollower
+from .wall_follow import PARKED_CYCLES, OneRobotFollower
 
 
 UNVISITED = 255
@@ -105,6 +105,7 @@ class LayeredController:
         #: a stalled robot whose way to the goal reflects follows the obstacle (wall_follow)
         self.wall_follow = wall_follow
         self._follow = OneRobotFollower()
+        self._standing: dict[int, int] = {}  # sender ID -> cycles received standing without a break
         #: the shield and the restarts judge standing robots by ranging (False: by sectors only)
         self.ranging = ranging
         self._still = 0
@@ -149,6 +150,7 @@ class LayeredController:
         self._prev_channels = None
         self._pending = None
         self._follow = OneRobotFollower()
+        self._standing = {}
 
     def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
         """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
@@ -291,19 +293,36 @@ class LayeredController:
             final = b_goal
         return final, {"goal": b_goal, "single": single, "groups": groups, "group_active": group_active}
 
+    def _parked(self, obs: Observation) -> list[bool] | None:
+        """By sensor number: the robot received there has stood ``PARKED_CYCLES`` or more
+        (:func:`locirl_hw.controllers.wall_follow.parked_sensors`; None: no such robot)."""
+        counts: dict[int, int] = {}
+        for r in obs.channels:
+            if r.kind == Reception.ROBOT:
+                counts[r.sender_id] = self._standing.get(r.sender_id, 0) + 1 if r.speed == 0 else 0
+        self._standing = counts
+        if not counts or max(counts.values()) < PARKED_CYCLES:
+            return None
+        channels = obs.channels
+        return [channels[k].kind == Reception.ROBOT and counts[channels[k].sender_id] >= PARKED_CYCLES
+                for k in (enc.channel_of_sensor(n, obs.motion_dir) for n in range(enc.N_DIRECTIONS))]
+
     def _follow_walls(self, obs: Observation, guard: list[int], final: int, st: bool, view,
                       guard_of: OneRobotShield | None) -> int:
-        """The final approach and wall following (:mod:`locirl_hw.controllers.wall_follow`)."""
+        """The final approach and wall following (:mod:`locirl_hw.controllers.wall_follow`);
+        robots standing for long count as reflections here."""
         follower, reach = self._follow, self.physical.obstacle_range
-        if enc.OBSTACLE_OBJECT not in guard and not follower.following:
+        parked = self._parked(obs)
+        around = guard if parked is None else [enc.OBSTACLE_OBJECT if p else o for o, p in zip(guard, parked)]
+        if enc.OBSTACLE_OBJECT not in around and not follower.following:
             follower.progressed(obs.goal_distance)  # nothing to follow: only the progress is kept
             return final
-        close = follower.approach(guard, obs.goal_sector, obs.goal_distance, reach, final, st)
+        close = follower.approach(around, obs.goal_sector, obs.goal_distance, reach, final, st)
         # the final approach minds the robots around as the strict test does
         if close >= 0 and not OneRobotShield([enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard],
                                              view).unsafe(close, strict=True):
             final = close
-        move = follower.step(guard, obs.goal_sector, obs.goal_distance, st, reach)
+        move = follower.step(around, obs.goal_sector, obs.goal_distance, st, reach)
         # like a restart, a following move must pass the shield's strict test (robots)
         if move >= 0 and (guard_of is None or not guard_of.unsafe(move, strict=True)):
             final = move

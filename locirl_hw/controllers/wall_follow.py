@@ -65,6 +65,10 @@ PROGRESS = 0.1
 NO_PROGRESS_CYCLES = 25
 #: a follower that has received no reflection for this many cycles has lost its obstacle
 LOST_CYCLES = 8
+#: a robot received standing (speed level 0) this many cycles without a break (5 s) counts as
+#: parked: wall following goes round it like a disc (a robot that has reached its goal stops
+#: for good; robots waiting for each other move again within the stalled robots' 2 s)
+PARKED_CYCLES = 25
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,36 @@ class Following:
         improved = goal_distance < self.best - PROGRESS
         return Following(self.state, self.hit, np.where(improved, goal_distance, self.best),
                          np.where(improved, 0, self.since + 1), self.lost)
+
+
+def standing_counts(prev: np.ndarray, sender: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(B, J): for each of B robots, the cycles each sender slot j has been received standing
+    without a break, after this cycle's receptions.
+
+    ``prev`` (B, J) the counts after the last cycle; per physical channel (B, 8) the ``sender``
+    slot received there (-1: no robot) and its ``speed`` level.  A sender received moving, or
+    not received at all, counts 0.
+    """
+    out = np.zeros_like(prev)
+    b, k = np.nonzero(sender >= 0)
+    j = sender[b, k]
+    out[b, j] = np.where(speed[b, k] == 0, prev[b, j] + 1, 0)
+    return out
+
+
+def parked_sensors(counts: np.ndarray, sender: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
+    """(B, 8) by sensor number: the robot received there has stood ``PARKED_CYCLES`` or more
+    (``counts`` from :func:`standing_counts`, ``sender`` (B, 8) slots by physical channel,
+    ``motion_dir`` (B,) the robots' motion directions)."""
+    parked = (sender >= 0) & (np.take_along_axis(counts, np.maximum(sender, 0), axis=1) >= PARKED_CYCLES)
+    k = enc.channel_of_sensor(np.arange(enc.N_DIRECTIONS), motion_dir[:, None])
+    return np.take_along_axis(parked, k, axis=1)
+
+
+def parked_as_obstacles(objs: np.ndarray, parked: np.ndarray) -> np.ndarray:
+    """``objs`` (N, 8) with every parked robot (``parked`` (N, 8) by sensor) as a reflection:
+    what wall following goes round."""
+    return np.where(parked, enc.OBSTACLE_OBJECT, objs)
 
 
 def goal_blocked(objs: np.ndarray, goal_sector: np.ndarray) -> np.ndarray:

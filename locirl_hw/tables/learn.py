@@ -48,7 +48,7 @@ from ..controllers.layered import UNSTICK_AFTER
 from ..controllers.ranging import RangingState, RingView, own_position, sender_motion
 from ..controllers.ranging import update as update_ranging
 from ..controllers.shield import held_receptions
-from ..controllers.wall_follow import Following
+from ..controllers.wall_follow import Following, parked_sensors, standing_counts
 from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -226,6 +226,7 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
     follow = Following.none(n * world.n_robots) if wall_follow else None
+    standing = np.zeros((n * world.n_robots, world.n_robots), dtype=np.int64)  # per robot and sender
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -244,8 +245,15 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
         rows = idx[0] * world.n_robots + idx[1]
+        parked = None
+        if follow is not None:  # robots standing for long: wall following goes round them
+            robot = sensing.kind == Reception.ROBOT
+            sender = np.where(robot, sensing.sender, -1).reshape(-1, enc.N_DIRECTIONS)
+            standing = standing_counts(standing, sender, sensing.speed.reshape(-1, enc.N_DIRECTIONS))
+            parked = parked_sensors(standing[rows], sender[rows], world.motion_dir[idx])
         fwd = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view, shield_objs,
-                             None if follow is None else follow[rows], polar[1], world.params.obstacle_range)
+                             None if follow is None else follow[rows], polar[1], world.params.obstacle_range,
+                             parked)
         behaviour[idx] = fwd.behaviour
         if follow is not None:
             follow.assign(rows, fwd.follow)

@@ -14,7 +14,7 @@ import numpy as np
 from .. import encoding as enc
 from ..controllers.ranging import RingView
 from ..controllers.shield import restart_towards_goal, shield_batch, unsafe
-from ..controllers.wall_follow import Following, approach_goal, follow_walls, without_reflections
+from ..controllers.wall_follow import Following, approach_goal, follow_walls, parked_as_obstacles, without_reflections
 from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
 
 
@@ -117,7 +117,7 @@ class BatchPolicy:
                 rng: np.random.Generator, stalled: np.ndarray | None = None,
                 view: RingView | None = None, shield_objs: np.ndarray | None = None,
                 follow: Following | None = None, goal_distance: np.ndarray | None = None,
-                reach: float = 0.0) -> Forward:
+                reach: float = 0.0, parked: np.ndarray | None = None) -> Forward:
         """Decide for N robots: goal sector (N,), own speed (N,), object codes (N, 8).
 
         ``stalled`` (N,) marks robots that have stood still too long: in the frozen layers they
@@ -127,7 +127,9 @@ class BatchPolicy:
         restarts judge (this cycle's and held ones; default ``objs``).  ``follow``: the robots'
         wall-following state (:mod:`locirl_hw.controllers.wall_follow`; None: no wall
         following), which needs ``goal_distance`` (N,) and the ring's ``obstacle_range`` as
-        ``reach``; the new state is in ``Forward.follow``.
+        ``reach``; the new state is in ``Forward.follow``.  ``parked`` (N, 8) by sensor: robots
+        received standing for long (:func:`locirl_hw.controllers.wall_follow.parked_sensors`),
+        which wall following goes round like reflections (None: none).
         """
         guard = objs if shield_objs is None else shield_objs
         st = stalled if stalled is not None and stalled.any() else None
@@ -136,13 +138,14 @@ class BatchPolicy:
             self._redraw_stalled(fwd, goal_sector, speed, objs, guard, rng, st, view)
         if follow is not None:
             stuck = np.zeros(goal_sector.shape[0], dtype=bool) if stalled is None else stalled
-            close = approach_goal(guard, goal_sector, goal_distance, reach, fwd.behaviour, stuck)
+            around = guard if parked is None else parked_as_obstacles(guard, parked)
+            close = approach_goal(around, goal_sector, goal_distance, reach, fwd.behaviour, stuck)
             on = np.flatnonzero(close >= 0)
             if on.size:  # the final approach minds the robots around as the strict test does
                 ok = ~unsafe(close[on], without_reflections(guard[on]), None if view is None else view.subset(on),
                              strict=True)
                 fwd.behaviour[on[ok]] = close[on[ok]]
-            move, fwd.follow = follow_walls(guard, goal_sector, goal_distance, stuck, follow, reach)
+            move, fwd.follow = follow_walls(around, goal_sector, goal_distance, stuck, follow, reach)
             on = np.flatnonzero(move >= 0)
             if on.size:  # like a restart, a following move must pass the strict test (robots)
                 ok = ~unsafe(move[on], guard[on], None if view is None else view.subset(on), strict=True)
