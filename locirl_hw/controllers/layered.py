@@ -317,7 +317,7 @@ class LayeredController:
         if enc.OBSTACLE_OBJECT not in around and not follower.following:
             follower.progressed(obs.goal_distance)  # nothing to follow: only the progress is kept
             return final
-        close = follower.approach(around, obs.goal_sector, obs.goal_distance, reach, final, st)
+        close = follower.approach(guard, obs.goal_sector, obs.goal_distance, reach, final, st)
         # the final approach minds the robots around as the strict test does
         if close >= 0 and not OneRobotShield([enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard],
                                              view).unsafe(close, strict=True):

@@ -30,6 +30,15 @@ its range):
   the wall, and the tables would turn it back into it), or after ``LOST_CYCLES`` without
   any reflection.  It keeps the side: a robot that stalls at the same obstacle again
   goes on the same way instead of back and forth;
+* a robot received standing (speed level 0) for ``PARKED_CYCLES`` (5 s) without a break
+  counts as *parked* and is gone round like a disc (:func:`standing_counts`,
+  :func:`parked_sensors`): a robot that has reached its goal stops for good and keeps
+  broadcasting, and the shield keeps others from creeping past it, so robots stood beside
+  it until the run ended (most failures of 8 robots in 5 m, a third of random6 with
+  obstacles).  Robots waiting for each other move again within the stalled robots' 2 s, so
+  they are not parked; following round every standing robot at once cost random6 5 points.
+  Parked robots count for following only, not for the final approach below (approaching a
+  goal past a parked robot doubled the contacts: ``tools/results/sweep_parked.md``);
 * a robot within ``obstacle_range`` of its goal does not follow (the reflection may lie
   beyond the goal): when it has stalled or the tables choose a fast move into the
   reflection (which the shield would turn away), it makes its final approach, straight

@@ -139,7 +139,7 @@ class BatchPolicy:
         if follow is not None:
             stuck = np.zeros(goal_sector.shape[0], dtype=bool) if stalled is None else stalled
             around = guard if parked is None else parked_as_obstacles(guard, parked)
-            close = approach_goal(around, goal_sector, goal_distance, reach, fwd.behaviour, stuck)
+            close = approach_goal(guard, goal_sector, goal_distance, reach, fwd.behaviour, stuck)
             on = np.flatnonzero(close >= 0)
             if on.size:  # the final approach minds the robots around as the strict test does
                 ok = ~unsafe(close[on], without_reflections(guard[on]), None if view is None else view.subset(on),
