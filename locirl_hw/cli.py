@@ -39,7 +39,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
 
         return (lambda spec: RuleController()), "rules"
     if name == "layered":
-        from .controllers.layered import UNSTICK_AFTER, LayeredController
+        from .controllers.layered import UNSTICK_AFTER, LayeredController, robot_seed
         from .tables.format import TableFileError, load_tables
 
         unstick = UNSTICK_AFTER if unstick_after is None else unstick_after
@@ -59,7 +59,7 @@ def _controller_factory(name: str, tables: str | None, greedy: bool = True, seed
             for key, (have, want) in param_mismatches(path, physical, SENSING_KEYS).items():
                 print(f"warning: {path}: learned for {key}={have!r}, the scenario has {key}={want!r}; "
                       "the tables run as learned, the ranging uses the scenario's value", file=sys.stderr)
-        return (lambda spec: LayeredController(tbl, greedy=greedy, seed=seed + spec.id,
+        return (lambda spec: LayeredController(tbl, greedy=greedy, seed=robot_seed(seed, spec.id),
                                                unstick_after=unstick, shield=shield, ranging=ranging,
                                                sidestep=sidestep, wall_follow=wall_follow)), "layered"
     raise UsageError(f"--controller: unknown controller {name!r} (layered, rules)")

@@ -302,3 +302,11 @@ def test_the_runtime_shield_agrees_with_the_batched_one_without_ranging(b, objs,
         assert one.unsafe(b, strict) == bool(unsafe(np.array([b]), arr, None, strict)[0])
     assert one.shield(b, goal) == _shield(b, objs, goal)
     assert one.restart(goal) == int(restart_towards_goal(arr, np.array([goal]), None)[0])
+
+
+def test_every_robot_of_every_seed_draws_from_its_own_stream():
+    from locirl_hw.controllers.layered import robot_seed
+
+    seeds = {robot_seed(s, rid) for s in range(10) for rid in range(1, 65)}
+    assert len(seeds) == 10 * 64  # seed + id gave robot 2 of seed 0 the stream of robot 1 of seed 1
+    assert robot_seed(0, 5) == 5  # seed 0: the streams of before

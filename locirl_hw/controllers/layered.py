@@ -70,6 +70,17 @@ from .wall_follow import PARKED_CYCLES, OneRobotFollower
 
 
 UNVISITED = 255
+
+
+def robot_seed(seed: int, robot_id: int) -> int:
+    """The stalled-robot draws' seed of robot ``robot_id`` in a run (or fleet) seeded ``seed``.
+
+    One stream per (seed, robot): with ``seed + robot_id`` robot 2 of seed 0 drew what robot
+    1 of seed 1 drew, so runs under seeds 0, 1, 2, ... shared most of their streams and were
+    not independent samples (circle16 failed under seeds 0-9 alike and passed 4 of 8 times
+    under seeds 100, 200, ..., 800).
+    """
+    return (seed << 32) + robot_id
 #: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
 UNSTICK_AFTER = 10
 #: sender slots of one robot's ranging: at most 8 robots are received at once (one per channel);

@@ -133,7 +133,7 @@ def build_controller(config: RobotConfig) -> Controller:
         from locirl_hw.controllers.rules import RuleController
 
         return RuleController()
-    from locirl_hw.controllers.layered import LayeredController
+    from locirl_hw.controllers.layered import LayeredController, robot_seed
     from locirl_hw.tables.format import TableFileError
 
     path = config.tables_path
@@ -146,7 +146,7 @@ def build_controller(config: RobotConfig) -> Controller:
                                f"{exc.strerror or exc}") from None
     except TableFileError as exc:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
-    return LayeredController(tables, greedy=config.greedy, seed=config.seed + config.robot_id,
+    return LayeredController(tables, greedy=config.greedy, seed=robot_seed(config.seed, config.robot_id),
                              unstick_after=config.unstick_after, shield=config.shield, ranging=config.ranging,
                              physical=params, sidestep=config.sidestep, wall_follow=config.wall_follow)
 
