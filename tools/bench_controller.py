@@ -14,6 +14,7 @@ Results: tools/results/bench_controller.txt.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import statistics
 import time
@@ -117,10 +118,27 @@ def main() -> None:
         tracemalloc.stop()
         return ctl, kept
 
+    def in_operation() -> int:
+        """Bytes the roulette controller keeps after 50 cycles with 8 standing robots in view (its
+        per-sender state at its largest: ranging tracks and slots, parked counts, last receptions)."""
+        crowd = Observation(tuple(ChannelReport(Reception.ROBOT, 10 + k, 4, 0) for k in range(8)), 0, 0, 0.0, 3.0)
+        tracemalloc.start()
+        t = load_tables(args.tables)
+        ctl = LayeredController(t, greedy=False)
+        del t
+        for _ in range(50):
+            ctl.decide(crowd)
+        ctl.settle()
+        gc.collect()
+        kept = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        return kept
+
     greedy, greedy_bytes = resident(True)
     roulette, roulette_bytes = resident(False)
     stalled, _ = resident(True, unstick_after=1)
     tables = load_tables(args.tables)
+    tables_bytes = tables.nbytes
     bare = LayeredController(tables, unstick_after=0, shield=False, wall_follow=False)
     st = greedy._ranging
     ranging_bytes = sum(a.nbytes for a in (st.cand, st.valid, st.tracked, st.unseen, st.velocity,
@@ -162,6 +180,10 @@ def main() -> None:
                  f"(an argmax byte per situation + the 3 best moving behaviours and their scores); of which "
                  f"ranging state {ranging_bytes / 1e3:.1f} kB; target <= 4.5 MB -> "
                  f"{'met' if max(roulette_bytes, greedy_bytes) <= 4.5e6 else 'NOT met'}")
+    operating = in_operation()
+    lines.append(f"in operation (roulette, after 50 cycles with 8 standing robots in view): {operating / 1e6:.4f} MB "
+                 f"({(operating - roulette_bytes) / 1e3:+.1f} kB: last receptions, ranging slots, parked counts); "
+                 f"the tables alone {tables_bytes / 1e6:.3f} MB")
     del tables
     text = "\n".join(lines)
     print(text)
