@@ -310,3 +310,66 @@ def test_every_robot_of_every_seed_draws_from_its_own_stream():
     seeds = {robot_seed(s, rid) for s in range(10) for rid in range(1, 65)}
     assert len(seeds) == 10 * 64  # seed + id gave robot 2 of seed 0 the stream of robot 1 of seed 1
     assert robot_seed(0, 5) == 5  # seed 0: the streams of before
+
+
+def test_standing_again_after_no_progress_for_long_counts_as_stalled_at_once():
+    from locirl_hw.controllers.wall_follow import NO_PROGRESS_CYCLES
+
+    t, _, _ = head_on_tables()
+    empty = (ChannelReport(),) * enc.N_DIRECTIONS  # nothing in view: no robot to count as parked
+    standing = Observation(empty, 0, 0, 0.0, 3.0)
+    moving = Observation(empty, 0, 1, 0.0, 3.0)  # a cycle in motion, no nearer the goal
+    ctl = LayeredController(t, unstick_after=10)
+    stalled = [ctl.decide(standing).trace["stalled"] for _ in range(NO_PROGRESS_CYCLES + 2)]
+    assert not any(stalled[:9]) and all(stalled[9:])
+    assert not ctl.decide(moving).trace["stalled"]
+    # no progress for NO_PROGRESS_CYCLES: standing again is stalled at once (a jam moved 1 cycle in 11)
+    assert ctl.decide(standing).trace["stalled"]
+    fresh = LayeredController(t, unstick_after=10)
+    for _ in range(3):
+        fresh.decide(standing)
+    fresh.decide(moving)
+    assert not fresh.decide(standing).trace["stalled"]  # progress was recent: count again from 1
+    never = LayeredController(t, unstick_after=0)
+    assert not any(never.decide(standing).trace["stalled"] for _ in range(2 * NO_PROGRESS_CYCLES))
+    off = LayeredController(t, unstick_after=10, wall_follow=False)  # the progress count is wall following's
+    for _ in range(NO_PROGRESS_CYCLES + 2):
+        off.decide(standing)
+    off.decide(moving)
+    assert not off.decide(standing).trace["stalled"]
+
+
+def test_both_code_paths_dissolve_a_jam_alike_when_the_draws_are_deterministic():
+    """circle16 (a jam: robots stall, follow round parked ones, restart) with tables whose rows
+    keep a single moving behaviour: the stalled robots' draws are then the same on both paths,
+    and so is every position of the run."""
+    from pathlib import Path
+
+    from sim_bus import world as world_module
+    from sim_bus.families import circle_swap
+    from locirl_hw.tables.format import load_tables
+
+    q = load_tables(Path(__file__).resolve().parent.parent / "tables" / "default.lcrt").quantised()
+    moving = enc.behaviour_speed(np.arange(enc.N_BEHAVIOURS)) > 0
+    best = np.where(moving[None], q.scores, 0).argmax(axis=1)
+    keep = np.zeros(q.scores.shape, dtype=bool)
+    keep[:, ~moving] = True
+    keep[np.arange(best.size), best] = True
+    t = ScoreTables(np.where(keep, q.scores, 0).astype(q.scores.dtype), q.visited.copy())
+    assert (t.greedy_choices() == q.greedy_choices()).all()
+    sc = circle_swap(16)
+    batched: list[np.ndarray] = []
+    step = world_module.World.step
+
+    def recording_step(self, b):
+        out = step(self, b)
+        batched.append(self.pos[0].copy())
+        return out
+
+    world_module.World.step = recording_step
+    try:
+        run_batched(t, [sc])
+    finally:
+        world_module.World.step = step
+    direct = run_direct(sc, lambda spec: LayeredController(t, seed=spec.id), "layered").recording.positions[1:]
+    assert len(direct) == len(batched) and np.array_equal(np.array(direct), np.array(batched))

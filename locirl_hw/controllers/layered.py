@@ -31,6 +31,10 @@ or a standing robot of unknown range, or near a ranged standing one) is drawn ag
 (``UNSTICK_TRIES`` draws in all); if every draw is refused, the robot heads for its
 goal, or 45 / 90 degrees beside it, whichever the strict test lets through, and
 stands only if none is (:func:`locirl_hw.controllers.shield.restart_towards_goal`).
+With wall following on, a robot that has not come 10 cm nearer its goal for
+``NO_PROGRESS_CYCLES`` (5 s) counts as stalled in every cycle it stands, not only after
+another ``unstick_after`` cycles of standing: in a jam every robot moved one cycle in
+eleven (a draw, then the tables' stop for ten cycles), and circle16 deadlocked.
 
 Wall following (:mod:`locirl_hw.controllers.wall_follow`, ``wall_follow=True`` by
 default): a stalled robot whose way to the goal reflects slides along the obstacle on
@@ -66,7 +70,7 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
-from .wall_follow import PARKED_CYCLES, OneRobotFollower
+from .wall_follow import NO_PROGRESS_CYCLES, PARKED_CYCLES, OneRobotFollower
 
 
 UNVISITED = 255
@@ -342,6 +346,8 @@ class LayeredController:
     def decide(self, obs: Observation) -> Decision:
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = 0 < self.unstick_after <= self._still
+        if self.unstick_after > 0 and self.wall_follow and obs.speed == 0 and self._follow.since >= NO_PROGRESS_CYCLES:
+            st = True  # standing after no progress for long: stalled every such cycle (as the batched path)
         objs = sensor_objects(obs)
         self.settle()  # the last cycle's update, if nobody ran it after that cycle's command
         held = self._held(obs.channels)

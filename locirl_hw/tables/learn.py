@@ -48,7 +48,7 @@ from ..controllers.layered import UNSTICK_AFTER
 from ..controllers.ranging import RangingState, RingView, own_position, sender_motion
 from ..controllers.ranging import update as update_ranging
 from ..controllers.shield import held_receptions
-from ..controllers.wall_follow import Following, parked_sensors, standing_counts
+from ..controllers.wall_follow import NO_PROGRESS_CYCLES, Following, parked_sensors, standing_counts
 from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -212,7 +212,8 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
 
     Robots decide until they reach their goals, as deployed: one that has stood still
     ``unstick_after`` cycles (its own speed 0 in that many observations, this one included;
-    0: never) counts as stalled, and every robot keeps the ranging its shield judges by
+    0: never), or with ``wall_follow`` stands after no progress for ``NO_PROGRESS_CYCLES``,
+    counts as stalled, and every robot keeps the ranging its shield judges by
     (:mod:`locirl_hw.controllers.ranging`; ``ranging`` False: none).  A world past its cycles just stands.  Returns
     the contact events per world (robot pairs and static) and the least robot gap per world (m);
     ``static`` (W,), if given, accumulates the static ones alone.  ``wall_follow``: stalled
@@ -236,6 +237,10 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         idx = np.nonzero(deciding)
         still = np.where(world.speed == 0, still + 1, 0)
         stalled = still[idx] >= unstick_after if unstick_after > 0 else None
+        if stalled is not None and follow is not None:
+            # standing now after no progress for long: stalled every such cycle, not only after
+            # another unstick_after cycles of standing (a jam moved one cycle in eleven)
+            stalled |= (world.speed[idx] == 0) & (follow.since[idx[0] * world.n_robots + idx[1]] >= NO_PROGRESS_CYCLES)
         now = (sensing.kind, sensing.sender, sensing.code, sensing.speed)
         # a ring that loses frames: a robot that vanished is held for a cycle (shield only)
         held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
