@@ -60,7 +60,7 @@ def main() -> None:
             for scs in fams.values():
                 r = summarise(run_batched(tables, scs))
                 cells.append(f"{100 * r['success_rate']:.1f}% / {r['collisions']}")
-            label = "never (session 5)" if cycles == NEVER else f"{cycles} cycles ({cycles * 0.2:g} s)"
+            label = "never" if cycles == NEVER else f"{cycles} cycles ({cycles * 0.2:g} s)"
             if cycles == default:
                 label += ", the default"
             lines.append(f"| {label} | " + " | ".join(cells) + " |")
