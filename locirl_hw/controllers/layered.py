@@ -31,7 +31,7 @@ or a standing robot of unknown range, or near a ranged standing one) is drawn ag
 (``UNSTICK_TRIES`` draws in all); if every draw is refused, the robot heads for its
 goal, or 45 / 90 degrees beside it, whichever the strict test lets through, and
 stands only if none is (:func:`locirl_hw.controllers.shield.restart_towards_goal`).
-With wall following on, a robot that has not come 10 cm nearer its goal for
+With wall following on, a robot that has not come 10.5 cm nearer its goal for
 ``NO_PROGRESS_CYCLES`` (5 s) counts as stalled in every cycle it stands, not only after
 another ``unstick_after`` cycles of standing: in a jam every robot moved one cycle in
 eleven (a draw, then the tables' stop for ten cycles), and circle16 deadlocked.

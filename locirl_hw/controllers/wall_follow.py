@@ -9,7 +9,7 @@ bug algorithms' answer, in sectors (the ring reports a reflection per sector, no
 its range):
 
 * a robot that has **stalled** (stood still ``unstick_after`` cycles), or has not come
-  10 cm nearer its goal in 5 s (robots at a wall often dance between the tables' choice
+  10.5 cm nearer its goal in 5 s (robots at a wall often dance between the tables' choice
   and the shield's detour), with a reflection in its goal's sector or either neighbour
   *enters* following, on a side (+1: turning counter-clockwise from the goal's
   direction, -1: clockwise): the side it followed last time, else the one whose first
@@ -30,7 +30,7 @@ its range):
   the wall, and the tables would turn it back into it), or after ``LOST_CYCLES`` without
   any reflection.  It keeps the side: a robot that stalls at the same obstacle again
   goes on the same way instead of back and forth;
-* a robot received standing (speed level 0) for ``PARKED_CYCLES`` (5 s) without a break
+* a robot received standing (speed level 0) for ``PARKED_CYCLES`` (10 s) without a break
   counts as *parked* and is gone round like a disc (:func:`standing_counts`,
   :func:`parked_sensors`): a robot that has reached its goal stops for good and keeps
   broadcasting, and the shield keeps others from creeping past it, so robots stood beside
@@ -70,14 +70,16 @@ APPROACH_SPEED = 1
 #: a robot that has not come this much (m) nearer its goal for ``NO_PROGRESS_CYCLES`` cycles
 #: (5 s) counts as stuck for following, even if it never stands still that long (robots at a
 #: wall often dance back and forth between the tables' choice and the shield's detour)
-PROGRESS = 0.1
+PROGRESS = 0.105  # not 0.1: progress along a straight line comes in 2 cm steps, and at an exact
+# tie a robot's dead-reckoned goal distance (whole encoder ticks) falls on either side of it
 NO_PROGRESS_CYCLES = 25
 #: a follower that has received no reflection for this many cycles has lost its obstacle
 LOST_CYCLES = 8
-#: a robot received standing (speed level 0) this many cycles without a break (5 s) counts as
+#: a robot received standing (speed level 0) this many cycles without a break (10 s) counts as
 #: parked: wall following goes round it like a disc (a robot that has reached its goal stops
-#: for good; robots waiting for each other move again within the stalled robots' 2 s)
-PARKED_CYCLES = 25
+#: for good; robots waiting for each other move again within the stalled robots' 2 s).
+#: 3 / 5 / 10 s side by side: tools/results/sweep_parked.md
+PARKED_CYCLES = 50
 
 
 @dataclass(frozen=True)
