@@ -339,10 +339,11 @@ def test_standing_again_after_no_progress_for_long_counts_as_stalled_at_once():
     assert not off.decide(standing).trace["stalled"]
 
 
-def test_both_code_paths_dissolve_a_jam_alike_when_the_draws_are_deterministic():
-    """circle16 (a jam: robots stall, follow round parked ones, restart) with tables whose rows
-    keep a single moving behaviour: the stalled robots' draws are then the same on both paths,
-    and so is every position of the run."""
+def test_both_code_paths_run_a_jam_alike_when_the_draws_are_deterministic():
+    """circle16 with tables whose rows keep a single moving behaviour (the robots jam and do
+    not get through it: thousands of cycles with a parked robot in view and with robots
+    stalled by the no-progress rule): the stalled robots' draws are then the same on both
+    paths, and so is every position of the run."""
     from pathlib import Path
 
     from sim_bus import world as world_module

@@ -2,7 +2,7 @@
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from locirl_hw import encoding as enc
@@ -230,6 +230,23 @@ def test_a_robot_standing_for_long_on_the_way_is_gone_round_like_a_disc():
     assert all(off.decide(_standing_robot_ahead()).behaviour == enc.STOP for _ in range(2 * PARKED_CYCLES))
 
 
+def test_a_lost_frame_does_not_start_a_parked_robots_count_again():
+    from locirl_hw.observation import ChannelReport, Observation, Reception
+    from locirl_hw.tables.scores import ScoreTables
+
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    t.scores[:, enc.STOP] = 10.0
+    lost = Observation((ChannelReport(Reception.NONE, 0, 0, 0),) * enc.N_DIRECTIONS, 0, 0, 0.0, 3.0)
+    first = max(PARKED_CYCLES, NO_PROGRESS_CYCLES + 1)
+    for loss, follows in ((0.05, True), (0.0, False)):  # a ring that loses frames holds a robot a cycle
+        ctl = LayeredController(t, unstick_after=0, physical=PhysicalParams(ir_loss=loss))
+        seen = [ctl.decide(lost if k % 10 == 9 else _standing_robot_ahead()).trace["following"]
+                for k in range(first + 5)]
+        assert any(seen) is follows and not any(seen[:first - 1])
+
+
 def test_standing_counts_and_parked_sensors():
     sender = np.array([[1, -1, -1, -1, -1, -1, -1, 0], [-1] * 8])
     speed = np.array([[0, 0, 0, 0, 0, 0, 0, 2], [0] * 8])
@@ -246,12 +263,17 @@ def test_standing_counts_and_parked_sensors():
 
 
 _CHANNEL = st.tuples(st.sampled_from([0, 0, 1, 2, 3]), st.sampled_from([0, 0, 0, 1]))  # sender id (0 none), speed
+# rings held for many cycles at a time, so that senders stand long enough to count as parked
+_HELD_RING = st.tuples(st.lists(_CHANNEL, min_size=8, max_size=8), st.integers(0, 7),
+                       st.sampled_from([1, 3, PARKED_CYCLES - 1, PARKED_CYCLES, PARKED_CYCLES + 7]))
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.lists(st.tuples(st.lists(_CHANNEL, min_size=8, max_size=8), st.integers(0, 7)), min_size=1,
-                max_size=2 * PARKED_CYCLES + 5))
-def test_the_runtime_parked_robots_are_the_vectorised_ones(cycles):
+@given(st.lists(_HELD_RING, min_size=1, max_size=4))
+@example([([(2, 0), (0, 0), (1, 0), (0, 0), (0, 0), (3, 1), (0, 0), (0, 0)], 3, PARKED_CYCLES + 7),
+          ([(0, 0), (2, 0), (0, 0), (1, 1), (0, 0), (0, 0), (0, 0), (3, 0)], 6, PARKED_CYCLES)])
+def test_the_runtime_parked_robots_are_the_vectorised_ones(rings):
+    cycles = [(channels, motion) for channels, motion, repeat in rings for _ in range(repeat)]
     from locirl_hw.observation import ChannelReport, Observation, Reception
     from locirl_hw.tables.scores import ScoreTables
 

@@ -70,7 +70,8 @@ from .ranging import estimates as ranging_estimates
 from .ranging import update as update_ranging
 from .ranging import update_idle as update_ranging_idle
 from .shield import OneRobotShield
-from .wall_follow import NO_PROGRESS_CYCLES, PARKED_CYCLES, OneRobotFollower
+from . import wall_follow
+from .wall_follow import NO_PROGRESS_CYCLES, OneRobotFollower
 
 
 UNVISITED = 255
@@ -308,26 +309,28 @@ class LayeredController:
             final = b_goal
         return final, {"goal": b_goal, "single": single, "groups": groups, "group_active": group_active}
 
-    def _parked(self, obs: Observation) -> list[bool] | None:
+    def _parked(self, obs: Observation, channels: tuple | None = None) -> list[bool] | None:
         """By sensor number: the robot received there has stood ``PARKED_CYCLES`` or more
-        (:func:`locirl_hw.controllers.wall_follow.parked_sensors`; None: no such robot)."""
+        (:func:`locirl_hw.controllers.wall_follow.parked_sensors`; None: no such robot), counted
+        on ``channels`` (the shield's held receptions; default the observation's)."""
+        parked_after = wall_follow.PARKED_CYCLES  # read at call time, as the batched path does
+        channels = obs.channels if channels is None else channels
         counts: dict[int, int] = {}
-        for r in obs.channels:
+        for r in channels:
             if r.kind == Reception.ROBOT:
                 counts[r.sender_id] = self._standing.get(r.sender_id, 0) + 1 if r.speed == 0 else 0
         self._standing = counts
-        if not counts or max(counts.values()) < PARKED_CYCLES:
+        if not counts or max(counts.values()) < parked_after:
             return None
-        channels = obs.channels
-        return [channels[k].kind == Reception.ROBOT and counts[channels[k].sender_id] >= PARKED_CYCLES
+        return [channels[k].kind == Reception.ROBOT and counts[channels[k].sender_id] >= parked_after
                 for k in (enc.channel_of_sensor(n, obs.motion_dir) for n in range(enc.N_DIRECTIONS))]
 
     def _follow_walls(self, obs: Observation, guard: list[int], final: int, st: bool, view,
-                      guard_of: OneRobotShield | None) -> int:
+                      guard_of: OneRobotShield | None, held: tuple | None = None) -> int:
         """The final approach and wall following (:mod:`locirl_hw.controllers.wall_follow`);
         robots standing for long count as reflections here."""
         follower, reach = self._follow, self.physical.obstacle_range
-        parked = self._parked(obs)
+        parked = self._parked(obs, held)
         around = guard if parked is None else [enc.OBSTACLE_OBJECT if p else o for o, p in zip(guard, parked)]
         if enc.OBSTACLE_OBJECT not in around and not follower.following:
             follower.progressed(obs.goal_distance)  # nothing to follow: only the progress is kept
@@ -370,7 +373,7 @@ class LayeredController:
                 final = guard_of.restart(obs.goal_sector)
         trace["stalled"] = st
         if self.wall_follow:
-            final = self._follow_walls(obs, guard, final, st, view, guard_of)
+            final = self._follow_walls(obs, guard, final, st, view, guard_of, held)
             trace["following"] = self._follow.following
         if self.shield:
             chosen = final

@@ -252,9 +252,11 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         rows = idx[0] * world.n_robots + idx[1]
         parked = None
         if follow is not None:  # robots standing for long: wall following goes round them
-            robot = sensing.kind == Reception.ROBOT
-            sender = np.where(robot, sensing.sender, -1).reshape(-1, enc.N_DIRECTIONS)
-            standing = standing_counts(standing, sender, sensing.speed.reshape(-1, enc.N_DIRECTIONS))
+            # counted on the held receptions: on a ring that loses frames one lost frame would
+            # otherwise start a parked robot's count again
+            robot = held[0] == Reception.ROBOT
+            sender = np.where(robot, held[1], -1).reshape(-1, enc.N_DIRECTIONS)
+            standing = standing_counts(standing, sender, held[3].reshape(-1, enc.N_DIRECTIONS))
             parked = parked_sensors(standing[rows], sender[rows], world.motion_dir[idx])
         fwd = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view, shield_objs,
                              None if follow is None else follow[rows], polar[1], world.params.obstacle_range,
