@@ -2,8 +2,8 @@
 
 Wall following (:mod:`locirl_hw.controllers.wall_follow`) goes round a robot received
 standing for ``PARKED_CYCLES`` cycles without a break.  This runs the shipped tables,
-batched as deployed, on three generated families no test or training uses, with the
-threshold at 3, 5 and 10 s and with no robot ever parked (the rules before session 6):
+batched as deployed, on seven generated families no test or training uses, with the
+threshold at 3, 5 and 10 s and with no robot ever parked (every other rule as deployed):
 
 * random6: 500 held-out instances (seeds 100000..), no obstacles;
 * random6 with two discs and a wall: 300 instances (seeds 200000..);

@@ -76,6 +76,12 @@ from .wall_follow import NO_PROGRESS_CYCLES, OneRobotFollower
 
 UNVISITED = 255
 
+#: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
+UNSTICK_AFTER = 10
+#: sender slots of one robot's ranging: at most 8 robots are received at once (one per channel);
+#: a new sender takes a free slot, else one whose track has ended, else the one unseen longest
+RANGING_SLOTS = 8
+
 
 def robot_seed(seed: int, robot_id: int) -> int:
     """The stalled-robot draws' seed of robot ``robot_id`` in a run (or fleet) seeded ``seed``.
@@ -86,11 +92,6 @@ def robot_seed(seed: int, robot_id: int) -> int:
     under seeds 100, 200, ..., 800).
     """
     return (seed << 32) + robot_id
-#: default number of consecutive standing cycles (2 s) after which a robot counts as stalled
-UNSTICK_AFTER = 10
-#: sender slots of one robot's ranging: at most 8 robots are received at once (one per channel);
-#: a new sender takes a free slot, else one whose track has ended, else the one unseen longest
-RANGING_SLOTS = 8
 
 
 def merge_slowest(inputs: list[int]) -> int:

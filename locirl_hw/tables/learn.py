@@ -227,7 +227,8 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
     state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
     follow = Following.none(n * world.n_robots) if wall_follow else None
-    standing = np.zeros((n * world.n_robots, world.n_robots), dtype=np.int64)  # per robot and sender
+    # cycles each robot has received each sender standing without a break (parked robots)
+    standing = np.zeros((n * world.n_robots, world.n_robots), dtype=np.int64) if wall_follow else None
     for cycle in range(int(cycles.max())):
         running = cycle < cycles
         deciding = world.active & ~world.reached & running[:, None]
@@ -235,12 +236,13 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
             break
         sensing = world.sense()
         idx = np.nonzero(deciding)
+        rows = idx[0] * world.n_robots + idx[1]
         still = np.where(world.speed == 0, still + 1, 0)
         stalled = still[idx] >= unstick_after if unstick_after > 0 else None
         if stalled is not None and follow is not None:
             # standing now after no progress for long: stalled every such cycle, not only after
             # another unstick_after cycles of standing (a jam moved one cycle in eleven)
-            stalled |= (world.speed[idx] == 0) & (follow.since[idx[0] * world.n_robots + idx[1]] >= NO_PROGRESS_CYCLES)
+            stalled |= (world.speed[idx] == 0) & (follow.since[rows] >= NO_PROGRESS_CYCLES)
         now = (sensing.kind, sensing.sender, sensing.code, sensing.speed)
         # a ring that loses frames: a robot that vanished is held for a cycle (shield only)
         held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
@@ -249,7 +251,6 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
         view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
         shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
-        rows = idx[0] * world.n_robots + idx[1]
         parked = None
         if follow is not None:  # robots standing for long: wall following goes round them
             # counted on the held receptions: on a ring that loses frames one lost frame would
