@@ -53,6 +53,7 @@ from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
 from .policy import BatchPolicy
+from .policy_kernels import sensor_objects_rows
 from .scores import LAYERS, ScoreTables
 
 #: default learning steps per layer (the paper used 1000 each)
@@ -129,6 +130,9 @@ class TrainConfig:
     #: crowds is kept (1: a single run)
     restarts: int = 1
     restart_validation: int = 256
+    #: the world model, the decision inputs and the layers' pass compiled (numba; the same results
+    #: bit for bit, tested, about twice as fast); False: numpy only
+    compiled: bool = True
 
     def options(self) -> dict:
         """The trainer's own options (everything but the physical and learning parameters)."""
@@ -166,11 +170,16 @@ def goal_polar(world, idx) -> tuple[np.ndarray, np.ndarray]:
     return np.arctan2(delta[:, 1], delta[:, 0]) - world.heading[idx], np.hypot(delta[:, 0], delta[:, 1])
 
 
-def decision_inputs(world, sensing, idx, polar: tuple[np.ndarray, np.ndarray] | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def decision_inputs(world, sensing, idx, polar: tuple[np.ndarray, np.ndarray] | None = None,
+                    compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R));
-    ``polar``: their :func:`goal_polar`, if already computed."""
-    objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+    ``polar``: their :func:`goal_polar`, if already computed; ``compiled``: the object codes
+    through :func:`policy_kernels.sensor_objects_rows` (the same values)."""
+    if compiled:
+        objs = np.empty((idx[0].size, enc.N_DIRECTIONS), dtype=np.int64)
+        sensor_objects_rows(sensing.kind, sensing.code, sensing.speed, world.motion_dir, idx[0], idx[1], objs)
+    else:
+        objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
     bearing = (polar if polar is not None else goal_polar(world, idx))[0]
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
@@ -279,10 +288,10 @@ def episode_world(episodes: list, cur: LayerCurriculum, phys: PhysicalParams, rn
                   seed: int = 0):
     """A batch of worlds (:class:`sim_bus.world.World`, shaped by ``cur``) holding ``episodes``
     (from :func:`curriculum.sample_episode`), one per world, contacts reset."""
-    from sim_bus.world import World  # the trainer drives the simulator's world model
+    from sim_bus.compiled_world import CompiledWorld  # the trainer drives the simulator's world model
 
     n = len(episodes)
-    world = World(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+    world = CompiledWorld(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
     for w, ep in enumerate(episodes):
         write_episode(world, w, ep, rng, False)
     world.reset_contacts(np.ones(n, dtype=bool))
@@ -325,16 +334,19 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     ``baseline`` (per situation, float) is the running mean of E used for
     reinforcement comparison; it is training state only and not shipped.
     """
-    from sim_bus.world import World  # the trainer drives the simulator's world model
+    from sim_bus.compiled_world import CompiledWorld  # the trainer drives the simulator's world model
+    from sim_bus.world import World
+    from sim_bus.world_kernels import robot_distance_sum as robot_distance_sum_compiled
 
     phys, lp = cfg.physical, cfg.learning
-    world = World(phys, cfg.n_worlds, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles,
+    world = (CompiledWorld if cfg.compiled else World)(phys, cfg.n_worlds, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles,
                   seed=int(rng.integers(2**31)))
     for w in range(cfg.n_worlds):
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
     policy = BatchPolicy(tables.scores, tables.visited, usable_layers=cur.layer + 1,
-                         explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield, sidestep=cfg.sidestep)
+                         explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield, sidestep=cfg.sidestep,
+                         compiled=cfg.compiled)
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
     t0 = time.perf_counter()
@@ -401,7 +413,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
-        fwd = policy.forward(*decision_inputs(world, sensing, idx), rng)
+        fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=cfg.compiled), rng)
         behaviour[:] = enc.STOP
         behaviour[idx] = fwd.behaviour
 
@@ -410,7 +422,11 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         dw, dr, dg = world.distances()
         if cfg.robot_credit == "own":
             # d_r had the robot stood where it was while the others moved
-            dr_then = robot_distance_sum(p_pos[slot], world.pos, world.active, phys.comm_range)
+            if cfg.compiled:
+                dr_then = np.empty((cfg.n_worlds, cur.n_robots))
+                robot_distance_sum_compiled(p_pos[slot], world.pos, world.active, phys.comm_range, dr_then)
+            else:
+                dr_then = robot_distance_sum(p_pos[slot], world.pos, world.active, phys.comm_range)
         else:
             dr_then = p_dr[slot]
         e = lp.alpha * (dw - p_dw[slot]) + lp.beta * (dr - dr_then) - lp.gamma * (dg - p_dg[slot])

@@ -15,7 +15,9 @@ from .. import encoding as enc
 from ..controllers.ranging import RingView
 from ..controllers.shield import restart_towards_goal, shield_batch, unsafe
 from ..controllers.wall_follow import Following, approach_goal, follow_walls, parked_as_obstacles, without_reflections
-from .scores import UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables, final_row, goal_row, group_row, single_row
+from . import policy_kernels
+from .scores import (FINAL_OFFSET, GROUP_OFFSET, SINGLE_OFFSET, UNSTICK_CHOICES, UNSTICK_TRIES, ScoreTables,
+                     final_row, goal_row, group_row, single_row)
 
 
 @dataclass
@@ -69,7 +71,10 @@ class BatchPolicy:
 
     def __init__(self, scores: np.ndarray, visited: np.ndarray, usable_layers: int = 4,
                  explore_layer: int | None = None, epsilon: float = 0.0, shield: bool = False,
-                 sidestep: bool = True) -> None:
+                 sidestep: bool = True, compiled: bool = True) -> None:
+        #: robots that have not stalled go through the compiled pass
+        #: (:mod:`locirl_hw.tables.policy_kernels`; the same results, tested); False: numpy only
+        self.compiled = compiled
         #: the deployed shield (:mod:`locirl_hw.controllers.shield`) on the final behaviour
         self.shield = shield
         #: the shield's sidestep away from a parallel robot right beside
@@ -180,6 +185,49 @@ class BatchPolicy:
     def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                  rng: np.random.Generator, st: np.ndarray | None) -> Forward:
         """One pass through the four layers for N robots."""
+        if st is None and self.compiled:
+            return self._compose_compiled(goal_sector, speed, objs, rng)
+        return self._compose_numpy(goal_sector, speed, objs, rng, st)
+
+    def _compose_compiled(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
+                          rng: np.random.Generator) -> Forward:
+        """:meth:`_compose_numpy` with none stalled, compiled; the explored layer's draws are made
+        here, in numpy's order (per selection call: roulette, then epsilon, then wild behaviours)."""
+        explore = self.explore_layer if self.explore_layer is not None and \
+            self.explore_layer < self.usable_layers else None
+        starts = np.zeros((4, 2), dtype=np.int64)
+        us, wus, wbs = [], [], []
+        n_u = n_wild = 0
+        for c, m in enumerate(policy_kernels.explore_counts(objs, explore)):
+            starts[c] = n_u, n_wild
+            if not self.explore_greedy:
+                us.append(rng.random(m))
+            if self.epsilon > 0:
+                wu = rng.random(m)
+                wb = rng.integers(0, enc.N_BEHAVIOURS, int((wu < self.epsilon).sum()))
+                wus.append(wu)
+                wbs.append(wb)
+                n_wild += wb.size
+            n_u += m
+        u = np.concatenate(us) if us else np.zeros(0)
+        wild_u = np.concatenate(wus) if wus else np.zeros(0)
+        wild_b = np.concatenate(wbs).astype(np.int64) if wbs else np.zeros(0, dtype=np.int64)
+        n = goal_sector.shape[0]
+        fwd = Forward(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+                      np.empty((n, enc.N_DIRECTIONS), np.int64), np.empty((n, enc.N_DIRECTIONS), np.int64),
+                      np.empty((n, 3), np.int64), np.empty((n, 3), np.int64), np.empty(n, np.int64))
+        policy_kernels.compose(np.ascontiguousarray(goal_sector, dtype=np.int64),
+                               np.ascontiguousarray(speed, dtype=np.int64),
+                               np.ascontiguousarray(objs, dtype=np.int64), self.scores, self.visited, self.choice,
+                               self.usable_layers, -1 if explore is None else explore, self.explore_greedy,
+                               float(self.epsilon), u, wild_u, wild_b, starts,
+                               fwd.behaviour, fwd.b_goal, fwd.goal_rows, fwd.single_rows, fwd.single_b,
+                               fwd.group_rows, fwd.group_b, fwd.final_rows, SINGLE_OFFSET, GROUP_OFFSET, FINAL_OFFSET)
+        return fwd
+
+    def _compose_numpy(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
+                       rng: np.random.Generator, st: np.ndarray | None) -> Forward:
+        """One pass through the four layers for N robots (numpy; stalled robots ``st``)."""
         n_rob = goal_sector.shape[0]
         head = enc.behaviour_index(goal_sector, enc.N_SPEEDS - 1)
         g_rows = goal_row(goal_sector, speed)

@@ -1,0 +1,117 @@
+"""The world model with its hot paths compiled (:mod:`sim_bus.world_kernels`).
+
+:class:`CompiledWorld` is a :class:`sim_bus.world.World` whose :meth:`sense`,
+:meth:`step` and :meth:`distances` run compiled kernels, one world per iteration of
+a parallel loop (numba's threads, one per core), with results equal bit for bit to
+the numpy code's (tested); everything else (state, views, ``step_velocity``, the
+per-robot observation) is the numpy world's.  The trainer uses it; the first call
+compiles the kernels (cached on disk afterwards).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from locirl_hw import encoding as enc
+from locirl_hw.observation import Reception
+from locirl_hw.params import N_CHANNELS
+
+from . import world_kernels as kernels
+from .world import Sensing, StepResult, World
+
+
+
+class CompiledWorld(World):
+    """A :class:`World` whose sensing, motion and evaluation terms are compiled kernels."""
+
+    def _statics_args(self):
+        """Walls and discs as the kernels take them (empty (0, W) arrays when there are none)."""
+        d = self._derived()
+        W = self.n_worlds
+        if self.n_walls:
+            a, ab, inv_l2, wall_add = d["walls"]
+            walls = (a, ab, inv_l2, wall_add, self._wall_mask)
+        else:
+            walls = (np.zeros((0, W), np.complex128), np.zeros((0, W), np.complex128),
+                     np.zeros((0, W)), np.zeros((0, W)), np.zeros((0, W), bool))
+        if self.n_obstacles:
+            discs = (self._obstacle_z, self._obstacle_radius, self._obstacle_mask)
+        else:
+            discs = (np.zeros((0, W), np.complex128), np.zeros((0, W)), np.zeros((0, W), bool))
+        return d, walls, discs
+
+    def sense(self) -> Sensing:
+        """As :meth:`World.sense` (compiled; ``ir_loss`` drawn as there)."""
+        p = self.params
+        W, R, NO = self.n_worlds, self.n_robots, self.n_obstacles
+        z = self._z
+        d, walls, discs = self._statics_args()
+        # sectors need arctan2: computed by numpy as World.sense computes them (module doc
+        # of world_kernels), for every pair and every disc centre
+        dz = z[None, :, :] - z[:, None, :]
+        chan = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - self._heading[:, None, :])
+        if NO:
+            rc = self._obstacle_z[None, :, :] - z[:, None, :]
+            csec = enc.sectors_of_angles(np.arctan2(rc.imag, rc.real) - self._heading[:, None, :])
+        else:
+            csec = np.zeros((R, 0, W), np.int64)
+        edges = self._edges()[:, :, 0, :] if (self.n_walls or NO) else np.zeros((R, 9, W), np.complex128)
+        shape = (W, R, N_CHANNELS)
+        kind = np.empty(shape, np.int8)
+        sender = np.empty(shape, np.int64)
+        sender_id = np.empty(shape, np.int64)
+        code = np.empty(shape, np.int64)
+        speed = np.empty(shape, np.int64)
+        distance = np.empty(shape)
+        kernels.sense(z, self._active, self._transmitting, chan, self._motion_dir, self._speed, self._robot_id,
+                      p.comm_range, p.obstacle_range, d["rad2"], *discs, csec, *walls, edges,
+                      kind, sender, sender_id, code, speed, distance)
+        if p.ir_loss > 0.0:
+            drop = self.rng.random((W, R, N_CHANNELS)) < p.ir_loss
+            kind[drop] = Reception.NONE
+            sender[drop] = -1
+            sender_id[drop] = 0
+            code[drop] = 0
+            speed[drop] = 0
+            distance[drop] = np.inf
+        return Sensing(kind, sender, sender_id, code, speed, distance)
+
+    def _integrate(self, disp, path, live) -> StepResult:
+        if path is not None:  # per-substep velocities (the HIL simulator): the numpy code
+            return super()._integrate(disp, path, live)
+        p = self.params
+        W, R = self.n_worlds, self.n_robots
+        d, walls, discs = self._statics_args()
+        if self.n_walls or self.n_obstacles:
+            static_add = d["statics"][5]
+        else:
+            static_add = np.zeros((R, 0, W))
+        new_p = np.empty((W, R, R), bool)
+        new_s = np.empty((W, R), bool)
+        reached_now = np.empty((W, R), bool)
+        in_contact = np.empty((W, R), bool)
+        collided = np.empty((W, R), bool)
+        gap = np.empty(W)
+        clearance = np.empty(W)
+        kernels.integrate(self._z, disp, live, self._goal_z, p.substeps, p.goal_tolerance, p.robot_radius,
+                          self.contact_release, self.fast_path, walls[0], walls[1], walls[2], *discs[:2],
+                          static_add, d["pair_add"], self._contact_pair, self._contact_static,
+                          new_p, new_s, reached_now, in_contact, collided, gap, clearance)
+        rn = reached_now.T
+        self._reached |= rn
+        self._speed[rn] = 0
+        self.time += p.cycle
+        return StepResult(new_robot_contacts=new_p, new_static_contacts=new_s, collided=collided,
+                          in_contact=in_contact, reached_now=reached_now, min_robot_gap=gap,
+                          min_static_clearance=clearance)
+
+    def distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`World.distances` (compiled)."""
+        p = self.params
+        W, R = self.n_worlds, self.n_robots
+        d, walls, discs = self._statics_args()
+        d_w = np.empty((W, R))
+        d_r = np.empty((W, R))
+        d_g = np.empty((W, R))
+        kernels.distances(self._z, self._goal_z, self._active, d["pair_valid"], p.comm_range, p.obstacle_range,
+                          walls[0], walls[1], walls[2], walls[4], *discs, d_w, d_r, d_g)
+        return d_w, d_r, d_g

@@ -1,0 +1,630 @@
+"""Compiled (numba) kernels of the world model, bit for bit equal to its numpy code.
+
+:class:`sim_bus.compiled_world.CompiledWorld` runs :meth:`World.sense`,
+:meth:`World.step` and :meth:`World.distances` through these kernels, one world
+per iteration of a parallel loop, with the semantics of the module doc of
+:mod:`sim_bus.world`.  The trainer spends most of its time there.
+
+Bit for bit, not merely close: the shipped tables come from the numpy code, and a
+last-bit difference in a distance changes a contact some thousands of cycles
+later, and then the whole training stream.  So:
+
+* every transcendental function (``arctan2`` for sectors, ``exp`` for edge rays
+  and displacements) stays in numpy, computed by the caller exactly as the numpy
+  code computes it: numpy evaluates them with its own SIMD routines, and a
+  compiled ``atan2`` gives a different last bit for ~7 % of the arguments here;
+* a complex product is written out as numpy's SIMD loop computes it, with a
+  fused multiply-add (:func:`_fma`): ``re = fma(ar, br, -(ai*bi))``,
+  ``im = fma(ar, bi, ai*br)``;
+* ``abs`` of a complex number is numpy's SIMD ``hypot``:
+  ``max * sqrt(fma(r, r, 1))`` with ``r = min / max`` (:func:`cabs`), not libm's;
+* sums run in numpy's order (slab by slab over a non-contiguous axis; numpy's
+  pairwise blocks over a contiguous one, :func:`_pairwise8`);
+* numba compiles without ``fastmath``, so LLVM contracts nothing else into FMAs.
+
+The equality is tested (``tests/test_compiled_world.py``) on random batches with
+walls, discs, contacts, arrivals, inactive and silent robots, and on whole
+training runs.  One documented difference: a batch of at most ``dense_robots``
+robots computes the wall reflections of every robot in numpy, the kernels only
+those of robots near a wall line (as numpy does for larger batches); the two
+differ only where a robot's distance to a wall line is within rounding of
+``obstacle_range``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, prange
+from numba.core import types
+from numba.extending import intrinsic
+
+_INF = math.inf
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """Fused multiply-add ``a*b + c`` (one rounding), as numpy's SIMD loops use it."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        f = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(f, args)
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def cmul_re(ar, ai, br, bi):
+    """Real part of (ar + i ai)(br + i bi), as numpy computes it."""
+    return _fma(ar, br, -(ai * bi))
+
+
+@njit(cache=True, inline="always")
+def cmul_im(ar, ai, br, bi):
+    """Imaginary part of (ar + i ai)(br + i bi), as numpy computes it."""
+    return _fma(ar, bi, ai * br)
+
+
+@njit(cache=True, inline="always")
+def cabs(re, im):
+    """``abs(re + i im)`` as numpy's SIMD loop computes it."""
+    re = abs(re)
+    im = abs(im)
+    if math.isinf(re) or math.isinf(im):
+        return _INF
+    if math.isnan(re) or math.isnan(im):
+        return math.nan
+    big = re if re >= im else im
+    small = im if im <= re else re
+    if big == 0.0:
+        return math.sqrt(1.0) * big
+    r = small / big
+    return math.sqrt(_fma(r, r, 1.0)) * big
+
+
+@njit(cache=True, inline="always")
+def _npmax(a, b):
+    """``np.maximum`` of two floats (NaN propagates)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a >= b else b
+
+
+@njit(cache=True, inline="always")
+def _npmin(a, b):
+    """``np.minimum`` of two floats (NaN propagates)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a <= b else b
+
+
+@njit(cache=True)
+def _pairwise8(v, n):
+    """numpy's sum of ``v[:n]`` along a contiguous axis (its pairwise blocks, n <= 128)."""
+    if n < 8:
+        res = -0.0
+        for k in range(n):
+            res += v[k]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
+    k = 8
+    while k < n - (n % 8):
+        r0 += v[k]
+        r1 += v[k + 1]
+        r2 += v[k + 2]
+        r3 += v[k + 3]
+        r4 += v[k + 4]
+        r5 += v[k + 5]
+        r6 += v[k + 6]
+        r7 += v[k + 7]
+        k += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < n:
+        res += v[k]
+        k += 1
+    return res
+
+
+# --- sensing ---------------------------------------------------------------------
+
+@njit(cache=True, parallel=True)
+def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, obstacle_range,
+          rad2, obst_z, obst_radius, obst_mask, csec,
+          wall_a, wall_ab, wall_inv_l2, wall_add, wall_mask, edges,
+          kind, sender, sender_id, code, speed_out, distance):
+    """Receptions and reflections of every channel of every robot (``World.sense`` without loss).
+
+    Inputs in the world's storage layout (world index last): ``z`` (R, W) positions,
+    ``chan`` (R, R, W) the channel of robot i that holds the bearing to j, ``rad2``
+    (R + NO, W) squared radii of the bodies that block a line of sight, ``csec``
+    (R, NO, W) the channel holding each disc centre, ``edges`` (R, 9, W) conjugated
+    edge rays, walls as start, vector, 1/length^2, 0/inf mask (NW, W).  Outputs
+    (W, R, 8), written in full.
+    """
+    R, W = z.shape
+    NO = obst_z.shape[0]
+    NW = wall_a.shape[0]
+    range2 = obstacle_range ** 2
+    for w in prange(W):
+        side = np.zeros((R, NW))
+        rar = np.empty((R, NW))
+        rai = np.empty((R, NW))
+        for i in range(R):
+            zr, zi = z[i, w].real, z[i, w].imag
+            for n in range(NW):
+                ar = wall_a[n, w].real - zr
+                ai = wall_a[n, w].imag - zi
+                rar[i, n] = ar
+                rai[i, n] = ai
+                s = cmul_im(wall_ab[n, w].real, -wall_ab[n, w].imag, ar, ai)
+                side[i, n] = s * (1.0 if wall_mask[n, w] else 0.0)
+        best_d = np.empty(8)
+        best_j = np.empty(8, np.int64)
+        for i in range(R):
+            zir, zii = z[i, w].real, z[i, w].imag
+            for k in range(8):
+                best_d[k] = _INF
+                best_j[k] = -1
+            if act[i, w]:
+                for j in range(R):
+                    if j == i or not act[j, w] or not transmitting[j, w]:
+                        continue
+                    dzr = z[j, w].real - zir
+                    dzi = z[j, w].imag - zii
+                    dist = cabs(dzr, dzi)
+                    if not dist <= comm_range:
+                        continue
+                    d2 = dist * dist
+                    blocked = False
+                    for lb in range(R + NO):
+                        if lb == i or lb == j:
+                            continue
+                        r2 = rad2[lb, w]
+                        if lb < R:
+                            br_, bi_ = z[lb, w].real - zir, z[lb, w].imag - zii
+                        else:
+                            br_ = obst_z[lb - R, w].real - zir
+                            bi_ = obst_z[lb - R, w].imag - zii
+                        along = cmul_re(br_, bi_, dzr, -dzi)
+                        across = cmul_im(br_, bi_, dzr, -dzi)
+                        across *= across
+                        if across < r2 * d2 and along * (d2 - along) > 0:
+                            blocked = True
+                            break
+                    if not blocked:
+                        for n in range(NW):
+                            if side[i, n] * side[j, n] < 0:
+                                ar, ai = rar[i, n], rai[i, n]
+                                ca = cmul_im(dzr, -dzi, ar, ai)
+                                ca *= cmul_im(dzr, -dzi, ar + wall_ab[n, w].real, ai + wall_ab[n, w].imag)
+                                if ca < 0:
+                                    blocked = True
+                                    break
+                    if blocked:
+                        continue
+                    k = chan[i, j, w]
+                    if dist < best_d[k]:
+                        best_d[k] = dist
+                        best_j[k] = j
+            for k in range(8):
+                j = best_j[k]
+                if j >= 0:
+                    kind[w, i, k] = 2
+                    sender[w, i, k] = j
+                    sender_id[w, i, k] = robot_id[j, w]
+                    code[w, i, k] = (chan[j, i, w] - motion_dir[j, w]) % 8
+                    speed_out[w, i, k] = speed[j, w]
+                    distance[w, i, k] = best_d[k]
+                else:
+                    kind[w, i, k] = 0
+                    sender[w, i, k] = -1
+                    sender_id[w, i, k] = 0
+                    code[w, i, k] = 0
+                    speed_out[w, i, k] = 0
+                    distance[w, i, k] = _INF
+            # reflections: walls only for a robot near some wall line (broad phase), discs always
+            if not (act[i, w] and transmitting[i, w]):
+                continue
+            near = False
+            for n in range(NW):
+                line2 = side[i, n] * side[i, n]
+                line2 *= wall_inv_l2[n, w]
+                line2 += wall_add[n, w]
+                if line2 <= range2:
+                    near = True
+            for k in range(8):
+                if best_j[k] >= 0:
+                    continue
+                rd = _INF
+                if near:
+                    e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
+                    e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
+                    for n in range(NW):
+                        ar, ai = rar[i, n], rai[i, n]
+                        abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                        bbr, bbi = ar + abr, ai + abi
+                        t_proj = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                        lo_a = cmul_im(e0r, e0i, ar, ai)
+                        lo_b = cmul_im(e0r, e0i, bbr, bbi)
+                        up_a = cmul_im(e1r, e1i, ar, ai)
+                        up_b = cmul_im(e1r, e1i, bbr, bbi)
+                        t_lo = lo_a / (lo_a - lo_b)
+                        t_up = up_a / (up_a - up_b)
+                        lo = _npmax(t_lo if lo_a < 0 else 0.0, t_up if up_a > 0 else 0.0)
+                        hi = _npmin(t_lo if lo_b < 0 else 1.0, t_up if up_b > 0 else 1.0)
+                        lo = _npmax(lo, 0.0)
+                        hi = _npmin(hi, 1.0)
+                        if lo > hi:
+                            d = _INF
+                        else:
+                            t = _npmin(_npmax(t_proj, lo), hi)
+                            d = cabs(ar + t * abr, ai + t * abi)
+                        d += wall_add[n, w]
+                        rd = _npmin(rd, d)
+                if NO:
+                    do = _INF
+                    e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
+                    e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
+                    for o in range(NO):
+                        cr = obst_z[o, w].real - zir
+                        ci = obst_z[o, w].imag - zii
+                        rad = obst_radius[o, w]
+                        dist = cabs(cr, ci)
+                        direct = dist - rad if csec[i, o, w] == k else _INF
+                        along0 = cmul_re(e0r, e0i, cr, ci)
+                        acr0 = cmul_im(e0r, e0i, cr, ci)
+                        disc0 = rad * rad - acr0 * acr0
+                        miss0 = along0 <= 0 or disc0 < 0
+                        entry0 = _INF if miss0 else along0 - math.sqrt(_npmax(disc0, 0.0))
+                        along1 = cmul_re(e1r, e1i, cr, ci)
+                        acr1 = cmul_im(e1r, e1i, cr, ci)
+                        disc1 = rad * rad - acr1 * acr1
+                        miss1 = along1 <= 0 or disc1 < 0
+                        entry1 = _INF if miss1 else along1 - math.sqrt(_npmax(disc1, 0.0))
+                        d = _npmin(direct, _npmin(entry0, entry1))
+                        if dist < rad:
+                            d = 0.0
+                        d += 0.0 if obst_mask[o, w] else _INF
+                        do = _npmin(do, d)
+                    rd = _npmin(rd, do)
+                if rd <= obstacle_range:
+                    kind[w, i, k] = 1
+                    sender_id[w, i, k] = robot_id[i, w]
+                    distance[w, i, k] = rd
+
+
+# --- motion ----------------------------------------------------------------------
+
+@njit(cache=True, inline="always")
+def _clearances(zr, zi, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w, out):
+    """Distances from one centre to every wall and disc edge (+ the 0/inf mask), into ``out``."""
+    for n in range(NW):
+        ar = wall_a[n, w].real - zr
+        ai = wall_a[n, w].imag - zi
+        abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+        t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+        t = _npmin(_npmax(t, 0.0), 1.0)
+        out[n] = cabs(t * abr + ar, t * abi + ai) + add[i, n, w]
+    for o in range(NO):
+        c = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi)
+        c -= obst_radius[o, w]
+        out[NW + o] = c + add[i, NW + o, w]
+
+
+@njit(cache=True, inline="always")
+def _trajectory(z0, disp, cap, w, S, zs):
+    """The capped free trajectory ``p0 + min(n, cap) * disp`` of every robot of world ``w``."""
+    R = zs.shape[1]
+    for i in range(R):
+        dr, di = disp[i, w].real, disp[i, w].imag
+        for n in range(S + 1):
+            m = float(n) if n <= cap[i] else float(cap[i])
+            zs[n, i] = complex(m * dr + z0[i, w].real, m * di + z0[i, w].imag)
+
+
+@njit(cache=True, parallel=True)
+def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
+              wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, static_add, pair_add,
+              contact_pair, contact_static,
+              new_p, new_s, reached_now, in_contact, collided, gap, clearance):
+    """One cycle of motion (``World._integrate`` with one displacement per substep).
+
+    Updates ``z0`` (R, W), ``contact_pair`` (R, R, W) and ``contact_static`` (R, W) in
+    place and writes the results in the (W, ...) outputs.  ``static_add`` (R, NS, W):
+    0 / inf per robot and static object (None-equivalent: NS = 0 means no statics).
+    """
+    R, W = z0.shape
+    NW = wall_a.shape[0]
+    NO = obst_z.shape[0]
+    NS = NW + NO
+    two_r = 2.0 * radius
+    for w in prange(W):
+        zs = np.empty((S + 1, R), np.complex128)
+        cap = np.full(R, S, np.int64)
+        arrives = np.zeros(R, np.bool_)
+        _trajectory(z0, disp, cap, w, S, zs)
+        for i in range(R):
+            if not live[i, w]:
+                continue
+            gr, gi = goal[i, w].real, goal[i, w].imag
+            for n in range(S + 1):
+                if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
+                    arrives[i] = True
+                    cap[i] = n
+                    break
+        acap = cap.copy()
+        _trajectory(z0, disp, cap, w, S, zs)
+        cm = np.empty((S + 1, R))
+        sblock = np.zeros(R, np.bool_)
+        first = np.full(R, S, np.int64)
+        if NS:
+            c = np.empty((S + 1, R, NS))
+            for n in range(S + 1):
+                for i in range(R):
+                    _clearances(zs[n, i].real, zs[n, i].imag, NW, NO, wall_a, wall_ab, wall_inv_l2,
+                                obst_z, obst_radius, static_add, i, w, c[n, i])
+            blocked_any = False
+            for i in range(R):
+                for n in range(S):
+                    hit = False
+                    for s in range(NS):
+                        if c[n + 1, i, s] < _npmin(c[n, i, s], radius):
+                            hit = True
+                            break
+                    if hit:
+                        first[i] = n
+                        blocked_any = True
+                        break
+            if blocked_any:
+                for i in range(R):
+                    sblock[i] = first[i] < acap[i]
+                    cap[i] = min(acap[i], first[i])
+                _trajectory(z0, disp, cap, w, S, zs)
+                for n in range(S + 1):
+                    for i in range(R):
+                        _clearances(zs[n, i].real, zs[n, i].imag, NW, NO, wall_a, wall_ab, wall_inv_l2,
+                                    obst_z, obst_radius, static_add, i, w, c[n, i])
+            for n in range(S + 1):
+                for i in range(R):
+                    m = c[n, i, 0]
+                    for s in range(1, NS):
+                        m = _npmin(m, c[n, i, s])
+                    cm[n, i] = m
+        # robot pairs along the capped trajectories
+        d = np.empty((S + 1, R, R))
+        for n in range(S + 1):
+            for i in range(R):
+                d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+                for j in range(i + 1, R):
+                    # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
+                    dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
+                    d[n, i, j] = dd + pair_add[i, j, w]
+                    d[n, j, i] = dd + pair_add[j, i, w]
+        s0 = -1
+        for s in range(S):
+            for i in range(R):
+                for j in range(R):
+                    if d[s + 1, i, j] < _npmin(d[s, i, j], two_r):
+                        s0 = s
+                        break
+                if s0 >= 0:
+                    break
+            if s0 >= 0:
+                break
+        dmin = np.empty((R, R))
+        for i in range(R):
+            for j in range(R):
+                m = d[0, i, j]
+                for n in range(1, S + 1):
+                    m = _npmin(m, d[n, i, j])
+                dmin[i, j] = m
+        att_p = np.zeros((R, R), np.bool_)
+        if fast_path and s0 < 0:
+            att_s = sblock.copy()
+            cnt = cap
+            d_end = d[S].copy()
+        else:
+            # substep by substep, a robot stopped by a static object counts only once it got there
+            att_s = np.zeros(R, np.bool_)
+            if s0 < 0:
+                s0 = 0
+            cnt, d_end = _resolve(zs, d, s0, cap, live, disp, w, pair_add, sblock, first, S, two_r,
+                                  att_p, att_s, dmin)
+        # positions and contacts
+        for i in range(R):
+            z0[i, w] = zs[cnt[i], i]
+        for i in range(R):
+            for j in range(R):
+                t = att_p[i, j] or dmin[i, j] < two_r
+                new_p[w, i, j] = t and not contact_pair[i, j, w]
+                t = t or contact_pair[i, j, w]
+                contact_pair[i, j, w] = t and d_end[i, j] < two_r + release
+        g = dmin[0, 0]
+        for i in range(R):
+            for j in range(R):
+                g = _npmin(g, dmin[i, j])
+        gap[w] = g - two_r
+        if NS:
+            cl = _INF
+            first_cl = True
+            for i in range(R):
+                v = cm[0, i]
+                for n in range(1, cnt[i] + 1):
+                    v = _npmin(v, cm[n, i])
+                ts = v < radius or att_s[i]
+                new_s[w, i] = ts and not contact_static[i, w]
+                ts = ts or contact_static[i, w]
+                contact_static[i, w] = ts and cm[cnt[i], i] < radius + release
+                cl = v if first_cl else _npmin(cl, v)
+                first_cl = False
+            clearance[w] = cl - radius
+        else:
+            for i in range(R):
+                new_s[w, i] = False
+                contact_static[i, w] = False
+            clearance[w] = _INF
+        for i in range(R):
+            reached_now[w, i] = arrives[i] and cnt[i] >= acap[i]
+            hit = new_s[w, i]
+            touch = contact_static[i, w]
+            for j in range(R):
+                hit = hit or new_p[w, i, j]
+                touch = touch or contact_pair[i, j, w]
+            collided[w, i] = hit
+            in_contact[w, i] = touch
+
+
+@njit(cache=True)
+def _resolve(zs, d_all, s0, cap, live, disp, w, pair_add, sblock, first, S, two_r, att_p, att_s, dmin):
+    """Robot-robot blocking substep by substep for one world (``World._resolve``).
+
+    Updates ``att_p``, ``att_s`` and ``dmin`` in place; returns the moves made and the
+    pair distances at the end.
+    """
+    R = cap.shape[0]
+    cnt = np.empty(R, np.int64)
+    mover = np.empty(R, np.bool_)
+    for i in range(R):
+        cnt[i] = min(cap[i], s0)
+        mover[i] = live[i, w] and (disp[i, w].real != 0 or disp[i, w].imag != 0)
+        if sblock[i] and first[i] < s0:
+            att_s[i] = True
+    d_prev = d_all[s0].copy()
+    for i in range(R):
+        for j in range(R):
+            m = d_all[0, i, j]
+            for n in range(1, s0 + 1):
+                m = _npmin(m, d_all[n, i, j])
+            dmin[i, j] = m
+    moving = np.empty(R, np.bool_)
+    tc = np.empty(R, np.int64)
+    thr = np.empty((R, R))
+    d = np.empty((R, R))
+    hit_p = np.empty((R, R), np.bool_)
+    blame = np.empty((R, R), np.bool_)
+    hit = np.empty(R, np.bool_)
+    for _ in range(s0, S):
+        for i in range(R):
+            if sblock[i] and cnt[i] == first[i]:
+                att_s[i] = True
+            moving[i] = mover[i] and cnt[i] < cap[i]
+        for i in range(R):
+            for j in range(R):
+                thr[i, j] = _npmin(d_prev[i, j], two_r)
+        while True:
+            for i in range(R):
+                tc[i] = cnt[i] + (1 if moving[i] else 0)
+            any_hit = False
+            for i in range(R):
+                d[i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+                hit_p[i, i] = d[i, i] < thr[i, i]
+                any_hit = any_hit or hit_p[i, i]
+                for j in range(i + 1, R):
+                    dd = cabs(zs[tc[j], j].real - zs[tc[i], i].real, zs[tc[j], j].imag - zs[tc[i], i].imag)
+                    d[i, j] = dd + pair_add[i, j, w]
+                    d[j, i] = dd + pair_add[j, i, w]
+                    hit_p[i, j] = d[i, j] < thr[i, j]
+                    hit_p[j, i] = d[j, i] < thr[j, i]
+                    any_hit = any_hit or hit_p[i, j] or hit_p[j, i]
+            if not any_hit:
+                break
+            for i in range(R):
+                zc = zs[cnt[i], i]
+                for j in range(R):
+                    stay = cabs(zs[tc[j], j].real - zc.real, zs[tc[j], j].imag - zc.imag) + pair_add[i, j, w]
+                    blame[i, j] = d[i, j] < stay and hit_p[i, j]
+            any_blocked = False
+            for i in range(R):
+                h = False
+                for j in range(R):
+                    if blame[i, j] or (hit_p[i, j] and not (blame[i, j] or blame[j, i])):
+                        h = True
+                        break
+                hit[i] = h and moving[i]
+                any_blocked = any_blocked or hit[i]
+            if not any_blocked:
+                break
+            for i in range(R):
+                for j in range(R):
+                    att_p[i, j] = att_p[i, j] or hit_p[i, j]
+                moving[i] = moving[i] and not hit[i]
+        any_moving = False
+        for i in range(R):
+            any_moving = any_moving or moving[i]
+        if not any_moving:
+            for i in range(R):
+                if sblock[i] and cnt[i] == first[i]:
+                    att_s[i] = True
+            break
+        for i in range(R):
+            cnt[i] = tc[i]
+        for i in range(R):
+            for j in range(R):
+                d_prev[i, j] = d[i, j]
+                dmin[i, j] = _npmin(dmin[i, j], d[i, j])
+    return cnt, d_prev
+
+
+# --- evaluation terms ------------------------------------------------------------
+
+@njit(cache=True, parallel=True)
+def distances(z, goal, act, pair_valid, comm_range, obstacle_range, wall_a, wall_ab, wall_inv_l2,
+              wall_mask, obst_z, obst_radius, obst_mask, d_w, d_r, d_g):
+    """SPEC 3's d_w, d_r, d_g of every robot (``World.distances``), written (W, R)."""
+    R, W = z.shape
+    NW = wall_a.shape[0]
+    NO = obst_z.shape[0]
+    for w in prange(W):
+        for i in range(R):
+            zr, zi = z[i, w].real, z[i, w].imag
+            a = act[i, w]
+            sr = 0.0
+            for j in range(R):
+                v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
+                sr = v if j == 0 else sr + v
+            sw = 0.0
+            for n in range(NW):
+                ar = wall_a[n, w].real - zr
+                ai = wall_a[n, w].imag - zi
+                abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                t = _npmin(_npmax(t, 0.0), 1.0)
+                v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range) * (1.0 if wall_mask[n, w] else 0.0)
+                sw = v if n == 0 else sw + v
+            so = 0.0
+            for o in range(NO):
+                v = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi) - obst_radius[o, w]
+                v = _npmin(_npmax(v, 0.0), obstacle_range) * (1.0 if obst_mask[o, w] else 0.0)
+                so = v if o == 0 else so + v
+            dw = 0.0
+            if NW:
+                dw += sw
+            if NO:
+                dw += so
+            f = 1.0 if a else 0.0
+            d_w[w, i] = dw * f
+            d_r[w, i] = sr * f
+            d_g[w, i] = cabs(goal[i, w].real - zr, goal[i, w].imag - zi) * f
+
+
+@njit(cache=True, parallel=True)
+def robot_distance_sum(p_self, p_other, active, comm_range, out):
+    """(W, R): sum over the other active robots j of min(|p_self_i - p_other_j|, comm_range),
+    as :func:`locirl_hw.tables.learn.robot_distance_sum` computes it in numpy."""
+    W, R = active.shape
+    for w in prange(W):
+        v = np.empty(R)
+        for i in range(R):
+            for j in range(R):
+                dx = p_self[w, i, 0] - p_other[w, j, 0]
+                dy = p_self[w, i, 1] - p_other[w, j, 1]
+                dd = _npmin(math.sqrt(dx * dx + dy * dy), comm_range)
+                v[j] = dd if (active[w, j] and active[w, i] and i != j) else 0.0
+            out[w, i] = _pairwise8(v, R)

@@ -1,0 +1,180 @@
+"""The compiled world, decision inputs and layered pass give the numpy code's results bit for bit.
+
+Bit for bit is the point (module doc of :mod:`sim_bus.world_kernels`): the shipped
+tables were trained by the numpy code, and one last-bit difference changes a
+training stream for good.  Each test fails on a one-ulp difference anywhere.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from locirl_hw import encoding as enc
+from locirl_hw.observation import sensor_objects_batch
+from locirl_hw.params import PhysicalParams
+from locirl_hw.tables.curriculum import CURRICULA, sample_episode, write_episode
+from locirl_hw.tables.learn import TrainConfig, robot_distance_sum, train_layer
+from locirl_hw.tables.policy import BatchPolicy
+from locirl_hw.tables.policy_kernels import sensor_objects_rows
+from locirl_hw.tables.scores import N_SITUATIONS, ScoreTables
+from sim_bus.compiled_world import CompiledWorld
+from sim_bus.world import World
+from sim_bus.world_kernels import robot_distance_sum as robot_distance_sum_compiled
+
+P = PhysicalParams()
+SENSE = ("kind", "sender", "sender_id", "code", "speed", "distance")
+STEP = ("new_robot_contacts", "new_static_contacts", "collided", "in_contact", "reached_now",
+        "min_robot_gap", "min_static_clearance")
+
+
+def _curriculum_worlds(layer: int, n: int, seed: int, params: PhysicalParams = P):
+    cur = CURRICULA[layer]
+    out = []
+    for cls in (World, CompiledWorld):
+        rng = np.random.default_rng(seed)
+        w = cls(params, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+        for k in range(n):
+            write_episode(w, k, sample_episode(rng, cur, params.robot_radius), rng, layer == 0)
+        w.reset_contacts(np.ones(n, dtype=bool))
+        out.append(w)
+    return out
+
+
+def _crowded_worlds(n: int, robots: int, seed: int):
+    """Dense scenes: robots packed in 2.4 m, walls and discs across them, some robots inactive,
+    silent or already arrived, several headings (contacts and blocked moves every cycle)."""
+    out = []
+    for cls in (World, CompiledWorld):
+        rng = np.random.default_rng(seed)
+        w = cls(P, n, robots, n_walls=2, n_obstacles=2, seed=seed)
+        for k in range(n):
+            pts: list[np.ndarray] = []
+            while len(pts) < robots:
+                q = rng.uniform(-1.2, 1.2, 2)
+                if all(np.hypot(*(q - p)) > 2 * P.robot_radius + 0.01 for p in pts):
+                    pts.append(q)
+            w.pos[k] = pts
+            w.goal[k] = rng.uniform(-1.2, 1.2, (robots, 2))
+            w.motion_dir[k] = rng.integers(0, 8, robots)
+            w.heading[k] = rng.choice([0.0, 0.4, math.pi / 2, rng.uniform(-3, 3)], robots)
+            for m in range(2):
+                a = rng.uniform(-1.5, 1.5, 2)
+                w.walls[k, m] = (a, a + rng.uniform(-1.5, 1.5, 2))
+                w.obstacle_center[k, m] = rng.uniform(-1.5, 1.5, 2)
+                w.obstacle_radius[k, m] = rng.uniform(0.05, 0.3)
+            w.wall_mask[k] = rng.random(2) < 0.8
+            w.obstacle_mask[k] = rng.random(2) < 0.8
+            w.active[k] = rng.random(robots) < 0.9
+            w.transmitting[k] = rng.random(robots) < 0.9
+            w.reached[k] = rng.random(robots) < 0.05
+        out.append(w)
+    return out
+
+
+def _run_side_by_side(a: World, b: World, cycles: int, seed: int) -> tuple[int, int]:
+    rng = np.random.default_rng(seed)
+    events = reflections = 0
+    for t in range(cycles):
+        sa, sb = a.sense(), b.sense()
+        for f in SENSE:
+            assert np.array_equal(getattr(sa, f), getattr(sb, f)), (t, f)
+        for x, y in zip(a.distances(), b.distances()):
+            assert np.array_equal(x, y), t
+        beh = rng.integers(0, enc.N_BEHAVIOURS, (a.n_worlds, a.n_robots))
+        beh[rng.random(beh.shape) < 0.4] = enc.behaviour_index(0, 3)
+        ra, rb = a.step(beh), b.step(beh)
+        for f in STEP:
+            assert np.array_equal(getattr(ra, f), getattr(rb, f)), (t, f)
+        for name in ("pos", "reached", "speed", "motion_dir"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (t, name)
+        events += int(ra.collided.sum())
+        reflections += int((sa.kind == 1).sum())
+    return events, reflections
+
+
+@pytest.mark.parametrize("layer", [0, 1, 2, 3])
+def test_curriculum_batches_equal(layer):
+    a, b = _curriculum_worlds(layer, 96, seed=layer + 11)
+    events, reflections = _run_side_by_side(a, b, 60, seed=layer)
+    if layer:
+        assert events > 0 and reflections > 0  # the scenes did interact
+
+
+@pytest.mark.parametrize("fast_path", [True, False])
+def test_crowded_batches_equal(fast_path):
+    a, b = _crowded_worlds(40, 6, seed=3)
+    a.fast_path = b.fast_path = fast_path
+    events, reflections = _run_side_by_side(a, b, 50, seed=5)
+    assert events > 20 and reflections > 20
+
+
+def test_ir_loss_draws_equal():
+    lossy = dataclasses.replace(P, ir_loss=0.2)
+    a, b = _curriculum_worlds(3, 80, seed=4, params=lossy)
+    _run_side_by_side(a, b, 20, seed=1)
+    assert a.rng.random() == b.rng.random()
+
+
+def test_decision_inputs_and_robot_distance_sum_equal():
+    a, b = _curriculum_worlds(3, 80, seed=8)
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        s = b.sense()
+        idx = np.nonzero(b.active & (rng.random(b.active.shape) < 0.7))
+        objs = np.empty((idx[0].size, 8), dtype=np.int64)
+        sensor_objects_rows(s.kind, s.code, s.speed, b.motion_dir, idx[0], idx[1], objs)
+        assert np.array_equal(objs, sensor_objects_batch(s.kind, s.code, s.speed, b.motion_dir)[idx])
+        then = b.pos.copy()
+        b.step(rng.integers(0, 32, b.active.shape))
+        out = np.empty(b.active.shape)
+        robot_distance_sum_compiled(then, b.pos, b.active, P.comm_range, out)
+        assert np.array_equal(out, robot_distance_sum(then, b.pos, b.active, P.comm_range))
+
+
+def test_compiled_pass_equals_numpy_pass_with_the_same_draws():
+    rng = np.random.default_rng(3)
+    scores = (rng.random((N_SITUATIONS, 32)) * 100).astype(np.float32)
+    scores[rng.random(scores.shape) < 0.3] = 0
+    scores[rng.random(N_SITUATIONS) < 0.05] = 0  # all-zero rows: roulette stops
+    visited = rng.random(N_SITUATIONS) < 0.7
+    fields = ("behaviour", "b_goal", "goal_rows", "single_rows", "single_b", "group_rows", "group_b", "final_rows")
+    for explore, usable, greedy, eps in itertools.product([None, 0, 1, 2, 3], [1, 2, 3, 4], [False, True],
+                                                          [0.0, 0.05]):
+        n = int(rng.integers(1, 300))
+        goal, speed = rng.integers(0, 8, n), rng.integers(0, 4, n)
+        objs = rng.integers(-1, 33, (n, 8))
+        objs[rng.random((n, 8)) < 0.6] = -1
+        out = []
+        for compiled in (False, True):
+            policy = BatchPolicy(scores, visited, usable_layers=usable, explore_layer=explore, epsilon=eps,
+                                 compiled=compiled)
+            policy.explore_greedy = greedy
+            draws = np.random.default_rng(7)
+            fwd = policy.forward(goal, speed, objs, draws)
+            out.append((fwd, draws.random()))
+        (f0, r0), (f1, r1) = out
+        for f in fields:
+            assert np.array_equal(getattr(f0, f), getattr(f1, f)), (explore, usable, greedy, eps, f)
+        assert r0 == r1, (explore, usable, greedy, eps)  # the same draws were made
+
+
+def _digest(tables: ScoreTables) -> str:
+    return hashlib.sha1(tables.scores.tobytes() + tables.visited.tobytes()).hexdigest()
+
+
+@pytest.mark.parametrize("layer", [1, 3])
+def test_training_runs_equal(layer):
+    results = []
+    for compiled in (False, True):
+        tables = ScoreTables.fresh()
+        cfg = TrainConfig(n_worlds=48, compiled=compiled)
+        rng = np.random.default_rng(5)
+        st = train_layer(tables, CURRICULA[layer], 12_000, cfg, rng)
+        results.append((_digest(tables), st.steps, st.robot_cycles, st.collisions, st.reached, rng.random()))
+    assert results[0] == results[1]
+    assert results[0][3] > 0  # the run had collisions to learn from
