@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from locirl_hw import encoding as enc
 from locirl_hw.observation import Reception
 from locirl_hw.params import N_CHANNELS
 
@@ -45,15 +44,15 @@ class CompiledWorld(World):
         W, R, NO = self.n_worlds, self.n_robots, self.n_obstacles
         z = self._z
         d, walls, discs = self._statics_args()
-        # sectors need arctan2: computed by numpy as World.sense computes them (module doc
-        # of world_kernels), for every pair and every disc centre
+        # bearings need arctan2: computed by numpy as World.sense computes them (module doc of
+        # world_kernels), for every pair and every disc centre; the kernel takes their sectors
         dz = z[None, :, :] - z[:, None, :]
-        chan = enc.sectors_of_angles(np.arctan2(dz.imag, dz.real) - self._heading[:, None, :])
+        bearing = np.arctan2(dz.imag, dz.real)
         if NO:
             rc = self._obstacle_z[None, :, :] - z[:, None, :]
-            csec = enc.sectors_of_angles(np.arctan2(rc.imag, rc.real) - self._heading[:, None, :])
+            obst_bearing = np.arctan2(rc.imag, rc.real)
         else:
-            csec = np.zeros((R, 0, W), np.int64)
+            obst_bearing = np.zeros((R, 0, W))
         edges = self._edges()[:, :, 0, :] if (self.n_walls or NO) else np.zeros((R, 9, W), np.complex128)
         shape = (W, R, N_CHANNELS)
         kind = np.empty(shape, np.int8)
@@ -62,8 +61,8 @@ class CompiledWorld(World):
         code = np.empty(shape, np.int64)
         speed = np.empty(shape, np.int64)
         distance = np.empty(shape)
-        kernels.sense(z, self._active, self._transmitting, chan, self._motion_dir, self._speed, self._robot_id,
-                      p.comm_range, p.obstacle_range, d["rad2"], *discs, csec, *walls, edges,
+        kernels.sense(z, self._active, self._transmitting, bearing, self._heading, self._motion_dir, self._speed,
+                      self._robot_id, p.comm_range, p.obstacle_range, d["rad2"], *discs, obst_bearing, *walls, edges,
                       kind, sender, sender_id, code, speed, distance)
         if p.ir_loss > 0.0:
             drop = self.rng.random((W, R, N_CHANNELS)) < p.ir_loss

@@ -41,6 +41,7 @@ from numba.core import types
 from numba.extending import intrinsic
 
 _INF = math.inf
+_SECTOR = 2.0 * math.pi / 8  # encoding.SECTOR
 
 
 @intrinsic
@@ -105,6 +106,12 @@ def _npmin(a, b):
     return a if a <= b else b
 
 
+@njit(cache=True, inline="always")
+def _sector(angle):
+    """``encoding.sectors_of_angles`` of one body-frame angle."""
+    return np.int64(math.floor(angle / _SECTOR + 0.5)) % 8
+
+
 @njit(cache=True)
 def _pairwise8(v, n):
     """numpy's sum of ``v[:n]`` along a contiguous axis (its pairwise blocks, n <= 128)."""
@@ -135,16 +142,16 @@ def _pairwise8(v, n):
 # --- sensing ---------------------------------------------------------------------
 
 @njit(cache=True, parallel=True)
-def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, obstacle_range,
-          rad2, obst_z, obst_radius, obst_mask, csec,
+def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, comm_range, obstacle_range,
+          rad2, obst_z, obst_radius, obst_mask, obst_bearing,
           wall_a, wall_ab, wall_inv_l2, wall_add, wall_mask, edges,
           kind, sender, sender_id, code, speed_out, distance):
     """Receptions and reflections of every channel of every robot (``World.sense`` without loss).
 
     Inputs in the world's storage layout (world index last): ``z`` (R, W) positions,
-    ``chan`` (R, R, W) the channel of robot i that holds the bearing to j, ``rad2``
-    (R + NO, W) squared radii of the bodies that block a line of sight, ``csec``
-    (R, NO, W) the channel holding each disc centre, ``edges`` (R, 9, W) conjugated
+    ``bearing`` (R, R, W) the world-frame ``arctan2`` of p_j - p_i, ``heading`` (R, W),
+    ``rad2`` (R + NO, W) squared radii of the bodies that block a line of sight,
+    ``obst_bearing`` (R, NO, W) that of each disc centre, ``edges`` (R, 9, W) conjugated
     edge rays, walls as start, vector, 1/length^2, 0/inf mask (NW, W).  Outputs
     (W, R, 8), written in full.
     """
@@ -187,6 +194,8 @@ def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, o
                         if lb == i or lb == j:
                             continue
                         r2 = rad2[lb, w]
+                        if r2 == 0.0:  # not a body (inactive robot, masked disc): across < 0 never holds
+                            continue
                         if lb < R:
                             br_, bi_ = z[lb, w].real - zir, z[lb, w].imag - zii
                         else:
@@ -209,7 +218,7 @@ def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, o
                                     break
                     if blocked:
                         continue
-                    k = chan[i, j, w]
+                    k = _sector(bearing[i, j, w] - heading[i, w])
                     if dist < best_d[k]:
                         best_d[k] = dist
                         best_j[k] = j
@@ -219,7 +228,7 @@ def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, o
                     kind[w, i, k] = 2
                     sender[w, i, k] = j
                     sender_id[w, i, k] = robot_id[j, w]
-                    code[w, i, k] = (chan[j, i, w] - motion_dir[j, w]) % 8
+                    code[w, i, k] = (_sector(bearing[j, i, w] - heading[j, w]) - motion_dir[j, w]) % 8
                     speed_out[w, i, k] = speed[j, w]
                     distance[w, i, k] = best_d[k]
                 else:
@@ -277,7 +286,7 @@ def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, o
                         ci = obst_z[o, w].imag - zii
                         rad = obst_radius[o, w]
                         dist = cabs(cr, ci)
-                        direct = dist - rad if csec[i, o, w] == k else _INF
+                        direct = dist - rad if _sector(obst_bearing[i, o, w] - heading[i, w]) == k else _INF
                         along0 = cmul_re(e0r, e0i, cr, ci)
                         acr0 = cmul_im(e0r, e0i, cr, ci)
                         disc0 = rad * rad - acr0 * acr0
@@ -306,6 +315,9 @@ def sense(z, act, transmitting, chan, motion_dir, speed, robot_id, comm_range, o
 def _clearances(zr, zi, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w, out):
     """Distances from one centre to every wall and disc edge (+ the 0/inf mask), into ``out``."""
     for n in range(NW):
+        if add[i, n, w] != 0.0:  # inf (masked or robot inactive): a finite distance + inf
+            out[n] = add[i, n, w]
+            continue
         ar = wall_a[n, w].real - zr
         ai = wall_a[n, w].imag - zi
         abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
@@ -313,9 +325,24 @@ def _clearances(zr, zi, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radiu
         t = _npmin(_npmax(t, 0.0), 1.0)
         out[n] = cabs(t * abr + ar, t * abi + ai) + add[i, n, w]
     for o in range(NO):
+        if add[i, NW + o, w] != 0.0:
+            out[NW + o] = add[i, NW + o, w]
+            continue
         c = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi)
         c -= obst_radius[o, w]
         out[NW + o] = c + add[i, NW + o, w]
+
+
+@njit(cache=True, inline="always")
+def _robot_clearances(zs, i, still, S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, w, c):
+    """Clearances of robot ``i`` at every point of its trajectory into ``c`` (S+1, R, NS)."""
+    for n in range(S + 1):
+        if n > 0 and still:
+            for s in range(NW + NO):
+                c[n, i, s] = c[0, i, s]
+        else:
+            _clearances(zs[n, i].real, zs[n, i].imag, NW, NO, wall_a, wall_ab, wall_inv_l2,
+                        obst_z, obst_radius, add, i, w, c[n, i])
 
 
 @njit(cache=True, inline="always")
@@ -354,22 +381,27 @@ def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
             if not live[i, w]:
                 continue
             gr, gi = goal[i, w].real, goal[i, w].imag
-            for n in range(S + 1):
+            last = 0 if disp[i, w].real == 0 and disp[i, w].imag == 0 else S  # one point: test it once
+            for n in range(last + 1):
                 if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
                     arrives[i] = True
                     cap[i] = n
                     break
         acap = cap.copy()
         _trajectory(z0, disp, cap, w, S, zs)
+        # a robot whose trajectory is one point (no move, or arrived where it stands): whatever
+        # is computed from its place is the same at every substep, computed once
+        still = np.empty(R, np.bool_)
+        for i in range(R):
+            still[i] = cap[i] == 0 or (disp[i, w].real == 0 and disp[i, w].imag == 0)
         cm = np.empty((S + 1, R))
         sblock = np.zeros(R, np.bool_)
         first = np.full(R, S, np.int64)
         if NS:
             c = np.empty((S + 1, R, NS))
-            for n in range(S + 1):
-                for i in range(R):
-                    _clearances(zs[n, i].real, zs[n, i].imag, NW, NO, wall_a, wall_ab, wall_inv_l2,
-                                obst_z, obst_radius, static_add, i, w, c[n, i])
+            for i in range(R):
+                _robot_clearances(zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius,
+                                  static_add, w, c)
             blocked_any = False
             for i in range(R):
                 for n in range(S):
@@ -387,10 +419,11 @@ def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
                     sblock[i] = first[i] < acap[i]
                     cap[i] = min(acap[i], first[i])
                 _trajectory(z0, disp, cap, w, S, zs)
-                for n in range(S + 1):
-                    for i in range(R):
-                        _clearances(zs[n, i].real, zs[n, i].imag, NW, NO, wall_a, wall_ab, wall_inv_l2,
-                                    obst_z, obst_radius, static_add, i, w, c[n, i])
+                for i in range(R):
+                    if cap[i] != acap[i]:  # only a shortened trajectory moved
+                        still[i] = still[i] or cap[i] == 0
+                        _robot_clearances(zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z,
+                                          obst_radius, static_add, w, c)
             for n in range(S + 1):
                 for i in range(R):
                     m = c[n, i, 0]
@@ -399,10 +432,19 @@ def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
                     cm[n, i] = m
         # robot pairs along the capped trajectories
         d = np.empty((S + 1, R, R))
-        for n in range(S + 1):
-            for i in range(R):
+        for i in range(R):
+            for n in range(S + 1):
                 d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
-                for j in range(i + 1, R):
+            for j in range(i + 1, R):
+                if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
+                    for n in range(S + 1):
+                        d[n, i, j] = d[n, j, i] = pair_add[i, j, w]
+                    continue
+                for n in range(S + 1):
+                    if n > 0 and still[i] and still[j]:
+                        d[n, i, j] = d[0, i, j]
+                        d[n, j, i] = d[0, j, i]
+                        continue
                     # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
                     dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
                     d[n, i, j] = dd + pair_add[i, j, w]
@@ -527,6 +569,10 @@ def _resolve(zs, d_all, s0, cap, live, disp, w, pair_add, sblock, first, S, two_
                 hit_p[i, i] = d[i, i] < thr[i, i]
                 any_hit = any_hit or hit_p[i, i]
                 for j in range(i + 1, R):
+                    if pair_add[i, j, w] != 0.0:
+                        d[i, j] = d[j, i] = pair_add[i, j, w]
+                        hit_p[i, j] = hit_p[j, i] = False  # inf < thr never holds
+                        continue
                     dd = cabs(zs[tc[j], j].real - zs[tc[i], i].real, zs[tc[j], j].imag - zs[tc[i], i].imag)
                     d[i, j] = dd + pair_add[i, j, w]
                     d[j, i] = dd + pair_add[j, i, w]
@@ -538,8 +584,11 @@ def _resolve(zs, d_all, s0, cap, live, disp, w, pair_add, sblock, first, S, two_
             for i in range(R):
                 zc = zs[cnt[i], i]
                 for j in range(R):
+                    if not hit_p[i, j]:
+                        blame[i, j] = False
+                        continue
                     stay = cabs(zs[tc[j], j].real - zc.real, zs[tc[j], j].imag - zc.imag) + pair_add[i, j, w]
-                    blame[i, j] = d[i, j] < stay and hit_p[i, j]
+                    blame[i, j] = d[i, j] < stay
             any_blocked = False
             for i in range(R):
                 h = False
@@ -587,21 +636,30 @@ def distances(z, goal, act, pair_valid, comm_range, obstacle_range, wall_a, wall
             a = act[i, w]
             sr = 0.0
             for j in range(R):
-                v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
+                if pair_valid[i, j, w] == 0.0:
+                    v = 0.0  # a finite distance times 0
+                else:
+                    v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
                 sr = v if j == 0 else sr + v
             sw = 0.0
             for n in range(NW):
-                ar = wall_a[n, w].real - zr
-                ai = wall_a[n, w].imag - zi
-                abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
-                t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
-                t = _npmin(_npmax(t, 0.0), 1.0)
-                v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range) * (1.0 if wall_mask[n, w] else 0.0)
+                if not wall_mask[n, w]:
+                    v = 0.0
+                else:
+                    ar = wall_a[n, w].real - zr
+                    ai = wall_a[n, w].imag - zi
+                    abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                    t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                    t = _npmin(_npmax(t, 0.0), 1.0)
+                    v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range)
                 sw = v if n == 0 else sw + v
             so = 0.0
             for o in range(NO):
-                v = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi) - obst_radius[o, w]
-                v = _npmin(_npmax(v, 0.0), obstacle_range) * (1.0 if obst_mask[o, w] else 0.0)
+                if not obst_mask[o, w]:
+                    v = 0.0
+                else:
+                    v = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi) - obst_radius[o, w]
+                    v = _npmin(_npmax(v, 0.0), obstacle_range)
                 so = v if o == 0 else so + v
             dw = 0.0
             if NW:

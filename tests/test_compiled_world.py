@@ -178,3 +178,66 @@ def test_training_runs_equal(layer):
         results.append((_digest(tables), st.steps, st.robot_cycles, st.collisions, st.reached, rng.random()))
     assert results[0] == results[1]
     assert results[0][3] > 0  # the run had collisions to learn from
+
+
+def test_shorter_decides_as_numpy_even_at_the_limit():
+    from locirl_hw.tables.curriculum import _shorter
+
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        v = rng.normal(0, 1.5, 2)
+        exact = float(np.linalg.norm(v))
+        for limit in (exact, np.nextafter(exact, 0), np.nextafter(exact, 9), exact * 1.1, exact * 0.9,
+                      float(rng.uniform(0, 3))):
+            assert _shorter(float(v[0]), float(v[1]), limit) == bool(np.linalg.norm(v) < limit)
+
+
+def test_clear_of_static_decides_as_numpy():
+    from locirl_hw.tables.curriculum import _clear_of_static, _static_floats
+
+    def reference(p, walls, obstacles, margin):  # the numpy expressions the sampler used
+        for a, b in walls:
+            d = b - a
+            t = min(1.0, max(0.0, float(np.dot(p - a, d) / np.dot(d, d))))
+            if np.linalg.norm(p - a - t * d) < margin:
+                return False
+        for c, r in obstacles:
+            if np.linalg.norm(p - c) < r + margin:
+                return False
+        return True
+
+    rng = np.random.default_rng(2)
+    clear = blocked = 0
+    for _ in range(2000):
+        walls = [(rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2)) for _ in range(int(rng.integers(0, 3)))]
+        obstacles = [(rng.uniform(-2, 2, 2), float(rng.uniform(0.1, 0.4))) for _ in range(int(rng.integers(0, 3)))]
+        margin = 0.35
+        p = rng.uniform(-2, 2, 2)
+        if walls and rng.random() < 0.3:  # exactly at the margin from a wall's end
+            a = walls[0][0]
+            p = a + margin * np.array([1.0, 0.0])
+        ref = reference(p, walls, obstacles, margin)
+        wf, of = _static_floats(walls, obstacles)
+        assert _clear_of_static((float(p[0]), float(p[1])), wf, of, margin) == ref
+        clear += ref
+        blocked += not ref
+    assert clear > 100 and blocked > 100
+
+
+def test_accumulated_ratios_equal():
+    from locirl_hw.tables.learn_kernels import accumulate_ratios
+
+    rng = np.random.default_rng(4)
+    scores = (rng.random((5000, 32)) * rng.choice([1.0, 1e3, 1e-3], (5000, 1))).astype(np.float32)
+    scores[rng.random(scores.shape) < 0.4] = 0
+    scores[:50] = 0  # all-zero rows
+    avg = np.zeros((3000, 32), np.float32)
+    ref = None
+    for _ in range(3):
+        rows = scores[1000:4000]
+        tot = rows.sum(axis=1, keepdims=True)
+        ratio = np.divide(rows, tot, out=np.zeros_like(rows), where=tot > 0)
+        ref = ratio if ref is None else ref + ratio
+        accumulate_ratios(scores, 1000, avg)
+        scores[rng.integers(0, 5000, 500), rng.integers(0, 32, 500)] *= np.float32(1.7)
+    assert np.array_equal(avg, ref)

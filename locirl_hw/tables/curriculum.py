@@ -48,66 +48,110 @@ def _unit(a: float) -> np.ndarray:
     return np.array([math.cos(a), math.sin(a)])
 
 
-def _clear_of_static(p: np.ndarray, walls: list, obstacles: list, margin: float) -> bool:
-    for a, b in walls:
-        d = b - a
-        t = min(1.0, max(0.0, float(np.dot(p - a, d) / np.dot(d, d))))
-        if np.linalg.norm(p - a - t * d) < margin:
+def _shorter(dx: float, dy: float, limit: float) -> bool:
+    """``np.linalg.norm((dx, dy)) < limit`` decided exactly as numpy decides it.
+
+    numpy's norm (a dot product) and ``sqrt(dx*dx + dy*dy)`` can differ in the last bit;
+    the decision only differs within that of ``limit``, where numpy decides.  The sampler
+    runs this ~10^5 times a second, and must give the episodes numpy gives (the shipped
+    tables' training stream)."""
+    n = math.sqrt(dx * dx + dy * dy)
+    if abs(n - limit) > 1e-9:
+        return n < limit
+    return bool(np.linalg.norm(np.array([dx, dy])) < limit)
+
+
+def _clear_of_static(p: tuple[float, float], walls: list, obstacles: list, margin: float) -> bool:
+    """Is point ``p`` at least ``margin`` from every wall segment and disc (float tuples)?"""
+    px, py = p
+    for ax, ay, dx, dy, dd in walls:
+        rx, ry = px - ax, py - ay
+        t = min(1.0, max(0.0, (rx * dx + ry * dy) / dd))
+        ex, ey = rx - t * dx, ry - t * dy
+        n = math.sqrt(ex * ex + ey * ey)
+        if abs(n - margin) <= 1e-9:  # within rounding of the margin: numpy's own expression decides
+            a, d, q = np.array([ax, ay]), np.array([dx, dy]), np.array([px, py])
+            t = min(1.0, max(0.0, float(np.dot(q - a, d) / np.dot(d, d))))
+            if np.linalg.norm(q - a - t * d) < margin:
+                return False
+        elif n < margin:
             return False
-    for c, r in obstacles:
-        if np.linalg.norm(p - c) < r + margin:
+    for cx, cy, r in obstacles:
+        if _shorter(px - cx, py - cy, r + margin):
             return False
     return True
+
+
+def _static_floats(walls: list, obstacles: list) -> tuple[list, list]:
+    """Walls as (ax, ay, dx, dy, |d|^2) and discs as (cx, cy, r), plain floats."""
+    w = []
+    for a, b in walls:
+        d = b - a
+        w.append((float(a[0]), float(a[1]), float(d[0]), float(d[1]), float(np.dot(d, d))))
+    return w, [(float(c[0]), float(c[1]), float(r)) for c, r in obstacles]
 
 
 def _place_robots(rng: np.random.Generator, n: int, centre: np.ndarray, walls: list, obstacles: list,
                   radius: float, spread: tuple[float, float], tries: int = 60):
     """Starts and goals of ``n`` robots whose straight paths pass near ``centre``."""
-    starts: list[np.ndarray] = []
-    goals: list[np.ndarray] = []
+    starts: list[tuple[float, float]] = []
+    goals: list[tuple[float, float]] = []
     margin = radius + 0.15
+    apart = 2 * radius + 0.25
+    cx, cy = float(centre[0]), float(centre[1])
+    walls_f, obstacles_f = _static_floats(walls, obstacles)
+    # plain floats, the same operations in the same order as numpy's element-wise ones
     for _ in range(n):
         for _ in range(tries):
             a = rng.uniform(0, 2 * math.pi)
             r_s = rng.uniform(*spread)
             r_g = rng.uniform(*spread)
-            s = centre + r_s * _unit(a) + rng.normal(0, 0.3, 2)
-            g = centre - r_g * _unit(a + rng.normal(0, 0.5)) + rng.normal(0, 0.3, 2)
-            if np.linalg.norm(g - s) < 1.0:
+            ns = rng.normal(0, 0.3, 2)
+            s = (cx + r_s * math.cos(a) + float(ns[0]), cy + r_s * math.sin(a) + float(ns[1]))
+            b = a + rng.normal(0, 0.5)
+            ng = rng.normal(0, 0.3, 2)
+            g = (cx - r_g * math.cos(b) + float(ng[0]), cy - r_g * math.sin(b) + float(ng[1]))
+            if _shorter(g[0] - s[0], g[1] - s[1], 1.0):
                 continue
-            if any(np.linalg.norm(s - o) < 2 * radius + 0.25 for o in starts):
+            if any(_shorter(s[0] - o[0], s[1] - o[1], apart) for o in starts):
                 continue
-            if any(np.linalg.norm(g - o) < 2 * radius + 0.25 for o in goals):
+            if any(_shorter(g[0] - o[0], g[1] - o[1], apart) for o in goals):
                 continue
-            if not (_clear_of_static(s, walls, obstacles, margin)
-                    and _clear_of_static(g, walls, obstacles, margin)):
+            if not (_clear_of_static(s, walls_f, obstacles_f, margin)
+                    and _clear_of_static(g, walls_f, obstacles_f, margin)):
                 continue
             starts.append(s)
             goals.append(g)
             break
-    return starts, goals
+    return [np.array(p) for p in starts], [np.array(p) for p in goals]
 
 
 def _scatter_robots(rng: np.random.Generator, n: int, centre: np.ndarray, side: float, walls: list,
                     obstacles: list, radius: float, tries: int = 60):
     """Starts and goals of ``n`` robots scattered over a square (paths cross anywhere)."""
-    starts: list[np.ndarray] = []
-    goals: list[np.ndarray] = []
+    starts: list[tuple[float, float]] = []
+    goals: list[tuple[float, float]] = []
     margin = radius + 0.15
+    cx, cy = float(centre[0]), float(centre[1])
+    walls_f, obstacles_f = _static_floats(walls, obstacles)
     for _ in range(n):
         for _ in range(tries):
-            s = centre + rng.uniform(-side / 2, side / 2, 2)
-            g = centre + rng.uniform(-side / 2, side / 2, 2)
-            if np.linalg.norm(g - s) < 1.0:
+            us = rng.uniform(-side / 2, side / 2, 2)
+            ug = rng.uniform(-side / 2, side / 2, 2)
+            s = (cx + float(us[0]), cy + float(us[1]))
+            g = (cx + float(ug[0]), cy + float(ug[1]))
+            if _shorter(g[0] - s[0], g[1] - s[1], 1.0):
                 continue
-            if any(np.linalg.norm(s - o) < 0.8 for o in starts) or any(np.linalg.norm(g - o) < 0.8 for o in goals):
+            if any(_shorter(s[0] - o[0], s[1] - o[1], 0.8) for o in starts) or \
+                    any(_shorter(g[0] - o[0], g[1] - o[1], 0.8) for o in goals):
                 continue
-            if not (_clear_of_static(s, walls, obstacles, margin) and _clear_of_static(g, walls, obstacles, margin)):
+            if not (_clear_of_static(s, walls_f, obstacles_f, margin)
+                    and _clear_of_static(g, walls_f, obstacles_f, margin)):
                 continue
             starts.append(s)
             goals.append(g)
             break
-    return starts, goals
+    return [np.array(p) for p in starts], [np.array(p) for p in goals]
 
 
 def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float):
@@ -154,7 +198,9 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
                 c = mid + rng.uniform(-0.5, 0.5) * _unit(w_a)
                 half = rng.uniform(0.2, 0.5)
             walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
-        if not all(_clear_of_static(p, walls, obstacles, radius + 0.15) for p in starts + goals):
+        walls_f, obstacles_f = _static_floats(walls, obstacles)
+        if not all(_clear_of_static((float(p[0]), float(p[1])), walls_f, obstacles_f, radius + 0.15)
+                   for p in starts + goals):
             walls.clear()
             obstacles.clear()
     else:

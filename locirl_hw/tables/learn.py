@@ -53,6 +53,7 @@ from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
 from .policy import BatchPolicy
+from .learn_kernels import accumulate_ratios
 from .policy_kernels import sensor_objects_rows
 from .scores import LAYERS, ScoreTables
 
@@ -401,10 +402,15 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     avg_n = 0
     while stats.steps < steps:
         if stats.steps >= avg_from and tick % 10 == 0:
-            layer_scores = scores[layer_rows]
-            tot = layer_scores.sum(axis=1, keepdims=True)
-            ratio = np.divide(layer_scores, tot, out=np.zeros_like(layer_scores), where=tot > 0)
-            avg_sum = ratio if avg_sum is None else avg_sum + ratio
+            if cfg.compiled:
+                if avg_sum is None:
+                    avg_sum = np.zeros((n_rows, enc.N_BEHAVIOURS), dtype=np.float32)
+                accumulate_ratios(scores, first, avg_sum)
+            else:
+                layer_scores = scores[layer_rows]
+                tot = layer_scores.sum(axis=1, keepdims=True)
+                ratio = np.divide(layer_scores, tot, out=np.zeros_like(layer_scores), where=tot > 0)
+                avg_sum = ratio if avg_sum is None else avg_sum + ratio
             avg_n += 1
         if stats.steps >= next_check:
             checkpoint()
