@@ -174,6 +174,10 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
                 side[i, n] = s * (1.0 if wall_mask[n, w] else 0.0)
         best_d = np.empty(8)
         best_j = np.empty(8, np.int64)
+        wall_cand = np.empty(NW, np.bool_)
+        disc_cand = np.empty(NO, np.bool_)
+        o_dist = np.empty(NO)
+        o_sec = np.empty(NO, np.int64)
         for i in range(R):
             zir, zii = z[i, w].real, z[i, w].imag
             for k in range(8):
@@ -238,7 +242,11 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
                     code[w, i, k] = 0
                     speed_out[w, i, k] = 0
                     distance[w, i, k] = _INF
-            # reflections: walls only for a robot near some wall line (broad phase), discs always
+            # reflections: walls only for a robot near some wall line (broad phase), discs always.
+            # Only objects that can be within range are evaluated: a wall whose line, a disc whose
+            # nearest point is beyond obstacle_range (with a margin far above rounding) gives a
+            # distance beyond it on every channel, which never reflects and never wins the minimum
+            # of a reflecting channel
             if not (act[i, w] and transmitting[i, w]):
                 continue
             near = False
@@ -246,47 +254,62 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
                 line2 = side[i, n] * side[i, n]
                 line2 *= wall_inv_l2[n, w]
                 line2 += wall_add[n, w]
+                wall_cand[n] = line2 <= range2 * (1.0 + 1e-9) + 1e-12
                 if line2 <= range2:
                     near = True
+            n_cand = 0
+            for n in range(NW):
+                wall_cand[n] = wall_cand[n] and near
+                n_cand += wall_cand[n]
+            for o in range(NO):
+                cr = obst_z[o, w].real - zir
+                ci = obst_z[o, w].imag - zii
+                o_dist[o] = cabs(cr, ci)
+                disc_cand[o] = obst_mask[o, w] and o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
+                n_cand += disc_cand[o]
+                o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
+            if n_cand == 0:
+                continue
             for k in range(8):
                 if best_j[k] >= 0:
                     continue
                 rd = _INF
-                if near:
-                    e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
-                    e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
-                    for n in range(NW):
-                        ar, ai = rar[i, n], rai[i, n]
-                        abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
-                        bbr, bbi = ar + abr, ai + abi
-                        t_proj = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
-                        lo_a = cmul_im(e0r, e0i, ar, ai)
-                        lo_b = cmul_im(e0r, e0i, bbr, bbi)
-                        up_a = cmul_im(e1r, e1i, ar, ai)
-                        up_b = cmul_im(e1r, e1i, bbr, bbi)
-                        t_lo = lo_a / (lo_a - lo_b)
-                        t_up = up_a / (up_a - up_b)
-                        lo = _npmax(t_lo if lo_a < 0 else 0.0, t_up if up_a > 0 else 0.0)
-                        hi = _npmin(t_lo if lo_b < 0 else 1.0, t_up if up_b > 0 else 1.0)
-                        lo = _npmax(lo, 0.0)
-                        hi = _npmin(hi, 1.0)
-                        if lo > hi:
-                            d = _INF
-                        else:
-                            t = _npmin(_npmax(t_proj, lo), hi)
-                            d = cabs(ar + t * abr, ai + t * abi)
-                        d += wall_add[n, w]
-                        rd = _npmin(rd, d)
+                e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
+                e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
+                for n in range(NW):
+                    if not wall_cand[n]:
+                        continue
+                    ar, ai = rar[i, n], rai[i, n]
+                    abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                    bbr, bbi = ar + abr, ai + abi
+                    t_proj = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                    lo_a = cmul_im(e0r, e0i, ar, ai)
+                    lo_b = cmul_im(e0r, e0i, bbr, bbi)
+                    up_a = cmul_im(e1r, e1i, ar, ai)
+                    up_b = cmul_im(e1r, e1i, bbr, bbi)
+                    t_lo = lo_a / (lo_a - lo_b)
+                    t_up = up_a / (up_a - up_b)
+                    lo = _npmax(t_lo if lo_a < 0 else 0.0, t_up if up_a > 0 else 0.0)
+                    hi = _npmin(t_lo if lo_b < 0 else 1.0, t_up if up_b > 0 else 1.0)
+                    lo = _npmax(lo, 0.0)
+                    hi = _npmin(hi, 1.0)
+                    if lo > hi:
+                        d = _INF
+                    else:
+                        t = _npmin(_npmax(t_proj, lo), hi)
+                        d = cabs(ar + t * abr, ai + t * abi)
+                    d += wall_add[n, w]
+                    rd = _npmin(rd, d)
                 if NO:
                     do = _INF
-                    e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
-                    e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
                     for o in range(NO):
+                        if not disc_cand[o]:
+                            continue
                         cr = obst_z[o, w].real - zir
                         ci = obst_z[o, w].imag - zii
                         rad = obst_radius[o, w]
-                        dist = cabs(cr, ci)
-                        direct = dist - rad if _sector(obst_bearing[i, o, w] - heading[i, w]) == k else _INF
+                        dist = o_dist[o]
+                        direct = dist - rad if o_sec[o] == k else _INF
                         along0 = cmul_re(e0r, e0i, cr, ci)
                         acr0 = cmul_im(e0r, e0i, cr, ci)
                         disc0 = rad * rad - acr0 * acr0
@@ -300,7 +323,6 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
                         d = _npmin(direct, _npmin(entry0, entry1))
                         if dist < rad:
                             d = 0.0
-                        d += 0.0 if obst_mask[o, w] else _INF
                         do = _npmin(do, d)
                     rd = _npmin(rd, do)
                 if rd <= obstacle_range:

@@ -48,6 +48,12 @@ def _unit(a: float) -> np.ndarray:
     return np.array([math.cos(a), math.sin(a)])
 
 
+def _choose(rng: np.random.Generator, options: list):
+    """``rng.choice(options)`` with the same draw (one ``integers(0, len)``, tested), without
+    the list-to-array conversion that made it the sampler's costliest line."""
+    return options[int(rng.integers(0, len(options)))]
+
+
 def _shorter(dx: float, dy: float, limit: float) -> bool:
     """``np.linalg.norm((dx, dy)) < limit`` decided exactly as numpy decides it.
 
@@ -173,14 +179,16 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
         if kind < 0.55:  # a second robot on a conflicting course through the middle of the path
             frac = rng.uniform(0.3, 0.7)
             meet = s + frac * (g - s)
-            b = a + rng.choice([math.pi, math.pi, rng.uniform(0.5, 2 * math.pi - 0.5), 0.0])
+            b = a + _choose(rng, [math.pi, math.pi, rng.uniform(0.5, 2 * math.pi - 0.5), 0.0])
             travel = frac * length * rng.uniform(0.6, 1.6)
             s2 = meet - travel * _unit(b)
             g2 = meet + rng.uniform(1.0, 2.5) * _unit(b)
             if b % (2 * math.pi) == a % (2 * math.pi):  # same way: the other one starts ahead, slower
                 s2 = s + rng.uniform(0.6, 1.2) * _unit(a)
                 g2 = g + 0.5 * _unit(a)
-            if np.linalg.norm(s2 - s) >= 2 * radius + 0.2 and np.linalg.norm(g2 - g) >= 2 * radius + 0.2:
+            apart = 2 * radius + 0.2
+            if not _shorter(float(s2[0] - s[0]), float(s2[1] - s[1]), apart) and \
+                    not _shorter(float(g2[0] - g[0]), float(g2[1] - g[1]), apart):
                 starts.append(s2)
                 goals.append(g2)
         elif kind < 0.8:  # a disc obstacle on or near the path
@@ -189,7 +197,7 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
         else:  # a wall beside or across the path
             mid = s + rng.uniform(0.3, 0.7) * (g - s)
             if rng.random() < 0.6:
-                off = rng.uniform(0.25, 0.7) * rng.choice([-1, 1])
+                off = rng.uniform(0.25, 0.7) * _choose(rng, [-1, 1])
                 w_a = a + rng.normal(0, 0.25)
                 c = mid + off * _unit(a + math.pi / 2)
                 half = rng.uniform(0.5, 2.0)
@@ -229,24 +237,29 @@ def write_episode(world, w: int, episode, rng: np.random.Generator, random_motio
     """Write one sampled episode into world ``w`` (padding robots, walls, obstacles off)."""
     starts, goals, headings, walls, obstacles = episode
     n = len(starts)
+    R = world.n_robots
     world.active[w] = False
     world.reached[w] = False
     world.speed[w] = 0
     world.time[w] = 0.0
     world.active[w, :n] = True
-    for i in range(n):
-        world.pos[w, i] = starts[i]
-        world.goal[w, i] = goals[i]
-        world.heading[w, i] = headings[i]
-        d = goals[i] - starts[i]
-        if random_motion:
+    # park inactive robots far away so that nothing ever meets them
+    pos = np.empty((R, 2))
+    pos[n:] = 1e6 + np.arange(R - n)[:, None] * 10.0
+    goal = pos.copy()
+    if n:
+        pos[:n] = starts
+        goal[:n] = goals
+        world.heading[w, :n] = headings
+    world.pos[w] = pos
+    world.goal[w] = goal
+    if random_motion:
+        for i in range(n):  # one draw of each per robot, in this order
             world.motion_dir[w, i] = int(rng.integers(0, enc.N_DIRECTIONS))
             world.speed[w, i] = int(rng.integers(0, enc.N_SPEEDS))
-        else:
-            world.motion_dir[w, i] = enc.sector_of_angle(math.atan2(d[1], d[0]) - headings[i])
-    # park inactive robots far away so that nothing ever meets them
-    world.pos[w, n:] = 1e6 + np.arange(world.n_robots - n)[:, None] * 10.0
-    world.goal[w, n:] = world.pos[w, n:]
+    elif n:
+        world.motion_dir[w, :n] = [enc.sector_of_angle(math.atan2(goal[i, 1] - pos[i, 1], goal[i, 0] - pos[i, 0])
+                                                       - headings[i]) for i in range(n)]
     world.wall_mask[w] = False
     for k, (a, b) in enumerate(walls):
         world.walls[w, k, 0] = a

@@ -53,7 +53,7 @@ from ..observation import Reception, goal_sectors_batch, sensor_objects_batch
 from ..params import LearningParams, PhysicalParams
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
 from .policy import BatchPolicy
-from .learn_kernels import accumulate_ratios
+from .learn_kernels import accumulate_ratios, apply_updates
 from .policy_kernels import sensor_objects_rows
 from .scores import LAYERS, ScoreTables
 
@@ -370,6 +370,8 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     p_dr = np.zeros(shape)
     p_dg = np.zeros(shape)
     tick = 0
+    upd_acc = np.zeros(scores.shape[0]) if cfg.compiled else None  # apply_updates' scratch
+    upd_count = np.zeros(scores.shape[0], dtype=np.int64) if cfg.compiled else None
     still = np.zeros((cfg.n_worlds, cur.n_robots), dtype=np.int64)  # cycles stood still short of the goal
     polish_from = int(steps * (1.0 - cfg.polish))
     _, first, n_rows = LAYERS[cur.layer]
@@ -442,14 +444,17 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             rr = rows_then[w_i, r_i, c_i]
             bb = p_b[slot][w_i, r_i]
             ee = e[w_i, r_i].astype(np.float32)
-            if cfg.baseline_rate > 0:
+            if cfg.compiled:
+                apply_updates(scores, baseline, rr, bb, ee, cfg.baseline_rate, upd_acc, upd_count)
+            elif cfg.baseline_rate > 0:
                 adv = ee - baseline[rr]
                 # mean advantage per row: many robots share a row in one cycle
                 uniq, inv, cnt = np.unique(rr, return_inverse=True, return_counts=True)
                 baseline[uniq] += cfg.baseline_rate * (np.bincount(inv, weights=adv) / cnt).astype(np.float32)
                 ee = adv
-            np.add.at(scores, (rr, bb), ee)
-            np.maximum.at(scores, (rr, bb), 0.0)
+            if not cfg.compiled:
+                np.add.at(scores, (rr, bb), ee)
+                np.maximum.at(scores, (rr, bb), 0.0)
         # record this cycle's decisions in the slot just freed
         rows = fwd.rows_of_layer(cur.layer)  # (N, k)
         used = rows >= 0
@@ -478,7 +483,9 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         n_steps = int(used.any(axis=1).sum())
         stats.steps += n_steps
         stats.robot_cycles += int(deciding.sum())
-        stats.collisions += int(np.triu(result.new_robot_contacts, 1).sum() + result.new_static_contacts.sum())
+        # robot contacts are symmetric with an empty diagonal: each pair counted twice
+        stats.collisions += int(np.count_nonzero(result.new_robot_contacts)) // 2 + \
+            int(np.count_nonzero(result.new_static_contacts))
         stats.reached += int(result.reached_now.sum())
         bar.update(n_steps)
 

@@ -40,3 +40,38 @@ def accumulate_ratios(scores, first, avg_sum):
         else:
             for c in range(32):
                 avg_sum[r, c] += np.float32(0.0)
+
+
+@njit(cache=True)
+def apply_updates(scores, baseline, rows, behaviours, e, rate, acc, count):
+    """The score update of one cycle, as the trainer's numpy code makes it.
+
+    ``rows``/``behaviours``/``e`` (float32): the evaluated look-ups in order.  With
+    ``rate`` > 0 (reinforcement comparison) each ``e`` becomes its advantage
+    ``e - baseline[row]`` and every row's baseline moves by ``rate`` times the mean
+    advantage of the row's look-ups (numpy: ``np.unique`` + ``np.bincount``, float64 sums
+    in order, the mean rounded to float32 and scaled in float32).  Then all the adds
+    (``np.add.at``: in order, float32), then the clamp at 0 (``np.maximum.at``).
+    ``acc`` (float64) and ``count`` (int64), one entry per row, must be zero and are
+    left zero (scratch that spares a sort).
+    """
+    n = rows.shape[0]
+    adv = np.empty(n, np.float32)
+    for k in range(n):
+        adv[k] = e[k] - baseline[rows[k]] if rate > 0 else e[k]
+    if rate > 0:
+        for k in range(n):
+            acc[rows[k]] += np.float64(adv[k])
+            count[rows[k]] += 1
+        r32 = np.float32(rate)
+        for k in range(n):
+            r = rows[k]
+            if count[r]:
+                baseline[r] = baseline[r] + r32 * np.float32(acc[r] / count[r])
+                acc[r] = 0.0
+                count[r] = 0
+    for k in range(n):
+        scores[rows[k], behaviours[k]] += adv[k]
+    for k in range(n):
+        if scores[rows[k], behaviours[k]] < 0:
+            scores[rows[k], behaviours[k]] = np.float32(0.0)
