@@ -241,3 +241,19 @@ def test_accumulated_ratios_equal():
         accumulate_ratios(scores, 1000, avg)
         scores[rng.integers(0, 5000, 500), rng.integers(0, 32, 500)] *= np.float32(1.7)
     assert np.array_equal(avg, ref)
+
+
+def test_the_draws_the_sampler_makes_in_one_call_are_numpys():
+    """The sampler batches uniform/normal/choice draws; numpy must make them from the same bits."""
+    for seed in range(300):
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        lo, hi = 0.8, 2.0
+        first = [a.uniform(0, 2 * math.pi), a.uniform(lo, hi), a.uniform(lo, hi)]
+        first += list(a.normal(0, 0.3, 2)) + [a.normal(0, 0.5)] + list(a.normal(0, 0.3, 2))
+        first.append(a.choice([math.pi, math.pi, 0.3, 0.0]))
+        u = b.random(3)
+        z = b.standard_normal(5)
+        second = [0.0 + (2 * math.pi - 0.0) * u[0], lo + (hi - lo) * u[1], lo + (hi - lo) * u[2]]
+        second += [0.0 + 0.3 * z[0], 0.0 + 0.3 * z[1], 0.0 + 0.5 * z[2], 0.0 + 0.3 * z[3], 0.0 + 0.3 * z[4]]
+        second.append([math.pi, math.pi, 0.3, 0.0][int(b.integers(0, 4))])
+        assert first == second and a.random() == b.random()

@@ -107,16 +107,21 @@ def _place_robots(rng: np.random.Generator, n: int, centre: np.ndarray, walls: l
     cx, cy = float(centre[0]), float(centre[1])
     walls_f, obstacles_f = _static_floats(walls, obstacles)
     # plain floats, the same operations in the same order as numpy's element-wise ones
+    lo, span = float(spread[0]), float(spread[1]) - float(spread[0])
     for _ in range(n):
         for _ in range(tries):
-            a = rng.uniform(0, 2 * math.pi)
-            r_s = rng.uniform(*spread)
-            r_g = rng.uniform(*spread)
-            ns = rng.normal(0, 0.3, 2)
-            s = (cx + r_s * math.cos(a) + float(ns[0]), cy + r_s * math.sin(a) + float(ns[1]))
-            b = a + rng.normal(0, 0.5)
-            ng = rng.normal(0, 0.3, 2)
-            g = (cx - r_g * math.cos(b) + float(ng[0]), cy - r_g * math.sin(b) + float(ng[1]))
+            # the draws of uniform(0, 2 pi), uniform(*spread) twice, normal(0, 0.3, 2),
+            # normal(0, 0.5), normal(0, 0.3, 2), in that order, made in two calls: numpy's
+            # uniform is low + (high - low) * next_double and its normal loc + scale * z, with
+            # the same bit-generator draws (tested); the calls were the sampler's cost
+            u0, u1, u2 = rng.random(3).tolist()
+            z0, z1, z2, z3, z4 = rng.standard_normal(5).tolist()
+            a = 0.0 + (2 * math.pi - 0.0) * u0
+            r_s = lo + span * u1
+            r_g = lo + span * u2
+            s = (cx + r_s * math.cos(a) + (0.0 + 0.3 * z0), cy + r_s * math.sin(a) + (0.0 + 0.3 * z1))
+            b = a + (0.0 + 0.5 * z2)
+            g = (cx - r_g * math.cos(b) + (0.0 + 0.3 * z3), cy - r_g * math.sin(b) + (0.0 + 0.3 * z4))
             if _shorter(g[0] - s[0], g[1] - s[1], 1.0):
                 continue
             if any(_shorter(s[0] - o[0], s[1] - o[1], apart) for o in starts):
@@ -140,12 +145,13 @@ def _scatter_robots(rng: np.random.Generator, n: int, centre: np.ndarray, side: 
     margin = radius + 0.15
     cx, cy = float(centre[0]), float(centre[1])
     walls_f, obstacles_f = _static_floats(walls, obstacles)
+    low = -side / 2
+    span = side / 2 - low
     for _ in range(n):
         for _ in range(tries):
-            us = rng.uniform(-side / 2, side / 2, 2)
-            ug = rng.uniform(-side / 2, side / 2, 2)
-            s = (cx + float(us[0]), cy + float(us[1]))
-            g = (cx + float(ug[0]), cy + float(ug[1]))
+            u0, u1, u2, u3 = rng.random(4).tolist()  # uniform(-side/2, side/2, 2) twice (see above)
+            s = (cx + (low + span * u0), cy + (low + span * u1))
+            g = (cx + (low + span * u2), cy + (low + span * u3))
             if _shorter(g[0] - s[0], g[1] - s[1], 1.0):
                 continue
             if any(_shorter(s[0] - o[0], s[1] - o[1], 0.8) for o in starts) or \
