@@ -20,7 +20,62 @@ from .world import Sensing, StepResult, World
 
 
 class CompiledWorld(World):
-    """A :class:`World` whose sensing, motion and evaluation terms are compiled kernels."""
+    """A :class:`World` whose sensing, motion and evaluation terms are compiled kernels.
+
+    Its derived arrays and edge rays are also kept up to date world by world: the trainer
+    writes a new episode into a few worlds of the batch nearly every cycle, and the numpy
+    world recomputes them for the whole batch whenever any world changed.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._kept_derived = None  # (copies of the inputs, the derived arrays)
+        self._kept_edges = None  # (copy of the headings, the edge rays)
+
+    def _changed_worlds(self, now: tuple, kept: list) -> np.ndarray:
+        """Indices of the worlds whose columns differ between ``now`` and ``kept`` (at least two
+        when any: numpy's loops over a single column could broadcast differently)."""
+        W = self.n_worlds
+        changed = np.zeros(W, dtype=bool)
+        for x, y in zip(now, kept):
+            if x.size:
+                changed |= (x != y).reshape(-1, W).any(axis=0)
+        cols = np.flatnonzero(changed)
+        if cols.size == 1 and W > 1:
+            cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < W else [cols[0] - 1, cols[0]])
+        return cols
+
+    def _derived(self) -> dict:
+        now = (self._active, self._wall_mask, self._walls_z, self._obstacle_mask, self._obstacle_radius)
+        if self._kept_derived is None:
+            out = self._derive(*now, self._obstacle_z)
+            self._kept_derived = ([x.copy() for x in now], out)
+            return out
+        kept, out = self._kept_derived
+        cols = self._changed_worlds(now, kept)
+        if cols.size:
+            part = self._derive(*(x[..., cols] for x in now), self._obstacle_z[..., cols])
+            for name in ("pair_add", "pair_valid", "act", "rad2"):
+                out[name][..., cols] = part[name]
+            if out["walls"] is not None:  # the statics share the walls' first three arrays
+                for full, sub in zip(out["walls"], part["walls"]):
+                    full[..., cols] = sub
+            if out["statics"] is not None:  # [3] and [4] are the state's own arrays
+                out["statics"][5][..., cols] = part["statics"][5]
+            for x, y in zip(now, kept):
+                y[..., cols] = x[..., cols]
+        return out
+
+    def _edges(self) -> np.ndarray:
+        if self._kept_edges is None:
+            self._kept_edges = (self._heading.copy(), self._edge_rays(self._heading))
+            return self._kept_edges[1]
+        kept, ce = self._kept_edges
+        cols = self._changed_worlds((self._heading,), [kept])
+        if cols.size:
+            ce[..., cols] = self._edge_rays(self._heading[:, cols])
+            kept[:, cols] = self._heading[:, cols]
+        return ce
 
     def _statics_args(self):
         """Walls and discs as the kernels take them (empty (0, W) arrays when there are none)."""

@@ -243,7 +243,7 @@ class World:
         self._ii = np.arange(R)[:, None, None]  # (R, 1, 1)
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
         self._i_rw = (np.arange(R) * R * W)[:, None, None]  # (R, 1, 1): row i of an (R, R, W) array
-        self._heading_cache = (None, None, None)  # heading, exp(1j heading), conj edges
+        self._heading_cache = (None, None, None)  # heading bytes, unused, conj edges
         self._cache = None  # see _derived
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
@@ -269,28 +269,34 @@ class World:
         cache = self._cache
         if cache is not None and cache[0] == key:
             return cache[1]
+        out = self._derive(self._active, self._wall_mask, self._walls_z, self._obstacle_mask,
+                           self._obstacle_radius, self._obstacle_z)
+        self._cache = (key, out)
+        return out
+
+    def _derive(self, act, wall_mask, walls_z, obstacle_mask, obstacle_radius, obstacle_z) -> dict:
+        """:meth:`_derived` of the given inputs (the state's arrays, or some worlds' columns of them:
+        every expression is element-wise along the world axis)."""
         p = self.params
-        act = self._active
         ok = act[:, None, :] & act[None, :, :]
         ok &= self._not_eye
         out = {"pair_add": np.where(ok, 0.0, _INF), "pair_valid": ok.astype(np.float64),
                "act": act.astype(np.float64), "walls": None, "statics": None}
         if self.n_walls:
-            a = self._walls_z[:, 0, :].copy()
-            ab = self._walls_z[:, 1, :] - a
+            a = walls_z[:, 0, :].copy()
+            ab = walls_z[:, 1, :] - a
             out["walls"] = (a, ab, geo.inverse_square_length(ab),
-                            np.where(self._wall_mask, 0.0, _INF))
+                            np.where(wall_mask, 0.0, _INF))
         if self.n_walls or self.n_obstacles:
-            mask = np.concatenate([self._wall_mask, self._obstacle_mask], axis=0)  # (NS, W)
+            mask = np.concatenate([wall_mask, obstacle_mask], axis=0)  # (NS, W)
             add = np.where(act[:, None, :] & mask[None, :, :], 0.0, _INF)  # (R, NS, W)
             wp = out["walls"] or (None, None, None, None)
-            out["statics"] = (wp[0], wp[1], wp[2], self._obstacle_z, self._obstacle_radius, add)
+            out["statics"] = (wp[0], wp[1], wp[2], obstacle_z, obstacle_radius, add)
         rad2 = np.where(act, p.robot_radius ** 2, 0.0)
         if self.n_obstacles:
             rad2 = np.concatenate(
-                [rad2, np.where(self._obstacle_mask, self._obstacle_radius ** 2, 0.0)])
+                [rad2, np.where(obstacle_mask, obstacle_radius ** 2, 0.0)])
         out["rad2"] = rad2
-        self._cache = (key, out)
         return out
 
     def _clearance(self, z: np.ndarray, st) -> np.ndarray:
@@ -318,14 +324,18 @@ class World:
     def _edges(self) -> np.ndarray:
         """(R, 9, 1, W) conjugated world-frame unit vectors of every robot's edge rays
         (cached while ``heading`` does not change)."""
-        h, eh, ce = self._heading_cache
+        h, _, ce = self._heading_cache
         key = self._heading.tobytes()
         if h != key:
             h = key
-            eh = np.exp(1j * self._heading)
-            ce = (np.conj(eh)[:, None, :] * self._e9)[:, :, None, :]
-            self._heading_cache = (h, eh, ce)
+            ce = self._edge_rays(self._heading)
+            self._heading_cache = (h, None, ce)
         return ce
+
+    def _edge_rays(self, heading: np.ndarray) -> np.ndarray:
+        """(R, 9, 1, W') conjugated edge rays of robots with ``heading`` (R, W')."""
+        eh = np.exp(1j * heading)
+        return (np.conj(eh)[:, None, :] * self._e9)[:, :, None, :]
 
     # --- sensing ---------------------------------------------------------------
 

@@ -76,10 +76,19 @@ def _crowded_worlds(n: int, robots: int, seed: int):
     return out
 
 
-def _run_side_by_side(a: World, b: World, cycles: int, seed: int) -> tuple[int, int]:
+def _run_side_by_side(a: World, b: World, cycles: int, seed: int, layer: int | None = None) -> tuple[int, int]:
+    """Sense, evaluate and step both batches alike and compare everything; with ``layer``, new
+    episodes of that curriculum are written into one or a few worlds now and then, as the
+    trainer does (the compiled world updates its derived arrays world by world)."""
     rng = np.random.default_rng(seed)
     events = reflections = 0
     for t in range(cycles):
+        if layer is not None and t % 5 == 4:
+            for w in rng.choice(a.n_worlds, int(rng.choice([1, 3])), replace=False):
+                ep = sample_episode(rng, CURRICULA[layer], P.robot_radius)
+                for world in (a, b):
+                    write_episode(world, int(w), ep, np.random.default_rng(t), layer == 0)
+                    world.reset_contacts(np.arange(a.n_worlds) == w)
         sa, sb = a.sense(), b.sense()
         for f in SENSE:
             assert np.array_equal(getattr(sa, f), getattr(sb, f)), (t, f)
@@ -100,7 +109,7 @@ def _run_side_by_side(a: World, b: World, cycles: int, seed: int) -> tuple[int, 
 @pytest.mark.parametrize("layer", [0, 1, 2, 3])
 def test_curriculum_batches_equal(layer):
     a, b = _curriculum_worlds(layer, 96, seed=layer + 11)
-    events, reflections = _run_side_by_side(a, b, 60, seed=layer)
+    events, reflections = _run_side_by_side(a, b, 60, seed=layer, layer=layer)
     if layer:
         assert events > 0 and reflections > 0  # the scenes did interact
 
@@ -257,3 +266,33 @@ def test_the_draws_the_sampler_makes_in_one_call_are_numpys():
         second += [0.0 + 0.3 * z[0], 0.0 + 0.3 * z[1], 0.0 + 0.5 * z[2], 0.0 + 0.3 * z[3], 0.0 + 0.3 * z[4]]
         second.append([math.pi, math.pi, 0.3, 0.0][int(b.integers(0, 4))])
         assert first == second and a.random() == b.random()
+
+
+def test_derived_arrays_and_edge_rays_follow_direct_writes_world_by_world():
+    a, b = _crowded_worlds(30, 5, seed=9)
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        for w in rng.choice(30, int(rng.choice([1, 2, 5])), replace=False):
+            what = rng.integers(0, 6)
+            for world in (a, b):  # the same write into both
+                r = np.random.default_rng(int(w) * 100 + int(what))
+                if what == 0:
+                    world.active[w] = r.random(5) < 0.7
+                elif what == 1:
+                    world.wall_mask[w] = r.random(2) < 0.5
+                elif what == 2:
+                    world.walls[w, 0] = r.uniform(-2, 2, (2, 2))
+                elif what == 3:
+                    world.obstacle_mask[w] = r.random(2) < 0.5
+                elif what == 4:
+                    world.obstacle_radius[w] = r.uniform(0.05, 0.4, 2)
+                else:
+                    world.heading[w] = r.uniform(-3, 3, 5)
+        da, db = a._derived(), b._derived()
+        for name in ("pair_add", "pair_valid", "act", "rad2"):
+            assert np.array_equal(da[name], db[name]), name
+        for x, y in zip(da["walls"], db["walls"]):
+            assert np.array_equal(x, y)
+        for x, y in zip(da["statics"], db["statics"]):
+            assert np.array_equal(x, y)
+        assert np.array_equal(a._edges(), b._edges())
