@@ -204,7 +204,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                       polish=args.polish, checkpoints=args.checkpoints, candidates=args.candidates,
                       average=args.average, validation_episodes=args.validation_episodes,
                       stall_cycles=args.stall_cycles, shield=args.shield, restarts=args.restarts,
-                      sidestep=not args.no_sidestep, wall_follow=not args.no_wall_follow)
+                      sidestep=not args.no_sidestep, wall_follow=not args.no_wall_follow,
+                      compiled=not args.numpy)
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)
     meta = TableMeta(physical=cfg.physical.to_dict(), learning=cfg.learning.to_dict(), seed=cfg.seed,
                      steps_per_layer=list(steps), trainer={"layers": [s.as_dict() for s in stats],
@@ -420,6 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train behind the deployed shield: a move it forbids is executed as a stop")
     t.add_argument("--robot-credit", choices=("own", "total"), default=train_defaults.robot_credit,
                    help="dd_r from the robot's own move only, or the whole change (SPEC 3 literally)")
+    t.add_argument("--numpy", action="store_true",
+                   help="numpy only, without the compiled kernels (the same tables bit for bit, ~3x slower)")
     t.set_defaults(func=cmd_train)
 
     tb = sub.add_parser("tables", help="inspect table files")

@@ -296,3 +296,18 @@ def test_derived_arrays_and_edge_rays_follow_direct_writes_world_by_world():
         for x, y in zip(da["statics"], db["statics"]):
             assert np.array_equal(x, y)
         assert np.array_equal(a._edges(), b._edges())
+
+
+def test_curriculum_with_validations_equal():
+    """Checkpoints and candidates validate greedy rollouts (the deployed rules: ranging,
+    shield, wall following, parked robots) on both paths too."""
+    from locirl_hw.tables.learn import train
+
+    out = []
+    for compiled in (False, True):
+        cfg = TrainConfig(steps_per_layer=(500, 3000, 3000, 3000), n_worlds=16, checkpoints=2, candidates=2,
+                          validation_episodes=8, compiled=compiled)
+        tables, stats = train(cfg)
+        out.append((_digest(tables), [s.validation for s in stats]))
+    assert out[0] == out[1]
+    assert any(v for v in out[0][1])  # validations ran

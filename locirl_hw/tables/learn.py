@@ -269,7 +269,8 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
             sender = np.where(robot, held[1], -1).reshape(-1, enc.N_DIRECTIONS)
             standing = standing_counts(standing, sender, held[3].reshape(-1, enc.N_DIRECTIONS))
             parked = parked_sensors(standing[rows], sender[rows], world.motion_dir[idx])
-        fwd = policy.forward(*decision_inputs(world, sensing, idx, polar), rng, stalled, view, shield_objs,
+        fwd = policy.forward(*decision_inputs(world, sensing, idx, polar, policy.compiled), rng, stalled, view,
+                             shield_objs,
                              None if follow is None else follow[rows], polar[1], world.params.obstacle_range,
                              parked)
         behaviour[idx] = fwd.behaviour
@@ -286,13 +287,15 @@ def greedy_rollout(world, policy: BatchPolicy, cycles: np.ndarray, rng: np.rando
 
 
 def episode_world(episodes: list, cur: LayerCurriculum, phys: PhysicalParams, rng: np.random.Generator,
-                  seed: int = 0):
-    """A batch of worlds (:class:`sim_bus.world.World`, shaped by ``cur``) holding ``episodes``
-    (from :func:`curriculum.sample_episode`), one per world, contacts reset."""
+                  seed: int = 0, compiled: bool = True):
+    """A batch of worlds (:class:`sim_bus.compiled_world.CompiledWorld`, or with ``compiled``
+    False :class:`sim_bus.world.World`; shaped by ``cur``) holding ``episodes`` (from
+    :func:`curriculum.sample_episode`), one per world, contacts reset."""
     from sim_bus.compiled_world import CompiledWorld  # the trainer drives the simulator's world model
+    from sim_bus.world import World
 
     n = len(episodes)
-    world = CompiledWorld(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+    world = (CompiledWorld if compiled else World)(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
     for w, ep in enumerate(episodes):
         write_episode(world, w, ep, rng, False)
     world.reset_contacts(np.ones(n, dtype=bool))
@@ -301,7 +304,8 @@ def episode_world(episodes: list, cur: LayerCurriculum, phys: PhysicalParams, rn
 
 def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, episodes: list,
              phys: PhysicalParams, seed: int = 0, unstick_after: int = UNSTICK_AFTER,
-             shield: bool = True, sidestep: bool = True, wall_follow: bool = True) -> dict:
+             shield: bool = True, sidestep: bool = True, wall_follow: bool = True,
+             compiled: bool = True) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
     As deployed: a robot that has stood still ``unstick_after`` cycles draws among its
@@ -314,8 +318,9 @@ def validate(scores: np.ndarray, visited: np.ndarray, cur: LayerCurriculum, epis
     """
     n = len(episodes)
     rng = np.random.default_rng(seed)
-    world = episode_world(episodes, cur, phys, rng, seed)
-    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield, sidestep=sidestep)
+    world = episode_world(episodes, cur, phys, rng, seed, compiled)
+    policy = BatchPolicy(scores, visited, usable_layers=cur.layer + 1, shield=shield, sidestep=sidestep,
+                         compiled=compiled)
     robots = int(world.active.sum())
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, unstick_after,
                                   wall_follow=wall_follow)
@@ -394,7 +399,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             candidate = scores.copy()
             candidate[layer_rows] = 1000.0 * avg_sum / avg_n
         v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, sidestep=cfg.sidestep,
-                     wall_follow=cfg.wall_follow)
+                     wall_follow=cfg.wall_follow, compiled=cfg.compiled)
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
@@ -570,7 +575,7 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
             st = train_layer(cand, cur, cfg.steps_per_layer[layer], cfg,
                              np.random.default_rng([cfg.seed, layer, k]), progress, c_base, c_vis)
             v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed, sidestep=cfg.sidestep,
-                         wall_follow=cfg.wall_follow)
+                         wall_follow=cfg.wall_follow, compiled=cfg.compiled)
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
                 best = (v["score"], k, cand, c_base, c_vis, st)
@@ -597,7 +602,7 @@ def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
         v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed,
-                     sidestep=cfg.sidestep, wall_follow=cfg.wall_follow)
+                     sidestep=cfg.sidestep, wall_follow=cfg.wall_follow, compiled=cfg.compiled)
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], k, t, stats)
