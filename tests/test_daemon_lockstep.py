@@ -205,6 +205,39 @@ def test_locis_silent_zero_command_within_two_cycles_then_recovery(rigs):
     assert EmcyCode.ERROR_RESET in [e.error_code for e in s.emcy]
 
 
+def test_cycles_without_a_decision_are_told_to_the_controller(rigs):
+    """SAFE_STOP cycles call the controller's ``skip`` (its consecutive-cycle counts must not
+    bridge the outage); decisions resume after recovery."""
+    from locirl_hw.controllers.rules import RuleController
+
+    class Spy(RuleController):
+        def __init__(self):
+            super().__init__()
+            self.log: list[str] = []
+
+        def decide(self, obs):
+            self.log.append("decide")
+            return super().decide(obs)
+
+        def skip(self):
+            self.log.append("skip")
+            super().skip()
+
+    rig = rigs("skip", goal=(10.0, 0.0))
+    spy = Spy()
+    rig.daemon = RobotDaemon(rig.config, controller=spy)
+    rig.start()
+    rig.warm_up()
+    decided = spy.log.count("decide")
+    assert decided >= 1 and "skip" not in spy.log[-decided:]
+    for _ in range(4):
+        rig.fake.step(locis=False)  # the second silent cycle is SAFE_STOP
+    assert spy.log[-3:] == ["skip"] * 3
+    for _ in range(4):
+        s = rig.fake.step()
+    assert s.heartbeat.state is RuntimeState.ACTIVE and spy.log[-1] == "decide"
+
+
 def test_stale_encoders_stop_the_robot(rigs):
     rig = rigs("stale", goal=(10.0, 0.0)).start()
     moving = speeds(rig.warm_up())

@@ -230,6 +230,27 @@ def test_a_robot_standing_for_long_on_the_way_is_gone_round_like_a_disc():
     assert all(off.decide(_standing_robot_ahead()).behaviour == enc.STOP for _ in range(2 * PARKED_CYCLES))
 
 
+def test_a_skipped_cycle_starts_the_parked_count_again():
+    """The daemon skips decisions in SAFE_STOP/FAULT: a robot received standing before and after
+    an outage has not been seen standing without a break."""
+    from locirl_hw.tables.scores import ScoreTables
+
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    t.scores[:, enc.STOP] = 10.0
+    first = max(PARKED_CYCLES, NO_PROGRESS_CYCLES + 1)
+    ctl = LayeredController(t, unstick_after=0)
+    for _ in range(first - 2):
+        assert not ctl.decide(_standing_robot_ahead()).trace["following"]
+    ctl.skip()
+    seen = [ctl.decide(_standing_robot_ahead()).trace["following"] for _ in range(first + 2)]
+    assert not any(seen[:first - 1]) and seen[-1]  # counted from the skip on, then gone round
+    assert ctl._still == len(seen) and ctl._standing == {2: len(seen)}
+    ctl.skip()
+    assert ctl._still == 0 and ctl._standing == {} and ctl._prev_channels is None
+
+
 def test_a_lost_frame_does_not_start_a_parked_robots_count_again():
     from locirl_hw.observation import ChannelReport, Observation, Reception
     from locirl_hw.tables.scores import ScoreTables

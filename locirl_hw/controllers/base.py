@@ -43,6 +43,11 @@ class Controller(Protocol):
     def decide(self, obs: Observation) -> Decision:
         """Choose the behaviour for the coming cycle."""
 
+    def skip(self) -> None:
+        """Optional: a cycle passed without a decision (the daemon in SAFE_STOP or FAULT): what
+        the controller counts or holds from one cycle to the next must start again, since the
+        cycles it saw are no longer consecutive."""
+
     def settle(self) -> None:
         """Optional: work that :meth:`decide` put off until its command is out (the daemon
         calls it right after sending the command; decisions must not depend on it being called)."""

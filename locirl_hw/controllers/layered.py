@@ -169,6 +169,18 @@ class LayeredController:
         self._follow = OneRobotFollower()
         self._standing = {}
 
+    def skip(self) -> None:
+        """A cycle without a decision (the daemon in SAFE_STOP or FAULT): the counts of
+        consecutive cycles (own standing, robots received standing: parked), the receptions
+        held over one lost frame and the ranging (it follows robots cycle by cycle) start
+        again; the draws and the wall-following side are kept."""
+        self._still = 0
+        self._standing = {}
+        self._prev_channels = None
+        self._ranging.reset()
+        self._slots.clear()
+        self._pending = None
+
     def neighbour_estimates(self) -> list[tuple[int, float, float, float]]:
         """Where the ranging puts the robots it tracks: (sender ID, x, y, range spread m), (x, y)
         in the goal frame (body axes, origin at the goal), for telemetry."""

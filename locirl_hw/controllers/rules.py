@@ -61,6 +61,11 @@ class RuleController:
         self._last_channels = None
         self._last_action = IGNORE
 
+    def skip(self) -> None:
+        """A cycle without a decision: the next one decides afresh (unchanged data would
+        otherwise keep the speed the robot had while stopped, 0)."""
+        self._last_channels = None
+
     def decide(self, obs: Observation) -> Decision:
         if obs.channels == self._last_channels and self._last_action != IGNORE:
             # unchanged data: keep the current motion

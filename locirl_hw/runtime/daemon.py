@@ -216,6 +216,7 @@ class RobotDaemon:
         self.controller = controller if controller is not None else build_controller(config)
         #: optional in the Controller protocol: work a decision may put off until the command is out
         self._settle = getattr(self.controller, "settle", None)
+        self._skip = getattr(self.controller, "skip", None)
         self.log, self._log_handler = open_logger(f"locirl.runtime.{config.name}", config.log,
                                                   config.log_level)
         self.stats = LoopStats()
@@ -631,6 +632,8 @@ class RobotDaemon:
                 self.speed, self.behaviour = 0, None
                 setpoint = Setpoint(self.motion_dir, 0, brake=True)
                 self.counters.safe_stop_cycles += 1
+                if self._skip is not None:
+                    self._skip()  # its consecutive-cycle counts must not bridge the gap
             elif goal is None:
                 self.speed, self.behaviour = 0, None
                 setpoint = Setpoint(self.motion_dir, 0)
