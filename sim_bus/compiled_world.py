@@ -22,6 +22,12 @@ from .world import Sensing, StepResult, World
 class CompiledWorld(World):
     """A :class:`World` whose sensing, motion and evaluation terms are compiled kernels.
 
+    Equal to the numpy world bit for bit where :func:`sim_bus.world_kernels.matches_numpy`
+    holds (numpy's FMA loops; the trainer checks it and falls back to numpy), for finite
+    states (a NaN the numpy world would carry into a sum or a minimum can come out finite
+    here) and, for wall reflections, in batches of more than ``dense_robots`` robots
+    (module doc of :mod:`sim_bus.world_kernels`).
+
     Its derived arrays and edge rays are also kept up to date world by world: the trainer
     writes a new episode into a few worlds of the batch nearly every cycle, and the numpy
     world recomputes them for the whole batch whenever any world changed.
@@ -33,13 +39,22 @@ class CompiledWorld(World):
         self._kept_edges = None  # (copy of the headings, the edge rays)
 
     def _changed_worlds(self, now: tuple, kept: list) -> np.ndarray:
-        """Indices of the worlds whose columns differ between ``now`` and ``kept`` (at least two
-        when any: numpy's loops over a single column could broadcast differently)."""
+        """Indices of the worlds whose columns differ, bit for bit (-0.0 against 0.0 too, as the
+        numpy world's byte key), between ``now`` and ``kept``; at least two when any (insurance:
+        numpy could pick other loops for a single column; our trials saw no difference)."""
         W = self.n_worlds
         changed = np.zeros(W, dtype=bool)
         for x, y in zip(now, kept):
-            if x.size:
-                changed |= (x != y).reshape(-1, W).any(axis=0)
+            if not x.size:
+                continue
+            if x.dtype.kind == "c":
+                parts = ((x.real, y.real), (x.imag, y.imag))
+            else:
+                parts = ((x, y),)
+            for u, v in parts:
+                if u.dtype.kind == "f":
+                    u, v = u.view(np.int64), v.view(np.int64)
+                changed |= (u != v).reshape(-1, W).any(axis=0)
         cols = np.flatnonzero(changed)
         if cols.size == 1 and W > 1:
             cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < W else [cols[0] - 1, cols[0]])
@@ -117,7 +132,8 @@ class CompiledWorld(World):
         speed = np.empty(shape, np.int64)
         distance = np.empty(shape)
         kernels.sense(z, self._active, self._transmitting, bearing, self._heading, self._motion_dir, self._speed,
-                      self._robot_id, p.comm_range, p.obstacle_range, d["rad2"], *discs, obst_bearing, *walls, edges,
+                      self._robot_id, p.comm_range, p.obstacle_range, p.obstacle_range ** 2, d["rad2"], *discs,
+                      obst_bearing, *walls, edges,
                       kind, sender, sender_id, code, speed, distance)
         if p.ir_loss > 0.0:
             drop = self.rng.random((W, R, N_CHANNELS)) < p.ir_loss
@@ -159,7 +175,10 @@ class CompiledWorld(World):
                           min_static_clearance=clearance)
 
     def distances(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """As :meth:`World.distances` (compiled)."""
+        """As :meth:`World.distances` (compiled; one world: numpy's, whose sums over a single
+        world run along a contiguous axis in numpy's pairwise order)."""
+        if self.n_worlds == 1:
+            return super().distances()
         p = self.params
         W, R = self.n_worlds, self.n_robots
         d, walls, discs = self._statics_args()

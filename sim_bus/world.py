@@ -243,7 +243,7 @@ class World:
         self._ii = np.arange(R)[:, None, None]  # (R, 1, 1)
         self._ww = np.arange(W)[None, None, :]  # (1, 1, W)
         self._i_rw = (np.arange(R) * R * W)[:, None, None]  # (R, 1, 1): row i of an (R, R, W) array
-        self._heading_cache = (None, None, None)  # heading bytes, unused, conj edges
+        self._heading_cache = (None, None)  # heading bytes, conj edges
         self._cache = None  # see _derived
         self._steps0 = np.arange(params.substeps + 1, dtype=np.float64)[:, None, None]
         self._all_moves = np.full((R, W), params.substeps, np.int64)
@@ -324,12 +324,12 @@ class World:
     def _edges(self) -> np.ndarray:
         """(R, 9, 1, W) conjugated world-frame unit vectors of every robot's edge rays
         (cached while ``heading`` does not change)."""
-        h, _, ce = self._heading_cache
+        h, ce = self._heading_cache
         key = self._heading.tobytes()
         if h != key:
             h = key
             ce = self._edge_rays(self._heading)
-            self._heading_cache = (h, None, ce)
+            self._heading_cache = (h, ce)
         return ce
 
     def _edge_rays(self, heading: np.ndarray) -> np.ndarray:

@@ -114,7 +114,8 @@ def _sector(angle):
 
 @njit(cache=True)
 def _pairwise8(v, n):
-    """numpy's sum of ``v[:n]`` along a contiguous axis (its pairwise blocks, n <= 128)."""
+    """numpy's sum of ``v[:n]`` along a contiguous axis (its pairwise blocks; n <= 128, beyond
+    which numpy splits the sum in halves: callers check)."""
     if n < 8:
         res = -0.0
         for k in range(n):
@@ -142,7 +143,7 @@ def _pairwise8(v, n):
 # --- sensing ---------------------------------------------------------------------
 
 @njit(cache=True, parallel=True)
-def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, comm_range, obstacle_range,
+def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, comm_range, obstacle_range, range2,
           rad2, obst_z, obst_radius, obst_mask, obst_bearing,
           wall_a, wall_ab, wall_inv_l2, wall_add, wall_mask, edges,
           kind, sender, sender_id, code, speed_out, distance):
@@ -158,7 +159,6 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
     R, W = z.shape
     NO = obst_z.shape[0]
     NW = wall_a.shape[0]
-    range2 = obstacle_range ** 2
     for w in prange(W):
         side = np.zeros((R, NW))
         rar = np.empty((R, NW))
@@ -265,7 +265,8 @@ def sense(z, act, transmitting, bearing, heading, motion_dir, speed, robot_id, c
                 cr = obst_z[o, w].real - zir
                 ci = obst_z[o, w].imag - zii
                 o_dist[o] = cabs(cr, ci)
-                disc_cand[o] = obst_mask[o, w] and o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
+                disc_cand[o] = obst_mask[o, w] and \
+                    o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
                 n_cand += disc_cand[o]
                 o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
             if n_cand == 0:
@@ -708,3 +709,51 @@ def robot_distance_sum(p_self, p_other, active, comm_range, out):
                 dd = _npmin(math.sqrt(dx * dx + dy * dy), comm_range)
                 v[j] = dd if (active[w, j] and active[w, i] and i != j) else 0.0
             out[w, i] = _pairwise8(v, R)
+
+
+# --- the assumptions, checked on this machine ---------------------------------------
+
+@njit(cache=True)
+def _products(a, b, out):
+    for k in range(a.shape[0]):
+        out[k] = complex(cmul_re(a[k].real, a[k].imag, b[k].real, b[k].imag),
+                         cmul_im(a[k].real, a[k].imag, b[k].real, b[k].imag))
+
+
+@njit(cache=True)
+def _abs(a, out):
+    for k in range(a.shape[0]):
+        out[k] = cabs(a[k].real, a[k].imag)
+
+
+@njit(cache=True)
+def _sums(v, n, out):
+    for k in range(v.shape[0]):
+        out[k] = _pairwise8(v[k], n)
+
+
+def matches_numpy(n: int = 4096, seed: int = 0) -> bool:
+    """Do these kernels compute complex products, ``abs`` and sums as this machine's numpy does?
+
+    numpy picks its loops by CPU: with FMA3/AVX2 its complex product uses a fused
+    multiply-add, as :func:`cmul_re` does; without, it does not, and the kernels would
+    differ from the numpy world (so would the streams).  Checked on random values, with
+    an array and a broadcast scalar as the second operand, and a sum of 8 and of 9.
+    """
+    rng = np.random.default_rng(seed)
+    a = (rng.normal(size=n) + 1j * rng.normal(size=n)) * rng.choice([1e-3, 1.0, 10.0], n)
+    b = rng.normal(size=n) + 1j * rng.normal(size=n)
+    out = np.empty(n, np.complex128)
+    _products(a, b, out)
+    ok = np.array_equal(out, a * b)
+    _products(a, np.full(n, b[0]), out)
+    ok &= np.array_equal(out, a * b[0])
+    absolute = np.empty(n)
+    _abs(a, absolute)
+    ok &= np.array_equal(absolute, np.abs(a))
+    for m in (8, 9):
+        v = rng.random((n, m)) * rng.choice([1e-8, 1.0, 1e8], (n, m))
+        sums = np.empty(n)
+        _sums(v, m, sums)
+        ok &= np.array_equal(sums, v.sum(axis=1))
+    return bool(ok)

@@ -26,7 +26,20 @@ from sim_bus.compiled_world import CompiledWorld
 from sim_bus.world import World
 from sim_bus.world_kernels import robot_distance_sum as robot_distance_sum_compiled
 
+from sim_bus.world_kernels import matches_numpy
+
 P = PhysicalParams()
+# the kernels reproduce numpy's FMA loops; on a CPU without them the trainer uses numpy only
+# (test_trainer_falls_back_to_numpy_where_the_kernels_differ) and these comparisons cannot hold
+pytestmark = pytest.mark.skipif(not matches_numpy(), reason="this CPU's numpy computes complex products "
+                                "without FMA: the compiled kernels differ and the trainer uses numpy")
+
+
+def _same(a, b) -> bool:
+    """Equal bit for bit (-0.0 and 0.0 differ, NaNs compare by payload), whatever the layout."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and \
+        np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes()
 SENSE = ("kind", "sender", "sender_id", "code", "speed", "distance")
 STEP = ("new_robot_contacts", "new_static_contacts", "collided", "in_contact", "reached_now",
         "min_robot_gap", "min_static_clearance")
@@ -91,16 +104,16 @@ def _run_side_by_side(a: World, b: World, cycles: int, seed: int, layer: int | N
                     world.reset_contacts(np.arange(a.n_worlds) == w)
         sa, sb = a.sense(), b.sense()
         for f in SENSE:
-            assert np.array_equal(getattr(sa, f), getattr(sb, f)), (t, f)
+            assert _same(getattr(sa, f), getattr(sb, f)), (t, f)
         for x, y in zip(a.distances(), b.distances()):
-            assert np.array_equal(x, y), t
+            assert _same(x, y), t
         beh = rng.integers(0, enc.N_BEHAVIOURS, (a.n_worlds, a.n_robots))
         beh[rng.random(beh.shape) < 0.4] = enc.behaviour_index(0, 3)
         ra, rb = a.step(beh), b.step(beh)
         for f in STEP:
-            assert np.array_equal(getattr(ra, f), getattr(rb, f)), (t, f)
+            assert _same(getattr(ra, f), getattr(rb, f)), (t, f)
         for name in ("pos", "reached", "speed", "motion_dir"):
-            assert np.array_equal(getattr(a, name), getattr(b, name)), (t, name)
+            assert _same(getattr(a, name), getattr(b, name)), (t, name)
         events += int(ra.collided.sum())
         reflections += int((sa.kind == 1).sum())
     return events, reflections
@@ -137,12 +150,12 @@ def test_decision_inputs_and_robot_distance_sum_equal():
         idx = np.nonzero(b.active & (rng.random(b.active.shape) < 0.7))
         objs = np.empty((idx[0].size, 8), dtype=np.int64)
         sensor_objects_rows(s.kind, s.code, s.speed, b.motion_dir, idx[0], idx[1], objs)
-        assert np.array_equal(objs, sensor_objects_batch(s.kind, s.code, s.speed, b.motion_dir)[idx])
+        assert _same(objs, sensor_objects_batch(s.kind, s.code, s.speed, b.motion_dir)[idx])
         then = b.pos.copy()
         b.step(rng.integers(0, 32, b.active.shape))
         out = np.empty(b.active.shape)
         robot_distance_sum_compiled(then, b.pos, b.active, P.comm_range, out)
-        assert np.array_equal(out, robot_distance_sum(then, b.pos, b.active, P.comm_range))
+        assert _same(out, robot_distance_sum(then, b.pos, b.active, P.comm_range))
 
 
 def test_compiled_pass_equals_numpy_pass_with_the_same_draws():
@@ -168,7 +181,7 @@ def test_compiled_pass_equals_numpy_pass_with_the_same_draws():
             out.append((fwd, draws.random()))
         (f0, r0), (f1, r1) = out
         for f in fields:
-            assert np.array_equal(getattr(f0, f), getattr(f1, f)), (explore, usable, greedy, eps, f)
+            assert _same(getattr(f0, f), getattr(f1, f)), (explore, usable, greedy, eps, f)
         assert r0 == r1, (explore, usable, greedy, eps)  # the same draws were made
 
 
@@ -249,7 +262,7 @@ def test_accumulated_ratios_equal():
         ref = ratio if ref is None else ref + ratio
         accumulate_ratios(scores, 1000, avg)
         scores[rng.integers(0, 5000, 500), rng.integers(0, 32, 500)] *= np.float32(1.7)
-    assert np.array_equal(avg, ref)
+    assert _same(avg, ref)
 
 
 def test_the_draws_the_sampler_makes_in_one_call_are_numpys():
@@ -290,12 +303,12 @@ def test_derived_arrays_and_edge_rays_follow_direct_writes_world_by_world():
                     world.heading[w] = r.uniform(-3, 3, 5)
         da, db = a._derived(), b._derived()
         for name in ("pair_add", "pair_valid", "act", "rad2"):
-            assert np.array_equal(da[name], db[name]), name
+            assert _same(da[name], db[name]), name
         for x, y in zip(da["walls"], db["walls"]):
-            assert np.array_equal(x, y)
+            assert _same(x, y)
         for x, y in zip(da["statics"], db["statics"]):
-            assert np.array_equal(x, y)
-        assert np.array_equal(a._edges(), b._edges())
+            assert _same(x, y)
+        assert _same(a._edges(), b._edges())
 
 
 def test_curriculum_with_validations_equal():
@@ -311,3 +324,30 @@ def test_curriculum_with_validations_equal():
         out.append((_digest(tables), [s.validation for s in stats]))
     assert out[0] == out[1]
     assert any(v for v in out[0][1])  # validations ran
+
+
+def test_one_world_with_many_robots_equals():
+    """A batch of one world sums along a contiguous axis in numpy (pairwise): handed to numpy."""
+    a, b = _crowded_worlds(1, 10, seed=12)
+    _run_side_by_side(a, b, 30, seed=2)
+    a, b = _curriculum_worlds(3, 1, seed=5)
+    _run_side_by_side(a, b, 30, seed=3)
+
+
+def test_a_signed_zero_written_is_seen():
+    a, b = _crowded_worlds(4, 3, seed=1)
+    for world in (a, b):
+        world.walls[2, 0, 0] = (0.0, 0.5)
+        world._derived()
+        world.walls[2, 0, 0] = (-0.0, 0.5)
+    assert _same(a._derived()["walls"][0], b._derived()["walls"][0])
+
+
+def test_trainer_falls_back_to_numpy_where_the_kernels_differ(monkeypatch):
+    from locirl_hw.tables import learn
+
+    monkeypatch.setattr(learn, "_kernels_match_numpy", lambda: False)
+    assert not learn.compiled_here(TrainConfig()) and not learn.compiled_here(TrainConfig(compiled=False))
+    monkeypatch.setattr(learn, "_kernels_match_numpy", lambda: True)
+    assert learn.compiled_here(TrainConfig()) and not learn.compiled_here(TrainConfig(compiled=False))
+    assert "compiled" not in TrainConfig().options()  # the speed, not the tables: not in the metadata

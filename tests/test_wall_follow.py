@@ -251,6 +251,48 @@ def test_a_skipped_cycle_starts_the_parked_count_again():
     assert ctl._still == 0 and ctl._standing == {} and ctl._prev_channels is None
 
 
+def test_parked_robots_count_for_following_but_not_for_the_final_approach(monkeypatch):
+    """Both paths: a parked robot is an obstacle to go round, but the final approach to a goal
+    near a reflection sees it as the robot it is (counting it there doubled the contacts)."""
+    import locirl_hw.tables.policy as policy_module
+    from locirl_hw.controllers.wall_follow import Following, OneRobotFollower
+    from locirl_hw.tables.policy import BatchPolicy
+    from locirl_hw.tables.scores import ScoreTables
+
+    t = ScoreTables.fresh()
+    t.visited[:] = True
+    t.scores[:] = 0.0
+    t.scores[:, enc.STOP] = 10.0
+    seen: dict[str, list] = {}
+    approach, step = OneRobotFollower.approach, OneRobotFollower.step
+    monkeypatch.setattr(OneRobotFollower, "approach",
+                        lambda self, objs, *a: seen.setdefault("approach", []).append(list(objs)) or
+                        approach(self, objs, *a))
+    monkeypatch.setattr(OneRobotFollower, "step",
+                        lambda self, objs, *a: seen.setdefault("step", []).append(list(objs)) or step(self, objs, *a))
+    ctl = LayeredController(t, unstick_after=0)
+    robot = enc.robot_object(0, 0)  # the standing robot ahead, as the tables see it
+    for _ in range(PARKED_CYCLES + 2):
+        ctl.decide(_standing_robot_ahead())
+    assert seen["step"] and seen["step"][-1][0] == enc.OBSTACLE_OBJECT  # parked: gone round
+    assert seen["approach"][-1][0] == robot  # the final approach minds a robot
+    # the vectorised path, one robot 0.4 m from its goal, stalled, the same robot parked ahead
+    rec: dict[str, np.ndarray] = {}
+    approach_goal, follow_walls = policy_module.approach_goal, policy_module.follow_walls
+    monkeypatch.setattr(policy_module, "approach_goal",
+                        lambda objs, *a: rec.setdefault("approach", objs.copy()) is None or approach_goal(objs, *a))
+    monkeypatch.setattr(policy_module, "follow_walls",
+                        lambda objs, *a: rec.setdefault("step", objs.copy()) is None or follow_walls(objs, *a))
+    objs = np.full((1, 8), enc.NO_OBJECT)
+    objs[0, 0] = robot
+    parked = np.zeros((1, 8), dtype=bool)
+    parked[0, 0] = True
+    BatchPolicy(t.scores, t.visited).forward(np.array([0]), np.array([0]), objs, np.random.default_rng(0),
+                                             stalled=np.array([True]), follow=Following.none(1),
+                                             goal_distance=np.array([0.4]), reach=0.6, parked=parked)
+    assert rec["step"][0, 0] == enc.OBSTACLE_OBJECT and rec["approach"][0, 0] == robot
+
+
 def test_a_lost_frame_does_not_start_a_parked_robots_count_again():
     from locirl_hw.observation import ChannelReport, Observation, Reception
     from locirl_hw.tables.scores import ScoreTables

@@ -7,7 +7,8 @@ numpy code only, side by side: robot-cycles per second of each layer and of the
 whole curriculum, their ratio, and whether both runs produced the same tables bit
 for bit (they must).  Robot-cycles: robots deciding x control cycles, all layers.
 The kernels are compiled (or loaded from numba's cache) before timing starts; the
-time that takes is printed apart.  The machine is shared and noisy: compare the
+time that takes is printed apart.  With the default steps and batch, the tables are
+also compared with the shipped ``tables/default.lcrt`` (a byte per score, as shipped).  The machine is shared and noisy: compare the
 ratio, and the absolute figure against its target.
 
     .venv/bin/python tools/bench_train.py [--steps-scale 1.0] [--worlds 512]
@@ -30,6 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from locirl_hw.tables.curriculum import CURRICULA  # noqa: E402
+from locirl_hw.tables.format import load_tables  # noqa: E402
 from locirl_hw.tables.learn import DEFAULT_STEPS, TrainConfig, train, train_layer  # noqa: E402
 from locirl_hw.tables.scores import ScoreTables  # noqa: E402
 
@@ -47,10 +49,14 @@ def warm_up(worlds: int) -> float:
     return time.perf_counter() - t0
 
 
+def digest(scores: np.ndarray, visited: np.ndarray) -> str:
+    return hashlib.sha1(scores.tobytes() + visited.tobytes()).hexdigest()[:16]
+
+
 def run(cfg: TrainConfig) -> tuple[list, str]:
     tables, stats = train(cfg)
-    digest = hashlib.sha1(tables.scores.tobytes() + tables.visited.tobytes()).hexdigest()[:16]
-    return stats, digest
+    q = tables.quantised()  # as shipped
+    return stats, digest(q.scores, q.visited)
 
 
 def main() -> None:
@@ -80,6 +86,10 @@ def main() -> None:
     lines.append(f"{'all':<6} {'':>12} {rc:>13,} {rc / ta:>14,.0f} {rc / tb:>11,.0f} {tb / ta:>5.2f}x"
                  f"   ({ta:.1f} s and {tb:.1f} s)")
     lines.append(f"same tables bit for bit: {d_fast == d_slow} ({d_fast}, {d_slow})")
+    if steps == DEFAULT_STEPS and args.worlds == 512:  # the shipped table's configuration
+        shipped = load_tables(ROOT / "tables" / "default.lcrt")
+        d_ship = digest(shipped.scores, shipped.visited)
+        lines.append(f"the same as the shipped tables/default.lcrt: {d_fast == d_ship} ({d_ship})")
     lines.append(f"target: trainer >= {TARGET:,} robot-cycles/s over the curriculum: "
                  f"{'met' if rc / ta >= TARGET else 'not met'} ({rc / ta:,.0f})")
     text = "\n".join(lines)

@@ -72,7 +72,8 @@ def _clear_of_static(p: tuple[float, float], walls: list, obstacles: list, margi
     px, py = p
     for ax, ay, dx, dy, dd in walls:
         rx, ry = px - ax, py - ay
-        t = min(1.0, max(0.0, (rx * dx + ry * dy) / dd))
+        # a zero-length wall: numpy's 0/0 gave nan, which the clamp made 0
+        t = min(1.0, max(0.0, (rx * dx + ry * dy) / dd)) if dd else 0.0
         ex, ey = rx - t * dx, ry - t * dy
         n = math.sqrt(ex * ex + ey * ey)
         if abs(n - margin) <= 1e-9:  # within rounding of the margin: numpy's own expression decides

@@ -37,7 +37,9 @@ runtime never imports the trainer.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
+import warnings
 from dataclasses import dataclass, field, fields
 from typing import Callable
 
@@ -131,15 +133,34 @@ class TrainConfig:
     #: crowds is kept (1: a single run)
     restarts: int = 1
     restart_validation: int = 256
-    #: the world model, the decision inputs and the layers' pass compiled (numba; the same results
-    #: bit for bit, tested, about twice as fast); False: numpy only
+    #: the world model, the decision inputs, the layers' pass and the updates compiled (numba):
+    #: the same tables bit for bit where the kernels compute as this CPU's numpy does (checked at
+    #: start, :func:`compiled_here`; numpy otherwise), about three times as fast; False: numpy only
     compiled: bool = True
 
     def options(self) -> dict:
-        """The trainer's own options (everything but the physical and learning parameters)."""
+        """The trainer's own options (everything but the physical and learning parameters, and
+        ``compiled``, which changes the speed, not the tables)."""
         return {f.name: (list(v) if isinstance(v, tuple) else v)
-                for f in fields(self) if f.name not in ("physical", "learning")
+                for f in fields(self) if f.name not in ("physical", "learning", "compiled")
                 for v in [getattr(self, f.name)]}
+
+
+@functools.cache
+def _kernels_match_numpy() -> bool:
+    """The compiled kernels' arithmetic is this machine's numpy's (checked once per process)."""
+    from sim_bus.world_kernels import matches_numpy
+
+    ok = matches_numpy()
+    if not ok:
+        warnings.warn("the compiled kernels do not compute as this CPU's numpy does (no FMA loops?): "
+                      "training with numpy only, which gives the reproducible tables", RuntimeWarning)
+    return ok
+
+
+def compiled_here(cfg: TrainConfig) -> bool:
+    """``cfg.compiled``, unless the kernels would not reproduce the numpy trainer on this machine."""
+    return cfg.compiled and _kernels_match_numpy()
 
 
 ProgressFactory = Callable[[int, str], object]
@@ -295,7 +316,8 @@ def episode_world(episodes: list, cur: LayerCurriculum, phys: PhysicalParams, rn
     from sim_bus.world import World
 
     n = len(episodes)
-    world = (CompiledWorld if compiled else World)(phys, n, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles, seed=seed)
+    world = (CompiledWorld if compiled else World)(phys, n, cur.n_robots, n_walls=cur.n_walls,
+                                                   n_obstacles=cur.n_obstacles, seed=seed)
     for w, ep in enumerate(episodes):
         write_episode(world, w, ep, rng, False)
     world.reset_contacts(np.ones(n, dtype=bool))
@@ -345,14 +367,16 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     from sim_bus.world_kernels import robot_distance_sum as robot_distance_sum_compiled
 
     phys, lp = cfg.physical, cfg.learning
-    world = (CompiledWorld if cfg.compiled else World)(phys, cfg.n_worlds, cur.n_robots, n_walls=cur.n_walls, n_obstacles=cur.n_obstacles,
+    compiled = compiled_here(cfg)
+    world = (CompiledWorld if compiled else World)(phys, cfg.n_worlds, cur.n_robots, n_walls=cur.n_walls,
+                                                   n_obstacles=cur.n_obstacles,
                   seed=int(rng.integers(2**31)))
     for w in range(cfg.n_worlds):
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
     policy = BatchPolicy(tables.scores, tables.visited, usable_layers=cur.layer + 1,
                          explore_layer=cur.layer, epsilon=cfg.epsilon, shield=cfg.shield, sidestep=cfg.sidestep,
-                         compiled=cfg.compiled)
+                         compiled=compiled)
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
     t0 = time.perf_counter()
@@ -375,8 +399,8 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     p_dr = np.zeros(shape)
     p_dg = np.zeros(shape)
     tick = 0
-    upd_acc = np.zeros(scores.shape[0]) if cfg.compiled else None  # apply_updates' scratch
-    upd_count = np.zeros(scores.shape[0], dtype=np.int64) if cfg.compiled else None
+    upd_acc = np.zeros(scores.shape[0]) if compiled else None  # apply_updates' scratch
+    upd_count = np.zeros(scores.shape[0], dtype=np.int64) if compiled else None
     still = np.zeros((cfg.n_worlds, cur.n_robots), dtype=np.int64)  # cycles stood still short of the goal
     polish_from = int(steps * (1.0 - cfg.polish))
     _, first, n_rows = LAYERS[cur.layer]
@@ -399,7 +423,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             candidate = scores.copy()
             candidate[layer_rows] = 1000.0 * avg_sum / avg_n
         v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, sidestep=cfg.sidestep,
-                     wall_follow=cfg.wall_follow, compiled=cfg.compiled)
+                     wall_follow=cfg.wall_follow, compiled=compiled)
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
@@ -409,7 +433,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     avg_n = 0
     while stats.steps < steps:
         if stats.steps >= avg_from and tick % 10 == 0:
-            if cfg.compiled:
+            if compiled:
                 if avg_sum is None:
                     avg_sum = np.zeros((n_rows, enc.N_BEHAVIOURS), dtype=np.float32)
                 accumulate_ratios(scores, first, avg_sum)
@@ -426,7 +450,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
-        fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=cfg.compiled), rng)
+        fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=compiled), rng)
         behaviour[:] = enc.STOP
         behaviour[idx] = fwd.behaviour
 
@@ -435,7 +459,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         dw, dr, dg = world.distances()
         if cfg.robot_credit == "own":
             # d_r had the robot stood where it was while the others moved
-            if cfg.compiled:
+            if compiled and cur.n_robots <= 128:  # the kernel sums as numpy does up to 128
                 dr_then = np.empty((cfg.n_worlds, cur.n_robots))
                 robot_distance_sum_compiled(p_pos[slot], world.pos, world.active, phys.comm_range, dr_then)
             else:
@@ -449,7 +473,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             rr = rows_then[w_i, r_i, c_i]
             bb = p_b[slot][w_i, r_i]
             ee = e[w_i, r_i].astype(np.float32)
-            if cfg.compiled:
+            if compiled:
                 apply_updates(scores, baseline, rr, bb, ee, cfg.baseline_rate, upd_acc, upd_count)
             elif cfg.baseline_rate > 0:
                 adv = ee - baseline[rr]
@@ -457,7 +481,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
                 uniq, inv, cnt = np.unique(rr, return_inverse=True, return_counts=True)
                 baseline[uniq] += cfg.baseline_rate * (np.bincount(inv, weights=adv) / cnt).astype(np.float32)
                 ee = adv
-            if not cfg.compiled:
+            if not compiled:
                 np.add.at(scores, (rr, bb), ee)
                 np.maximum.at(scores, (rr, bb), 0.0)
         # record this cycle's decisions in the slot just freed
@@ -575,7 +599,7 @@ def train(cfg: TrainConfig, progress: ProgressFactory = no_progress,
             st = train_layer(cand, cur, cfg.steps_per_layer[layer], cfg,
                              np.random.default_rng([cfg.seed, layer, k]), progress, c_base, c_vis)
             v = validate(cand.scores, cand.visited, cur, val_eps, cfg.physical, seed=cfg.seed, sidestep=cfg.sidestep,
-                         wall_follow=cfg.wall_follow, compiled=cfg.compiled)
+                         wall_follow=cfg.wall_follow, compiled=compiled_here(cfg))
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
                 best = (v["score"], k, cand, c_base, c_vis, st)
@@ -602,7 +626,7 @@ def _train_restarts(cfg: TrainConfig, progress: ProgressFactory,
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
         v = validate(q.scores.astype(np.float32), q.visited, RESTART_VALIDATION, episodes, phys, seed=cfg.seed,
-                     sidestep=cfg.sidestep, wall_follow=cfg.wall_follow, compiled=cfg.compiled)
+                     sidestep=cfg.sidestep, wall_follow=cfg.wall_follow, compiled=compiled_here(cfg))
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], k, t, stats)

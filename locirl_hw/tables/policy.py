@@ -185,7 +185,8 @@ class BatchPolicy:
     def _compose(self, goal_sector: np.ndarray, speed: np.ndarray, objs: np.ndarray,
                  rng: np.random.Generator, st: np.ndarray | None) -> Forward:
         """One pass through the four layers for N robots."""
-        if st is None and self.compiled:
+        # compiled for float32 scores (training) or none explored (the kernel's roulette sums float32)
+        if st is None and self.compiled and (self.explore_layer is None or self.scores.dtype == np.float32):
             return self._compose_compiled(goal_sector, speed, objs, rng)
         return self._compose_numpy(goal_sector, speed, objs, rng, st)
 
