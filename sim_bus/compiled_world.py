@@ -62,11 +62,15 @@ class CompiledWorld(World):
 
     def _derived(self) -> dict:
         now = (self._active, self._wall_mask, self._walls_z, self._obstacle_mask, self._obstacle_radius)
+        key = b"".join(x.tobytes() for x in now)  # as the numpy world's: nothing changed, nothing to do
         if self._kept_derived is None:
             out = self._derive(*now, self._obstacle_z)
-            self._kept_derived = ([x.copy() for x in now], out)
+            self._kept_derived = (key, [x.copy() for x in now], out)
             return out
-        kept, out = self._kept_derived
+        last, kept, out = self._kept_derived
+        if key == last:
+            return out
+        self._kept_derived = (key, kept, out)
         cols = self._changed_worlds(now, kept)
         if cols.size:
             part = self._derive(*(x[..., cols] for x in now), self._obstacle_z[..., cols])
@@ -82,10 +86,14 @@ class CompiledWorld(World):
         return out
 
     def _edges(self) -> np.ndarray:
+        key = self._heading.tobytes()
         if self._kept_edges is None:
-            self._kept_edges = (self._heading.copy(), self._edge_rays(self._heading))
-            return self._kept_edges[1]
-        kept, ce = self._kept_edges
+            self._kept_edges = (key, self._heading.copy(), self._edge_rays(self._heading))
+            return self._kept_edges[2]
+        last, kept, ce = self._kept_edges
+        if key == last:
+            return ce
+        self._kept_edges = (key, kept, ce)
         cols = self._changed_worlds((self._heading,), [kept])
         if cols.size:
             ce[..., cols] = self._edge_rays(self._heading[:, cols])

@@ -177,42 +177,58 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
         g = s + rng.uniform(0.5, 4.0) * _unit(rng.uniform(0, 2 * math.pi))
         starts, goals = [s], [g]
     elif cur.layer == 1:
+        # plain floats, the numpy expressions' element-wise operations in their order
+        cx, cy = float(centre[0]), float(centre[1])
         a = rng.uniform(0, 2 * math.pi)
         length = rng.uniform(2.5, 4.5)
-        s = centre - 0.5 * length * _unit(a)
-        g = centre + 0.5 * length * _unit(a)
+        ca, sa = math.cos(a), math.sin(a)
+        hl = 0.5 * length
+        s = (cx - hl * ca, cy - hl * sa)
+        g = (cx + hl * ca, cy + hl * sa)
         starts, goals = [s], [g]
         kind = rng.random()
         if kind < 0.55:  # a second robot on a conflicting course through the middle of the path
             frac = rng.uniform(0.3, 0.7)
-            meet = s + frac * (g - s)
+            meet = (s[0] + frac * (g[0] - s[0]), s[1] + frac * (g[1] - s[1]))
             b = a + _choose(rng, [math.pi, math.pi, rng.uniform(0.5, 2 * math.pi - 0.5), 0.0])
             travel = frac * length * rng.uniform(0.6, 1.6)
-            s2 = meet - travel * _unit(b)
-            g2 = meet + rng.uniform(1.0, 2.5) * _unit(b)
+            cb, sb = math.cos(b), math.sin(b)
+            s2 = (meet[0] - travel * cb, meet[1] - travel * sb)
+            ahead = rng.uniform(1.0, 2.5)
+            g2 = (meet[0] + ahead * cb, meet[1] + ahead * sb)
             if b % (2 * math.pi) == a % (2 * math.pi):  # same way: the other one starts ahead, slower
-                s2 = s + rng.uniform(0.6, 1.2) * _unit(a)
-                g2 = g + 0.5 * _unit(a)
+                lead = rng.uniform(0.6, 1.2)
+                s2 = (s[0] + lead * ca, s[1] + lead * sa)
+                g2 = (g[0] + 0.5 * ca, g[1] + 0.5 * sa)
             apart = 2 * radius + 0.2
-            if not _shorter(float(s2[0] - s[0]), float(s2[1] - s[1]), apart) and \
-                    not _shorter(float(g2[0] - g[0]), float(g2[1] - g[1]), apart):
+            if not _shorter(s2[0] - s[0], s2[1] - s[1], apart) and not _shorter(g2[0] - g[0], g2[1] - g[1], apart):
                 starts.append(s2)
                 goals.append(g2)
         elif kind < 0.8:  # a disc obstacle on or near the path
-            c = s + rng.uniform(0.35, 0.65) * (g - s) + rng.uniform(-0.3, 0.3) * _unit(a + math.pi / 2)
-            obstacles.append((c, float(rng.uniform(0.1, 0.45))))
+            f = rng.uniform(0.35, 0.65)
+            c = (s[0] + f * (g[0] - s[0]), s[1] + f * (g[1] - s[1]))
+            side = rng.uniform(-0.3, 0.3)
+            n_ = a + math.pi / 2
+            c = (c[0] + side * math.cos(n_), c[1] + side * math.sin(n_))
+            obstacles.append((np.array(c), float(rng.uniform(0.1, 0.45))))
         else:  # a wall beside or across the path
-            mid = s + rng.uniform(0.3, 0.7) * (g - s)
+            f = rng.uniform(0.3, 0.7)
+            mid = (s[0] + f * (g[0] - s[0]), s[1] + f * (g[1] - s[1]))
             if rng.random() < 0.6:
                 off = rng.uniform(0.25, 0.7) * _choose(rng, [-1, 1])
                 w_a = a + rng.normal(0, 0.25)
-                c = mid + off * _unit(a + math.pi / 2)
+                n_ = a + math.pi / 2
+                c = (mid[0] + off * math.cos(n_), mid[1] + off * math.sin(n_))
                 half = rng.uniform(0.5, 2.0)
             else:
                 w_a = a + math.pi / 2 + rng.normal(0, 0.3)
-                c = mid + rng.uniform(-0.5, 0.5) * _unit(w_a)
+                along = rng.uniform(-0.5, 0.5)
+                c = (mid[0] + along * math.cos(w_a), mid[1] + along * math.sin(w_a))
                 half = rng.uniform(0.2, 0.5)
-            walls.append((c - half * _unit(w_a), c + half * _unit(w_a)))
+            cw, sw = math.cos(w_a), math.sin(w_a)
+            walls.append((np.array((c[0] - half * cw, c[1] - half * sw)),
+                          np.array((c[0] + half * cw, c[1] + half * sw))))
+        starts, goals = [np.array(p) for p in starts], [np.array(p) for p in goals]
         walls_f, obstacles_f = _static_floats(walls, obstacles)
         if not all(_clear_of_static((float(p[0]), float(p[1])), walls_f, obstacles_f, radius + 0.15)
                    for p in starts + goals):
