@@ -60,30 +60,38 @@ class CompiledWorld(World):
             cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < W else [cols[0] - 1, cols[0]])
         return cols
 
+    def _derived_inputs(self) -> tuple:
+        return (self._active, self._wall_mask, self._walls_z, self._obstacle_mask, self._obstacle_radius)
+
     def _derived(self) -> dict:
-        now = (self._active, self._wall_mask, self._walls_z, self._obstacle_mask, self._obstacle_radius)
+        now = self._derived_inputs()
         key = b"".join(x.tobytes() for x in now)  # as the numpy world's: nothing changed, nothing to do
         if self._kept_derived is None:
             out = self._derive(*now, self._obstacle_z)
             self._kept_derived = (key, [x.copy() for x in now], out)
             return out
         last, kept, out = self._kept_derived
-        if key == last:
-            return out
-        self._kept_derived = (key, kept, out)
-        cols = self._changed_worlds(now, kept)
-        if cols.size:
-            part = self._derive(*(x[..., cols] for x in now), self._obstacle_z[..., cols])
-            for name in ("pair_add", "pair_valid", "act", "rad2"):
-                out[name][..., cols] = part[name]
-            if out["walls"] is not None:  # the statics share the walls' first three arrays
-                for full, sub in zip(out["walls"], part["walls"]):
-                    full[..., cols] = sub
-            if out["statics"] is not None:  # [3] and [4] are the state's own arrays
-                out["statics"][5][..., cols] = part["statics"][5]
-            for x, y in zip(now, kept):
-                y[..., cols] = x[..., cols]
+        if key != last:
+            self._update_derived(self._changed_worlds(now, kept))
+            self._kept_derived = (key, kept, out)
         return out
+
+    def _update_derived(self, cols: np.ndarray) -> None:
+        """Recompute the derived arrays of worlds ``cols`` and keep their inputs."""
+        if not cols.size:
+            return
+        now = self._derived_inputs()
+        _, kept, out = self._kept_derived
+        part = self._derive(*(x[..., cols] for x in now), self._obstacle_z[..., cols])
+        for name in ("pair_add", "pair_valid", "act", "rad2"):
+            out[name][..., cols] = part[name]
+        if out["walls"] is not None:  # the statics share the walls' first three arrays
+            for full, sub in zip(out["walls"], part["walls"]):
+                full[..., cols] = sub
+        if out["statics"] is not None:  # [3] and [4] are the state's own arrays
+            out["statics"][5][..., cols] = part["statics"][5]
+        for x, y in zip(now, kept):
+            y[..., cols] = x[..., cols]
 
     def _edges(self) -> np.ndarray:
         key = self._heading.tobytes()
@@ -91,14 +99,37 @@ class CompiledWorld(World):
             self._kept_edges = (key, self._heading.copy(), self._edge_rays(self._heading))
             return self._kept_edges[2]
         last, kept, ce = self._kept_edges
-        if key == last:
-            return ce
-        self._kept_edges = (key, kept, ce)
-        cols = self._changed_worlds((self._heading,), [kept])
+        if key != last:
+            self._update_edges(self._changed_worlds((self._heading,), [kept]))
+            self._kept_edges = (key, kept, ce)
+        return ce
+
+    def _update_edges(self, cols: np.ndarray) -> None:
         if cols.size:
+            _, kept, ce = self._kept_edges
             ce[..., cols] = self._edge_rays(self._heading[:, cols])
             kept[:, cols] = self._heading[:, cols]
-        return ce
+
+    def note_written(self, worlds: np.ndarray) -> None:
+        """The state of ``worlds`` (indices) was just rewritten (a new episode): their derived
+        arrays and edge rays are brought up to date at once, without comparing every world.
+        Only a hint: if anything else changed too (the kept inputs then differ from the state),
+        the next use finds it by comparison as without the hint."""
+        cols = np.asarray(worlds, dtype=np.int64)
+        if cols.size == 1 and self.n_worlds > 1:  # as _changed_worlds pads
+            cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < self.n_worlds else [cols[0] - 1, cols[0]])
+        if self._kept_derived is not None:
+            self._update_derived(cols)
+            key = b"".join(x.tobytes() for x in self._derived_inputs())
+            _, kept, out = self._kept_derived
+            if key == b"".join(x.tobytes() for x in kept):  # nothing else changed
+                self._kept_derived = (key, kept, out)
+        if self._kept_edges is not None:
+            self._update_edges(cols)
+            _, kept_h, ce = self._kept_edges
+            key_h = self._heading.tobytes()
+            if key_h == kept_h.tobytes():
+                self._kept_edges = (key_h, kept_h, ce)
 
     def _statics_args(self):
         """Walls and discs as the kernels take them (empty (0, W) arrays when there are none)."""

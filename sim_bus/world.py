@@ -251,6 +251,10 @@ class World:
 
     # --- helpers ---------------------------------------------------------------
 
+    def note_written(self, worlds: np.ndarray) -> None:
+        """Optional hint after writing new state into ``worlds`` (indices): the numpy world finds
+        changes itself (:meth:`_derived`); :class:`sim_bus.compiled_world.CompiledWorld` uses it."""
+
     def _derived(self) -> dict:
         """Arrays derived from the active flags, the walls, the masks and the obstacle radii.
 

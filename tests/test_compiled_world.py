@@ -301,6 +301,8 @@ def test_derived_arrays_and_edge_rays_follow_direct_writes_world_by_world():
                     world.obstacle_radius[w] = r.uniform(0.05, 0.4, 2)
                 else:
                     world.heading[w] = r.uniform(-3, 3, 5)
+        if rng.random() < 0.5:  # a hint, sometimes wrong: the worlds written or others
+            a.note_written(rng.choice(30, int(rng.integers(1, 4)), replace=False))
         da, db = a._derived(), b._derived()
         for name in ("pair_add", "pair_valid", "act", "rad2"):
             assert _same(da[name], db[name]), name

@@ -523,6 +523,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
         if done.any():
             for w in np.flatnonzero(done):
                 write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
+            world.note_written(np.flatnonzero(done))
             world.reset_contacts(done)
             cycles[done] = 0
             still[done] = 0
