@@ -201,10 +201,16 @@ class LocissSerialDriver(LocissDriver):
     def _on_shutdown(self) -> None:
         self.link.close()
 
-    def poll(self, now: float | None = None) -> None:
-        """Reopen the link if due, consume every received frame, then the periodic work."""
+    def pump(self, now: float | None = None) -> None:
+        """Reopen the link if due and consume every received frame (no periodic work): a
+        reader calls it before :meth:`read`, since on a UART nobody routes frames in."""
         now = self.clock() if now is None else now
         self.link.poll(now)
         for msg in self.link.receive(now):
             self.handle(msg, now)
+
+    def poll(self, now: float | None = None) -> None:
+        """Reopen the link if due, consume every received frame, then the periodic work."""
+        now = self.clock() if now is None else now
+        self.pump(now)
         super().poll(now)

@@ -91,6 +91,10 @@ def test_minimal_file_and_relative_paths(tmp_path):
     (MINIMAL + "[base]\nmount_angles = [0, 0, 0]\n", "base", "cannot produce every body motion"),
     (MINIMAL + "[base]\ncommand_period = 1.0\n", "base", "command_period < command_timeout"),
     (MINIMAL + "base = 3\n", "base", "expected a table"),
+    (MINIMAL + 'locis_uart = ""\n', "locis_uart", "serial port URL"),
+    (MINIMAL + "locis_uart = 3\n", "locis_uart", "expected a string"),
+    (MINIMAL + "locis_baudrate = 0\n", "locis_baudrate", "1200..4000000"),
+    (MINIMAL + 'locis_usart = "/dev/ttyUSB0"\n', "locis_usart", "did you mean 'locis_uart'"),
 ])
 def test_each_mistake_is_one_message_naming_the_key(tmp_path, text, key, words):
     msg = error_of(tmp_path, text)

@@ -238,6 +238,49 @@ def test_cycles_without_a_decision_are_told_to_the_controller(rigs):
     assert s.heartbeat.state is RuntimeState.ACTIVE and spy.log[-1] == "decide"
 
 
+def test_locis_board_on_a_uart(rigs):
+    """``locis_uart``: the LOCISS windows come in over a serial link (a pty here), the transmit
+    config goes out over it, and a silent UART stops the robot as a silent bus does."""
+    import os
+
+    from drivers.framing import FrameDecoder, encode_packet
+
+    master, slave = os.openpty()
+    os.set_blocking(master, False)
+    rig = rigs("uart", goal=(10.0, 0.0), locis_uart=os.ttyname(slave)).start()
+
+    def uart_step(**kw):
+        a, b = LocissReport.split(rig.fake.window % 16, rig.fake.channels)
+        rig.fake.window += 1
+        for f in (rig.fake.tx.frame(a), rig.fake.tx.frame(b)):
+            os.write(master, encode_packet(f.arbitration_id, bytes(f.data)))
+        time.sleep(0.01)  # through the pty before the SYNC
+        return rig.fake.step(locis=False, **kw)
+
+    try:
+        uart_step()
+        s = uart_step()
+        assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == rig.wheels(0.3, 0.0)
+        assert s.config is None and not rig.fake.configs  # nothing of the LOCISS on the bus
+        decoder, configs = FrameDecoder(), []
+        deadline = time.monotonic() + 2.0
+        while not configs and time.monotonic() < deadline:
+            try:
+                configs = [rig.fake.codec.decode_data(*p) for p in decoder.feed(os.read(master, 4096))]
+            except BlockingIOError:
+                time.sleep(0.01)
+        assert configs and configs[-1] == LocissConfig(1, 0, 3, True)  # moving straight at full speed
+        rig.fake.step(locis=False)
+        s = rig.fake.step(locis=False)
+        assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+        assert Fault.LOCISS_SILENT in rig.daemon.faults
+    finally:
+        rig.close()
+        rig.close = lambda: None  # closed here, before the pty goes
+        os.close(master)
+        os.close(slave)
+
+
 def test_stale_encoders_stop_the_robot(rigs):
     rig = rigs("stale", goal=(10.0, 0.0)).start()
     moving = speeds(rig.warm_up())

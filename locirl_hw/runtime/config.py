@@ -13,6 +13,8 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     robot_id = 1                    # IR identity 1..63
     node_id = 1                     # CANopen node id of the runtime (the DBC fixes 1)
     bus = "socketcan:can0"          # drivers.transport config string
+    locis_uart = "/dev/ttyUSB0"     # optional: the LOCISS board on a UART (a pyserial URL), not on the bus
+    locis_baudrate = 115200
     time_mode = "realtime"          # realtime | lockstep
     controller = "layered"          # layered | rules
     tables = "tables/default.lcrt"  # relative paths are relative to this file
@@ -101,6 +103,10 @@ class RobotConfig:
     robot_id: int
     bus: str
     node_id: int = int(NodeId.RUNTIME)
+    #: the LOCISS board on a UART (a pyserial URL such as "/dev/ttyUSB0"; drivers.locis_serial)
+    #: instead of on the CAN bus; None: on the bus
+    locis_uart: str | None = None
+    locis_baudrate: int = 115200
     time_mode: str = "realtime"
     controller: str = "layered"
     tables: str | None = None  # None: default_tables()
@@ -242,6 +248,9 @@ def _validate(c: RobotConfig) -> None:
         parse_bus_config(c.bus)
     except DriverConfigError as exc:
         raise _fail(src, "bus", str(exc)) from None
+    if c.locis_uart is not None and (not isinstance(c.locis_uart, str) or not c.locis_uart.strip()):
+        raise _fail(src, "locis_uart", f"expected a serial port URL such as '/dev/ttyUSB0', got {c.locis_uart!r}")
+    integer("locis_baudrate", 1200, 4_000_000)
     choice("time_mode", TIME_MODES)
     choice("controller", CONTROLLERS)
     if c.tables is not None and (not isinstance(c.tables, str) or not c.tables):
@@ -291,7 +300,7 @@ def _validate(c: RobotConfig) -> None:
 
 # --- files --------------------------------------------------------------------------------
 
-_TOP_KEYS = {"robot_id", "node_id", "bus", "time_mode", "controller", "tables", "greedy", "seed",
+_TOP_KEYS = {"robot_id", "node_id", "bus", "locis_uart", "locis_baudrate", "time_mode", "controller", "tables", "greedy", "seed",
              "unstick_after", "shield", "sidestep", "wall_follow", "ranging", "start", "heading", "goal", "goal_tolerance", "comm_range", "robot_radius", "ir_loss", "cycle", "base", "watchdog",
              "sync_producer", "sync_period", "align_to_locis", "telemetry", "recording_id", "log",
              "log_level", "summary_period"}
@@ -301,7 +310,8 @@ _BASE_KEYS = {"wheels", "mount_angles", "wheel_distance", "wheel_radius", "ticks
 _WATCHDOG_KEYS = {"locis_silent_cycles", "encoder_stale_s"}
 #: the TOML type each plain key must have (checked before the dataclass sees it)
 _TYPES: dict[str, tuple[type, ...]] = {
-    "robot_id": (int,), "node_id": (int,), "bus": (str,), "time_mode": (str,),
+    "robot_id": (int,), "node_id": (int,), "bus": (str,), "locis_uart": (str,), "locis_baudrate": (int,),
+    "time_mode": (str,),
     "controller": (str,), "tables": (str,), "greedy": (bool,), "seed": (int,), "unstick_after": (int,), "shield": (bool,), "sidestep": (bool,), "wall_follow": (bool,), "ranging": (bool,),
     "start": (list,), "heading": (int, float), "goal": (list,), "goal_tolerance": (int, float), "comm_range": (int, float), "robot_radius": (int, float), "ir_loss": (int, float),
     "cycle": (int, float), "sync_producer": (bool,), "sync_period": (int, float),

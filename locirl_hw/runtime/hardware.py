@@ -38,6 +38,7 @@ from drivers.e2e import E2ECounters
 from drivers.errors import TransportError
 from drivers.kinematics import Pose2D
 from drivers.locis_can import LocissDriver, LocissReading
+from drivers.locis_serial import LocissSerialDriver, SerialFrameLink
 from drivers.messages import (
     BaseState, EmcyCode, ErrorRegister, GoalState, Heartbeat, NodeId, RuntimeState, Sync,
     WheelCommand,
@@ -126,15 +127,22 @@ class RobotHardware:
         self.supervisor = BusSupervisor(config.bus, clock=time.monotonic, opener=opener,
                                         on_state_change=on_link_change)
         sink = self.supervisor
-        self.locis = LocissDriver(sink, config.robot_id, codec=self.codec, clock=clock,
-                                  config_period=config.cycle)
+        #: the LOCISS board on a UART (config.locis_uart): its frames come in by pumping the port
+        self.locis_uart = config.locis_uart is not None
+        if self.locis_uart:
+            link = SerialFrameLink(config.locis_uart, baudrate=config.locis_baudrate, clock=time.monotonic)
+            self.locis: LocissDriver = LocissSerialDriver(link, config.robot_id, codec=self.codec, clock=clock,
+                                                          config_period=config.cycle)
+        else:
+            self.locis = LocissDriver(sink, config.robot_id, codec=self.codec, clock=clock,
+                                      config_period=config.cycle)
         self.base = BaseDriver(sink, config.base, codec=self.codec, clock=clock)
         self.goals = GoalReceiver(codec=self.codec, clock=clock)
         self.sync = SyncMonitor(codec=self.codec, clock=clock)
         self.heartbeat = HeartbeatProducer(sink, codec=self.codec)
         self.emcy = EmergencyProducer(sink, NodeId.RUNTIME, codec=self.codec)
         self.sync_producer = SyncProducer(sink, codec=self.codec, step_period=config.sync_period)
-        self.router = FrameRouter([self.locis, self.base, self.goals, self.sync])
+        self.router = FrameRouter(([] if self.locis_uart else [self.locis]) + [self.base, self.goals, self.sync])
         self.sync_id = self.codec.protocol.spec("SYNC").frame_id
         self.report_ids = frozenset(self.codec.protocol.spec(n).frame_id
                                     for n in ("LOCISS_ReportA", "LOCISS_ReportB"))
@@ -238,6 +246,8 @@ class RobotHardware:
 
     def read(self, now: float) -> HardwareState:
         """The hardware's state at ``now`` (see :class:`HardwareState`)."""
+        if self.locis_uart:
+            self.locis.pump(now)  # type: ignore[attr-defined]
         reading: LocissReading = self.locis.read(now)
         newest_age = min(c.age for c in reading.channels)
         if reading.valid:
