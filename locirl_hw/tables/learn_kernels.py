@@ -13,7 +13,9 @@ from numba import njit, prange
 
 @njit(cache=True, inline="always")
 def _row_sum32(v):
-    """numpy's float32 sum of one row of 32 (its pairwise blocks, float32 accumulators)."""
+    """numpy's float32 sum of one row of 32 (its pairwise blocks, float32 accumulators; the
+    general float64 form is ``sim_bus.world_kernels._pairwise8``, kept apart so that nothing
+    here is promoted to float64)."""
     r0, r1, r2, r3, r4, r5, r6, r7 = v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]
     for k in range(8, 32, 8):
         r0 += v[k]

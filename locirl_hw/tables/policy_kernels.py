@@ -114,6 +114,9 @@ def compose(goal_sector, speed, objs, scores, visited, choice, usable, explore, 
             single_first, group_first, final_first):
     """One pass through the four layers for N robots (``BatchPolicy._compose`` with none stalled).
 
+    Each layer's selection (pass through / explore / greedy) is written out in place: one
+    shared helper taking the arrays made the whole trainer 15 % slower (measured, session 7).
+
     ``u``/``wild_u``/``wild_b``: the explored layer's draws, concatenated over its selection
     calls; ``starts`` (4, 2): where each call's uniforms and wild behaviours begin (call 0 of
     layers 0, 1, 3; calls 0-2 for the groups).  Row offsets of each layer: ``*_first``.
