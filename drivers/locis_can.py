@@ -153,6 +153,10 @@ class LocissDriver(LifecycleComponent):
             del self.emergencies[:-32]
         return rx
 
+    def pump(self, now: float | None = None) -> None:
+        """Take in what waits on the driver's own link before :meth:`read`: nothing here, a
+        bus's frames are routed in (:meth:`handle`); a UART driver reads its port."""
+
     def poll(self, now: float | None = None) -> None:
         """Deadlines, and resending the transmit config every ``config_period``."""
         if self._receiver is None:

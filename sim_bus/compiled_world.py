@@ -18,7 +18,6 @@ from . import world_kernels as kernels
 from .world import Sensing, StepResult, World
 
 
-
 class CompiledWorld(World):
     """A :class:`World` whose sensing, motion and evaluation terms are compiled kernels.
 
@@ -35,13 +34,20 @@ class CompiledWorld(World):
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
-        self._kept_derived = None  # (copies of the inputs, the derived arrays)
-        self._kept_edges = None  # (copy of the headings, the edge rays)
+        self._kept_derived = None  # (byte key of the inputs kept, copies of them, the derived arrays)
+        self._kept_edges = None  # (byte key of the headings kept, a copy of them, the edge rays)
+
+    def _padded(self, cols: np.ndarray) -> np.ndarray:
+        """``cols``, a single world widened to two (insurance: numpy could pick other loops for a
+        single column; our trials saw no difference)."""
+        if cols.size == 1 and self.n_worlds > 1:
+            c = int(cols[0])
+            return np.array([c, c + 1] if c + 1 < self.n_worlds else [c - 1, c])
+        return cols
 
     def _changed_worlds(self, now: tuple, kept: list) -> np.ndarray:
         """Indices of the worlds whose columns differ, bit for bit (-0.0 against 0.0 too, as the
-        numpy world's byte key), between ``now`` and ``kept``; at least two when any (insurance:
-        numpy could pick other loops for a single column; our trials saw no difference)."""
+        numpy world's byte key), between ``now`` and ``kept`` (:meth:`_padded`)."""
         W = self.n_worlds
         changed = np.zeros(W, dtype=bool)
         for x, y in zip(now, kept):
@@ -55,10 +61,7 @@ class CompiledWorld(World):
                 if u.dtype.kind == "f":
                     u, v = u.view(np.int64), v.view(np.int64)
                 changed |= (u != v).reshape(-1, W).any(axis=0)
-        cols = np.flatnonzero(changed)
-        if cols.size == 1 and W > 1:
-            cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < W else [cols[0] - 1, cols[0]])
-        return cols
+        return self._padded(np.flatnonzero(changed))
 
     def _derived_inputs(self) -> tuple:
         return (self._active, self._wall_mask, self._walls_z, self._obstacle_mask, self._obstacle_radius)
@@ -115,9 +118,7 @@ class CompiledWorld(World):
         arrays and edge rays are brought up to date at once, without comparing every world.
         Only a hint: if anything else changed too (the kept inputs then differ from the state),
         the next use finds it by comparison as without the hint."""
-        cols = np.asarray(worlds, dtype=np.int64)
-        if cols.size == 1 and self.n_worlds > 1:  # as _changed_worlds pads
-            cols = np.array([cols[0], cols[0] + 1] if cols[0] + 1 < self.n_worlds else [cols[0] - 1, cols[0]])
+        cols = self._padded(np.asarray(worlds, dtype=np.int64))
         if self._kept_derived is not None:
             self._update_derived(cols)
             key = b"".join(x.tobytes() for x in self._derived_inputs())

@@ -399,6 +399,7 @@ def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
         zs = np.empty((S + 1, R), np.complex128)
         cap = np.full(R, S, np.int64)
         arrives = np.zeros(R, np.bool_)
+        any_arrival = False
         _trajectory(z0, disp, cap, w, S, zs)
         for i in range(R):
             if not live[i, w]:
@@ -408,10 +409,12 @@ def integrate(z0, disp, live, goal, S, tol, radius, release, fast_path,
             for n in range(last + 1):
                 if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
                     arrives[i] = True
+                    any_arrival = True
                     cap[i] = n
                     break
         acap = cap.copy()
-        _trajectory(z0, disp, cap, w, S, zs)
+        if any_arrival:  # uncapped, min(n, S) * disp is the trajectory already computed
+            _trajectory(z0, disp, cap, w, S, zs)
         # a robot whose trajectory is one point (no move, or arrived where it stands): whatever
         # is computed from its place is the same at every substep, computed once
         still = np.empty(R, np.bool_)

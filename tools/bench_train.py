@@ -8,8 +8,9 @@ whole curriculum, their ratio, and whether both runs produced the same tables bi
 for bit (they must).  Robot-cycles: robots deciding x control cycles, all layers.
 The kernels are compiled (or loaded from numba's cache) before timing starts; the
 time that takes is printed apart.  With the default steps and batch, the tables are
-also compared with the shipped ``tables/default.lcrt`` (a byte per score, as shipped).  The machine is shared and noisy: compare the
-ratio, and the absolute figure against its target.
+also compared with the shipped ``tables/default.lcrt`` (a byte per score, as shipped).
+The machine is shared and noisy: compare the ratio, and the absolute figure against
+its target.
 
     .venv/bin/python tools/bench_train.py [--steps-scale 1.0] [--worlds 512]
 

@@ -160,14 +160,9 @@ class LayeredController:
         self.reset()
 
     def reset(self) -> None:
+        self.skip()
         self._rng = random.Random(self._seed)
-        self._still = 0
-        self._ranging.reset()
-        self._slots.clear()
-        self._prev_channels = None
-        self._pending = None
         self._follow = OneRobotFollower()
-        self._standing = {}
 
     def skip(self) -> None:
         """A cycle without a decision (the daemon in SAFE_STOP or FAULT): the counts of

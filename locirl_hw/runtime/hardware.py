@@ -246,8 +246,7 @@ class RobotHardware:
 
     def read(self, now: float) -> HardwareState:
         """The hardware's state at ``now`` (see :class:`HardwareState`)."""
-        if self.locis_uart:
-            self.locis.pump(now)  # type: ignore[attr-defined]
+        self.locis.pump(now)  # a UART's frames come in here; a bus's are routed in
         reading: LocissReading = self.locis.read(now)
         newest_age = min(c.age for c in reading.channels)
         if reading.valid:

@@ -369,8 +369,7 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
     phys, lp = cfg.physical, cfg.learning
     compiled = compiled_here(cfg)
     world = (CompiledWorld if compiled else World)(phys, cfg.n_worlds, cur.n_robots, n_walls=cur.n_walls,
-                                                   n_obstacles=cur.n_obstacles,
-                  seed=int(rng.integers(2**31)))
+                                                   n_obstacles=cur.n_obstacles, seed=int(rng.integers(2**31)))
     for w in range(cfg.n_worlds):
         write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
     world.reset_contacts(np.ones(cfg.n_worlds, dtype=bool))
@@ -473,15 +472,15 @@ def train_layer(tables: ScoreTables, cur: LayerCurriculum, steps: int, cfg: Trai
             rr = rows_then[w_i, r_i, c_i]
             bb = p_b[slot][w_i, r_i]
             ee = e[w_i, r_i].astype(np.float32)
-            if compiled:
+            if compiled:  # the same update, compiled (learn_kernels.apply_updates)
                 apply_updates(scores, baseline, rr, bb, ee, cfg.baseline_rate, upd_acc, upd_count)
-            elif cfg.baseline_rate > 0:
-                adv = ee - baseline[rr]
-                # mean advantage per row: many robots share a row in one cycle
-                uniq, inv, cnt = np.unique(rr, return_inverse=True, return_counts=True)
-                baseline[uniq] += cfg.baseline_rate * (np.bincount(inv, weights=adv) / cnt).astype(np.float32)
-                ee = adv
-            if not compiled:
+            else:
+                if cfg.baseline_rate > 0:
+                    adv = ee - baseline[rr]
+                    # mean advantage per row: many robots share a row in one cycle
+                    uniq, inv, cnt = np.unique(rr, return_inverse=True, return_counts=True)
+                    baseline[uniq] += cfg.baseline_rate * (np.bincount(inv, weights=adv) / cnt).astype(np.float32)
+                    ee = adv
                 np.add.at(scores, (rr, bb), ee)
                 np.maximum.at(scores, (rr, bb), 0.0)
         # record this cycle's decisions in the slot just freed
