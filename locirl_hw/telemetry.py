@@ -31,6 +31,11 @@ timeline (seconds of simulated time) and, when given, the ``cycle`` sequence.
   ``out/run.rrd`` and ``out/run.robot3.rrd``.  Opening the files together
   (``rerun out/*.rrd``) shows one recording, since they share the recording id.
 
+Every stream (simulator or daemon) sends the layout of :func:`make_blueprint`
+once, when it opens; the blueprint names no robot and has fixed view ids, so
+all the streams of a run send the same one and the last to arrive changes
+nothing.  In an .rrd file it is a blueprint store beside the recording.
+
 Entity paths
 ------------
 ``world/...`` is simulator ground truth: ``world/walls``, ``world/obstacles``
@@ -38,18 +43,26 @@ Entity paths
 ``world/trails`` (one line strip per robot, extended once per ``trail_period``
 of sim time), ``world/receptions/links`` (a line from each receiver to each robot it
 receives), ``world/receptions/obstacles`` (short arrows along the channels that
-see a reflection), ``world/collisions`` (markers) and ``world/events`` (text log).
+see a reflection), ``world/collisions`` (markers), ``world/events`` (text log) and
+``world/speeds`` (the true speed of every robot, m/s, one series each).
 
 ``robots/<id>/...`` is what the daemon of robot ``<id>`` believes:
 ``pose`` (the dead-reckoned position, Points2D, same frame as ``world``),
 ``odometry`` (scalars x, y, theta), ``behaviour`` (scalars: b_g, the eight
 layer-2 behaviours s0..s7, the groups A, B, C, the final b; NaN where a layer
 gave none), ``e2e`` (one scalar per end-to-end counter), ``timing``
-(cycle_time_s, latency_s) and ``state`` (a text entry on every state change).
-Behaviour values use the one encoding of :mod:`locirl_hw.encoding` (b = 4 d + s).
+(cycle_time_s, latency_s), ``rules``, ``ranging``, ``state`` (a text entry on
+every state change and fault change), and for the state timeline ``lifecycle``
+(the lifecycle state) and ``faults`` (the active watchdog faults, ``ok`` when
+none).  Behaviour values use the one encoding of :mod:`locirl_hw.encoding`
+(b = 4 d + s).  Two more roots hold one entity per robot, so that one view
+shows every robot's: ``speeds/<id>/commanded`` and ``speeds/<id>/odometry``
+(m/s) and ``counters/<id>`` (the daemon's E2E, watchdog and fault counters,
+one series each).  :class:`RobotPaths` names them all.
 
-Cost: one :meth:`RerunTelemetry.log_daemon_cycle` is five Rerun log calls
-(each about 25-30 us of Python-side encoding), about 0.15-0.3 ms to a file;
+Cost: one daemon cycle (:meth:`RerunTelemetry.log_daemon_cycle` and
+:meth:`RerunTelemetry.log_daemon_status`) is about nine Rerun log calls
+(each about 25-30 us of Python-side encoding), about 0.25-0.4 ms to a file;
 per-entity constants (colours, labels, radii, series names) are logged once as
 static data, since every extra component costs as much again.  NullTelemetry
 costs one method call (< 0.1 us).
@@ -57,6 +70,7 @@ costs one method call (< 0.1 us).
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
@@ -66,7 +80,7 @@ import subprocess
 import threading
 import time
 import uuid
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
@@ -78,6 +92,7 @@ from . import encoding as enc
 
 if TYPE_CHECKING:  # pragma: no cover - typing only, never imported at run time
     import rerun
+    import rerun.blueprint
 
 __all__ = [
     "Telemetry",
@@ -90,8 +105,12 @@ __all__ = [
     "per_process_path",
     "spawn_viewer",
     "robot_color",
+    "make_blueprint",
+    "RobotPaths",
     "DEFAULT_VIEWER_PORT",
     "BEHAVIOUR_SERIES",
+    "RULE_SERIES",
+    "LIFECYCLE_COLORS",
 ]
 
 _log = logging.getLogger(__name__)
@@ -115,6 +134,132 @@ _BEHAVIOUR_NAMES = [name for _, names in BEHAVIOUR_SERIES for name in names]
 #: sidestep); the shield's sidestep turned the move away from a parallel robot beside; the
 #: robot was following an obstacle (controllers.wall_follow)
 RULE_SERIES = ("stalled", "shielded", "sidestepped", "following")
+#: the lifecycle states (drivers.messages.RuntimeState names) in the state timeline, RGBA
+LIFECYCLE_COLORS: dict[str, int] = {
+    "UNCONFIGURED": 0x9E9E9EFF,
+    "INACTIVE": 0x90A4AEFF,
+    "ACTIVE": 0x43A047FF,
+    "SAFE_STOP": 0xFFA000FF,
+    "FAULT": 0xE53935FF,
+    "FINALIZED": 0x616161FF,
+}
+#: the faults lane when no watchdog fault is active
+NO_FAULT = "ok"
+
+# --- entity paths: the one place that names them ---------------------------------------------
+
+#: the simulator's ground truth
+WORLD = "world"
+WORLD_WALLS = f"{WORLD}/walls"
+WORLD_OBSTACLES = f"{WORLD}/obstacles"
+WORLD_ROBOTS = f"{WORLD}/robots"
+WORLD_GOALS = f"{WORLD}/goals"
+WORLD_TRAILS = f"{WORLD}/trails"
+WORLD_SPEEDS = f"{WORLD}/speeds"
+WORLD_LINKS = f"{WORLD}/receptions/links"
+WORLD_REFLECTIONS = f"{WORLD}/receptions/obstacles"
+WORLD_COLLISIONS = f"{WORLD}/collisions"
+WORLD_EVENTS = f"{WORLD}/events"
+#: roots of the per-robot entities: ``robots/<id>/...`` is what the daemon believes; every
+#: robot's speeds and counters have roots of their own, so that one view shows those of every
+#: robot without knowing which robots there are (see :func:`make_blueprint`)
+ROBOTS = "robots"
+SPEEDS = "speeds"
+COUNTERS = "counters"
+
+
+@dataclass(frozen=True)
+class RobotPaths:
+    """The entity paths robot ``<id>``'s daemon logs into (:meth:`RobotPaths.of`)."""
+
+    pose: str
+    odometry: str
+    behaviour: str
+    e2e: str
+    timing: str
+    rules: str
+    ranging: str
+    #: text log: lifecycle transitions and fault changes
+    state: str
+    #: state timelines: the lifecycle state; the watchdog faults (``ok`` when none)
+    lifecycle: str
+    faults: str
+    #: time series: the commanded and the dead-reckoned speed (m/s); the daemon's counters
+    speed_commanded: str
+    speed_odometry: str
+    counters: str
+
+    @staticmethod
+    @functools.cache
+    def of(robot_id: int) -> RobotPaths:
+        rid = int(robot_id)
+        own = f"{ROBOTS}/{rid}"
+        return RobotPaths(
+            pose=f"{own}/pose",
+            odometry=f"{own}/odometry",
+            behaviour=f"{own}/behaviour",
+            e2e=f"{own}/e2e",
+            timing=f"{own}/timing",
+            rules=f"{own}/rules",
+            ranging=f"{own}/ranging",
+            state=f"{own}/state",
+            lifecycle=f"{own}/lifecycle",
+            faults=f"{own}/faults",
+            speed_commanded=f"{SPEEDS}/{rid}/commanded",
+            speed_odometry=f"{SPEEDS}/{rid}/odometry",
+            counters=f"{COUNTERS}/{rid}",
+        )
+
+
+# --- the operator's layout -------------------------------------------------------------------
+
+#: the views of :func:`make_blueprint`, by name
+VIEW_MAP = "Map"
+VIEW_LIFECYCLE = "Lifecycle and faults"
+VIEW_SPEEDS = "Speeds"
+VIEW_COUNTERS = "Counters"
+VIEW_EVENTS = "Events"
+
+
+def make_blueprint() -> rerun.blueprint.Blueprint:
+    """The viewer layout every telemetry stream sends once, when it opens.
+
+    The map (ground truth, the daemons' poses and ranging estimates) beside a state timeline
+    of every robot's lifecycle and faults, every robot's speeds, its counters and the event
+    log.  It names no robot (each view takes a whole subtree) and its views and containers
+    have fixed ids, so the simulator and every daemon of a run send the same blueprint: in a
+    viewer the streams of one run share, whichever arrives last changes nothing.
+    """
+    import rerun.blueprint as rrb
+
+    def fixed(part: Any, key: str) -> Any:
+        part.id = uuid.uuid5(uuid.NAMESPACE_URL, f"locirl_hw.telemetry/{key}")
+        return part
+
+    views = {
+        VIEW_MAP: rrb.Spatial2DView(
+            name=VIEW_MAP, origin="/", contents=[f"+ /{WORLD}/**", f"+ /{ROBOTS}/**", f"- /{WORLD_SPEEDS}"]
+        ),
+        VIEW_LIFECYCLE: rrb.StateTimelineView(name=VIEW_LIFECYCLE, origin=f"/{ROBOTS}"),
+        VIEW_SPEEDS: rrb.TimeSeriesView(
+            name=VIEW_SPEEDS, origin="/", contents=[f"+ /{SPEEDS}/**", f"+ /{WORLD_SPEEDS}"]
+        ),
+        VIEW_COUNTERS: rrb.TimeSeriesView(name=VIEW_COUNTERS, origin=f"/{COUNTERS}"),
+        VIEW_EVENTS: rrb.TextLogView(name=VIEW_EVENTS, origin="/", contents=[f"+ /{WORLD_EVENTS}", f"+ /{ROBOTS}/**"]),
+    }
+    for name, view in views.items():
+        fixed(view, f"view/{name}")
+    side = fixed(
+        rrb.Vertical(
+            views[VIEW_LIFECYCLE],
+            views[VIEW_SPEEDS],
+            fixed(rrb.Tabs(views[VIEW_COUNTERS], views[VIEW_EVENTS]), "tabs"),
+        ),
+        "side",
+    )
+    root = fixed(rrb.Horizontal(views[VIEW_MAP], side, column_shares=[3, 2]), "root")
+    return rrb.Blueprint(root, rrb.TimePanel(timeline="sim"))
+
 
 Point = Sequence[float]
 
@@ -249,6 +394,20 @@ class Telemetry(Protocol):
         the ranging puts the robots around, (ID, x, y, range spread m) in the odometry frame
         (``robots/<id>/ranging``, a disc per robot as wide as the spread)."""
 
+    def log_daemon_status(
+        self,
+        t: float,
+        robot_id: int,
+        *,
+        faults: Iterable[str] = (),
+        speed: float | None = None,
+        counters: Mapping[str, float] | None = None,
+        cycle: int | None = None,
+    ) -> None:
+        """What an operator watches of one daemon cycle: the active watchdog ``faults`` (their
+        names), the commanded ``speed`` (m/s) and the daemon's ``counters`` (E2E, watchdog and
+        fault counts since start, one series each)."""
+
     def close(self) -> None:
         """Flush and release the sink (idempotent)."""
 
@@ -300,6 +459,18 @@ class NullTelemetry:
         *,
         cycle: int | None = None,
         neighbours: Sequence[tuple[int, float, float, float]] | None = None,
+    ) -> None:
+        pass
+
+    def log_daemon_status(
+        self,
+        t: float,
+        robot_id: int,
+        *,
+        faults: Iterable[str] = (),
+        speed: float | None = None,
+        counters: Mapping[str, float] | None = None,
+        cycle: int | None = None,
     ) -> None:
         pass
 
@@ -419,6 +590,13 @@ class RerunTelemetry:
         else:
             rec.connect_grpc(url)
         self._rec: rerun.RecordingStream = rec
+        #: the layout went out (once, first thing on the sink; see :func:`make_blueprint`)
+        self.blueprint_sent = False
+        try:
+            rec.send_blueprint(make_blueprint(), make_active=True, make_default=True)
+            self.blueprint_sent = True
+        except Exception as exc:  # noqa: BLE001 - without a layout the viewer makes its own; the data still flow
+            _log.warning("telemetry %s: blueprint not sent (%s: %s)", spec, type(exc).__name__, exc)
         # caches of what was logged once (static) or last
         self._static_done: set[str] = set()
         self._robot_ids: tuple[int, ...] | None = None
@@ -428,6 +606,10 @@ class RerunTelemetry:
         self._collisions: list[tuple[float, float]] = []
         self._states: dict[int, str] = {}
         self._e2e_keys: dict[int, tuple[str, ...]] = {}
+        self._world_last: tuple[float, np.ndarray] | None = None  # (t, positions) for the true speeds
+        self._odometry_last: dict[int, tuple[float, float, float]] = {}  # robot -> (t, x, y)
+        self._faults: dict[int, tuple[str, ...]] = {}
+        self._counter_keys: dict[int, list[str]] = {}
 
     # --- helpers ---------------------------------------------------------------------
 
@@ -452,11 +634,11 @@ class RerunTelemetry:
             if self._closed:
                 return
             strips = [[list(map(float, a)), list(map(float, b))] for a, b in map(_wall_points, walls)]
-            self._rec.log("world/walls", rr.LineStrips2D(strips, radii=0.02, colors=_GREY), static=True)
+            self._rec.log(WORLD_WALLS, rr.LineStrips2D(strips, radii=0.02, colors=_GREY), static=True)
             discs = [_obstacle_disc(o) for o in obstacles]
             centers = np.array([c for c, _ in discs], dtype=np.float64).reshape(-1, 2)
             radii = np.array([r for _, r in discs], dtype=np.float32)
-            self._rec.log("world/obstacles", rr.Points2D(centers, radii=radii, colors=_GREY), static=True)
+            self._rec.log(WORLD_OBSTACLES, rr.Points2D(centers, radii=radii, colors=_GREY), static=True)
 
     def log_robots(
         self, t: float, ids: Sequence[int], positions: Any, radius: float, goals: Any, *, cycle: int | None = None
@@ -474,30 +656,37 @@ class RerunTelemetry:
                 self._robot_ids = id_t
                 colors = np.array([robot_color(i) for i in id_t], dtype=np.uint8).reshape(-1, 3)
                 rec.log(
-                    "world/robots",
+                    WORLD_ROBOTS,
                     rr.Points2D.from_fields(
                         radii=float(radius), colors=colors, labels=[f"R{i}" for i in id_t], show_labels=True
                     ),
                     static=True,
                 )
                 rec.log(
-                    "world/goals",
+                    WORLD_GOALS,
                     rr.Points2D.from_fields(radii=0.05, colors=colors, labels=[f"G{i}" for i in id_t]),
                     static=True,
                 )
-                rec.log("world/trails", rr.LineStrips2D.from_fields(radii=0.01, colors=colors), static=True)
+                rec.log(WORLD_TRAILS, rr.LineStrips2D.from_fields(radii=0.01, colors=colors), static=True)
+                rec.log(WORLD_SPEEDS, rr.SeriesLines(names=[f"R{i} true" for i in id_t], colors=colors), static=True)
                 self._trails = [[] for _ in id_t]
                 self._goals = None
                 self._next_trail_t = -math.inf
-            rec.log("world/robots", rr.Points2D(pos))
+                self._world_last = None
+            rec.log(WORLD_ROBOTS, rr.Points2D(pos))
+            last = self._world_last
+            if last is not None and t > last[0]:
+                rec.log(WORLD_SPEEDS, rr.Scalars(np.hypot(*(pos - last[1]).T) / (t - last[0])))
+            if last is None or t != last[0]:
+                self._world_last = (t, pos.copy())
             if self._goals is None or not np.array_equal(self._goals, goal):
                 self._goals = goal.copy()
-                rec.log("world/goals", rr.Points2D(goal))
+                rec.log(WORLD_GOALS, rr.Points2D(goal))
             if t >= self._next_trail_t:
                 self._next_trail_t = t + self.trail_period
                 for trail, p in zip(self._trails, pos):
                     trail.append((float(p[0]), float(p[1])))
-                rec.log("world/trails", rr.LineStrips2D(self._trails))
+                rec.log(WORLD_TRAILS, rr.LineStrips2D(self._trails))
 
     def log_receptions(
         self,
@@ -536,10 +725,10 @@ class RerunTelemetry:
             if self._closed:
                 return
             self._time(t, cycle)
-            self._static_once("world/receptions/links", lambda: rr.LineStrips2D.from_fields(colors=_LINK, radii=0.008))
-            self._rec.log("world/receptions/links", rr.LineStrips2D(links))
-            self._static_once("world/receptions/obstacles", lambda: rr.Arrows2D.from_fields(colors=_RED, radii=0.01))
-            self._rec.log("world/receptions/obstacles", rr.Arrows2D(origins=pos[oi], vectors=vectors))
+            self._static_once(WORLD_LINKS, lambda: rr.LineStrips2D.from_fields(colors=_LINK, radii=0.008))
+            self._rec.log(WORLD_LINKS, rr.LineStrips2D(links))
+            self._static_once(WORLD_REFLECTIONS, lambda: rr.Arrows2D.from_fields(colors=_RED, radii=0.01))
+            self._rec.log(WORLD_REFLECTIONS, rr.Arrows2D(origins=pos[oi], vectors=vectors))
 
     def log_collision(
         self, t: float, ids_involved: Sequence[int], position: Point, *, cycle: int | None = None
@@ -556,9 +745,9 @@ class RerunTelemetry:
                 return
             self._time(t, cycle)
             self._collisions.append((x, y))
-            self._rec.log("world/events", rr.TextLog(text, level=rr.TextLogLevel.WARN))
-            self._static_once("world/collisions", lambda: rr.Points2D.from_fields(radii=0.06, colors=_RED))
-            self._rec.log("world/collisions", rr.Points2D(self._collisions))
+            self._rec.log(WORLD_EVENTS, rr.TextLog(text, level=rr.TextLogLevel.WARN))
+            self._static_once(WORLD_COLLISIONS, lambda: rr.Points2D.from_fields(radii=0.06, colors=_RED))
+            self._rec.log(WORLD_COLLISIONS, rr.Points2D(self._collisions))
 
     # --- the daemon's view ------------------------------------------------------------
 
@@ -578,7 +767,7 @@ class RerunTelemetry:
     ) -> None:
         rr = self._rr
         rid = int(robot_id)
-        base = f"robots/{rid}"
+        paths = RobotPaths.of(rid)
         x, y, theta = (float(v) for v in pose)
         values: list[float] = []
         for layer, names in BEHAVIOUR_SERIES:
@@ -588,37 +777,48 @@ class RerunTelemetry:
                 return
             self._time(t, cycle)
             rec = self._rec
-            if base not in self._static_done:
-                self._static_done.add(base)
+            if paths.pose not in self._static_done:
+                self._static_done.add(paths.pose)
                 rec.log(
-                    f"{base}/pose",
+                    paths.pose,
                     rr.Points2D.from_fields(radii=0.05, colors=robot_color(rid), labels=f"R{rid} odom"),
                     static=True,
                 )
-                rec.log(f"{base}/odometry", rr.SeriesLines(names=["x", "y", "theta"]), static=True)
-                rec.log(f"{base}/behaviour", rr.SeriesLines(names=_BEHAVIOUR_NAMES), static=True)
-                rec.log(f"{base}/timing", rr.SeriesLines(names=["cycle_time_s", "latency_s"]), static=True)
-            rec.log(f"{base}/pose", rr.Points2D([[x, y]]))
-            rec.log(f"{base}/odometry", rr.Scalars([x, y, theta]))
-            rec.log(f"{base}/behaviour", rr.Scalars(values))
+                rec.log(paths.odometry, rr.SeriesLines(names=["x", "y", "theta"]), static=True)
+                rec.log(paths.behaviour, rr.SeriesLines(names=_BEHAVIOUR_NAMES), static=True)
+                rec.log(paths.timing, rr.SeriesLines(names=["cycle_time_s", "latency_s"]), static=True)
+                rec.log(paths.speed_odometry, rr.SeriesLines(names=f"R{rid} odometry"), static=True)
+                rec.log(
+                    paths.lifecycle,
+                    rr.StateConfiguration(values=list(LIFECYCLE_COLORS), colors=list(LIFECYCLE_COLORS.values())),
+                    static=True,
+                )
+            rec.log(paths.pose, rr.Points2D([[x, y]]))
+            rec.log(paths.odometry, rr.Scalars([x, y, theta]))
+            rec.log(paths.behaviour, rr.Scalars(values))
+            last = self._odometry_last.get(rid)
+            if last is not None and t > last[0]:
+                rec.log(paths.speed_odometry, rr.Scalars(math.hypot(x - last[1], y - last[2]) / (t - last[0])))
+            if last is None or t != last[0]:
+                self._odometry_last[rid] = (t, x, y)
             if e2e:
                 keys = self._e2e_keys.get(rid)
                 if keys is None or set(keys) != e2e.keys():
                     keys = tuple(sorted(e2e))
                     self._e2e_keys[rid] = keys
-                    rec.log(f"{base}/e2e", rr.SeriesLines(names=list(keys)), static=True)
-                rec.log(f"{base}/e2e", rr.Scalars([float(e2e[k]) for k in keys]))
-            rec.log(f"{base}/timing", rr.Scalars([float(cycle_time_s), float(latency_s)]))
+                    rec.log(paths.e2e, rr.SeriesLines(names=list(keys)), static=True)
+                rec.log(paths.e2e, rr.Scalars([float(e2e[k]) for k in keys]))
+            rec.log(paths.timing, rr.Scalars([float(cycle_time_s), float(latency_s)]))
             rules = [behaviours.get(k) for k in RULE_SERIES]
             if any(v is not None for v in rules):
-                if f"{base}/rules" not in self._static_done:
-                    self._static_done.add(f"{base}/rules")
-                    rec.log(f"{base}/rules", rr.SeriesLines(names=list(RULE_SERIES)), static=True)
-                rec.log(f"{base}/rules", rr.Scalars([math.nan if v is None else float(v) for v in rules]))
+                if paths.rules not in self._static_done:
+                    self._static_done.add(paths.rules)
+                    rec.log(paths.rules, rr.SeriesLines(names=list(RULE_SERIES)), static=True)
+                rec.log(paths.rules, rr.Scalars([math.nan if v is None else float(v) for v in rules]))
             if neighbours is not None:
                 # cleared when nothing is tracked, so a stale estimate never lingers on screen
                 rec.log(
-                    f"{base}/ranging",
+                    paths.ranging,
                     rr.Points2D(
                         [[n[1], n[2]] for n in neighbours],
                         radii=[max(0.02, n[3] / 2) for n in neighbours],
@@ -630,7 +830,53 @@ class RerunTelemetry:
                 before = self._states.get(rid)
                 self._states[rid] = state
                 text = state if before is None else f"{before} -> {state}"
-                rec.log(f"{base}/state", rr.TextLog(text, level=rr.TextLogLevel.INFO))
+                rec.log(paths.state, rr.TextLog(text, level=rr.TextLogLevel.INFO))
+                rec.log(paths.lifecycle, rr.StateChange(state=state))
+
+    def log_daemon_status(
+        self,
+        t: float,
+        robot_id: int,
+        *,
+        faults: Iterable[str] = (),
+        speed: float | None = None,
+        counters: Mapping[str, float] | None = None,
+        cycle: int | None = None,
+    ) -> None:
+        rr = self._rr
+        rid = int(robot_id)
+        paths = RobotPaths.of(rid)
+        active = tuple(sorted(str(f) for f in faults))
+        with self._lock:
+            if self._closed:
+                return
+            self._time(t, cycle)
+            rec = self._rec
+            if paths.faults not in self._static_done:
+                self._static_done.add(paths.faults)
+                rec.log(
+                    paths.faults,
+                    rr.StateConfiguration(values=[NO_FAULT], colors=[LIFECYCLE_COLORS["ACTIVE"]]),
+                    static=True,
+                )
+                rec.log(paths.speed_commanded, rr.SeriesLines(names=f"R{rid} commanded"), static=True)
+            before = self._faults.get(rid)
+            if before != active:
+                self._faults[rid] = active
+                rec.log(paths.faults, rr.StateChange(state=",".join(active) or NO_FAULT))
+                if active:
+                    rec.log(paths.state, rr.TextLog(f"faults: {', '.join(active)}", level=rr.TextLogLevel.WARN))
+                elif before is not None:
+                    rec.log(paths.state, rr.TextLog("faults cleared", level=rr.TextLogLevel.INFO))
+            if speed is not None:
+                rec.log(paths.speed_commanded, rr.Scalars(float(speed)))
+            if counters:
+                # a series keeps its place: new counters are appended, a missing one is NaN
+                keys = self._counter_keys.setdefault(rid, [])
+                if not counters.keys() <= set(keys):
+                    keys += [k for k in counters if k not in keys]
+                    rec.log(paths.counters, rr.SeriesLines(names=[f"R{rid} {k}" for k in keys]), static=True)
+                rec.log(paths.counters, rr.Scalars([float(counters.get(k, math.nan)) for k in keys]))
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -761,6 +1007,8 @@ def spawn_viewer(
     deadline = time.monotonic() + timeout
     while not _listening(port):
         if proc.poll() is not None:
+            if _listening(port):  # another process of the run started its viewer there first
+                return None
             raise RuntimeError(f"rerun viewer exited with code {proc.returncode} before listening on 127.0.0.1:{port}")
         if time.monotonic() > deadline:
             proc.kill()

@@ -9,6 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from locirl_hw import telemetry as tm
+from locirl_hw.telemetry import RobotPaths
 from sim_bus.hil import run_hil
 from sim_bus.scenario import load_scenario, resolve_scenario
 
@@ -56,6 +58,20 @@ def test_in_process_run_one_file_ground_truth_and_daemon_views(fig16, tmp_path):
         assert e in entities
     for rid in (1, 2, 3, 4):
         assert f"/robots/{rid}/pose" in entities and f"/robots/{rid}/behaviour" in entities
+        p = RobotPaths.of(rid)
+        for e in (p.lifecycle, p.faults, p.counters, p.speed_commanded, p.speed_odometry):
+            assert f"/{e}" in entities
+        # every daemon reached ACTIVE; the counters carry the watchdog's and E2E's series
+        assert ["ACTIVE"] in [s for _, s in _rows(chunks, f"/{p.lifecycle}", "StateChange:state")]
+        [names] = [
+            c.to_record_batch().column("SeriesLines:names").to_pylist()[-1]
+            for c in chunks
+            if c.entity_path == f"/{p.counters}" and c.is_static
+        ]
+        assert {f"R{rid} safe_stop_cycles", f"R{rid} e2e.locis"} <= set(names)
+    assert f"/{tm.WORLD_SPEEDS}" in entities
+    # the in-process daemons log into the simulator's stream: one blueprint, sent once
+    assert len(reader.blueprints()) == 1
     [walls] = [c for c in chunks if c.entity_path == "/world/walls" and c.is_static]
     strips = walls.to_record_batch().column("LineStrips2D:strips").to_pylist()[0]
     assert np.allclose(strips[0], [[-1.0, 3.5], [5.0, 3.5]])
@@ -93,7 +109,13 @@ def test_processes_write_one_recording_id_across_files(fig16, tmp_path):
     ]
     ids = {r.recording_id for f in files for r in rr_chunk.RrdReader(str(f)).recordings()}
     assert len(ids) == 1
+    # every process sends the blueprint once, and they all send the same one
+    from test_telemetry_blueprint import blueprint_stores
+
+    layouts = [blueprint_stores(f) for f in files]
+    assert all(len(b) == 1 for b in layouts) and all(b == layouts[0] for b in layouts)
     robot3 = {c.entity_path for c in _chunks(tmp_path / "run.robot3.rrd")}
     assert "/robots/3/pose" in robot3 and not any(e.startswith("/world") for e in robot3)
+    assert f"/{RobotPaths.of(3).counters}" in robot3 and f"/{RobotPaths.of(3).faults}" in robot3
     world = {c.entity_path for c in _chunks(path)}
     assert "/world/robots" in world and not any(e.startswith("/robots") for e in world)

@@ -105,6 +105,7 @@ def test_off_is_a_null_telemetry():
     assert isinstance(t, NullTelemetry) and isinstance(t, Telemetry)
     assert t.enabled is False
     t.log_daemon_cycle(0.0, 1, (0, 0, 0), "INIT", {}, {}, 0.2, 0.0)
+    t.log_daemon_status(0.0, 1, faults=["locis_silent"], speed=0.0, counters={"safe_stop_cycles": 1})
     t.close()
 
 
@@ -117,6 +118,7 @@ with open_telemetry('off', recording_id='r', name='robot1') as t:
     t.log_receptions(0.0, [1], [[0, 0]], [[0] * 8])
     t.log_collision(0.0, [1], (0, 0))
     t.log_daemon_cycle(0.0, 1, (0, 0, 0), 'INIT', {'goal': 3}, {'crc': 0}, 0.2, 0.0, cycle=0)
+    t.log_daemon_status(0.0, 1, faults=['locis_silent'], speed=0.0, counters={'safe_stop_cycles': 1}, cycle=0)
 loaded = sorted(m for m in sys.modules if m == 'rerun' or m.startswith(('rerun.', 'rerun_')))
 print(loaded)
 """
