@@ -16,12 +16,19 @@ Odometry integrates only encoder samples that passed E2E with OK:
   longer gap could hide a wrap;
 * lost samples inside the E2E tolerance cost nothing, because the counters are
   cumulative.
+
+Commands refused by the base: ``BASE_Status.RejectedCmds`` counts, modulo 256, the
+wheel commands the base did not accept.  The driver takes the first status after
+configure as the baseline and records every rise after it (:meth:`BaseDriver.rejections`):
+a base that keeps refusing this node's commands (another node sends on the command's
+identifier, or the frames are damaged on the way) is not being commanded by it.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -61,6 +68,13 @@ TIME_EPSILON = 1e-6
 WHEEL_SPEED_FIELD_LIMIT = 20.47
 #: the pose a reset starts from by default (Pose2D is frozen: one instance serves every call)
 ORIGIN = Pose2D()
+#: BASE_Status.RejectedCmds wraps modulo this value (8-bit field)
+REJECTED_MODULUS = 256
+#: seconds over which :meth:`BaseDriver.rejections` looks back by default: the base's command
+#: watchdog, as long as a base may go without a command it takes
+REJECTION_WINDOW = 0.5
+#: rises of the rejected counter kept (a few seconds of a base refusing every command)
+_MAX_REJECTION_RECORDS = 64
 
 
 @dataclass(frozen=True)
@@ -161,6 +175,10 @@ class BaseDriver(LifecycleConsumer):
         self.stale_commands = 0
         self.emergencies: list[Emergency] = []
         self.wheel_count_mismatch = False
+        #: commands the base reported refused since configure (from BASE_Status.RejectedCmds)
+        self.commands_rejected = 0
+        self._rejected_seen: int | None = None
+        self._rejections: deque[tuple[float, int]] = deque(maxlen=_MAX_REJECTION_RECORDS)
 
     # -- lifecycle hooks --------------------------------------------------------------
 
@@ -170,6 +188,8 @@ class BaseDriver(LifecycleConsumer):
         self._encoder = None
         self._status = None
         self.wheel_count_mismatch = False  # judged again on the next status, as the status itself
+        self._rejected_seen = None  # the next status is the baseline
+        self._rejections.clear()
 
     def _on_activate(self) -> None:
         if self.wheel_count_mismatch:
@@ -203,9 +223,24 @@ class BaseDriver(LifecycleConsumer):
         elif isinstance(record, BaseStatus):
             self._status = (record, now)
             self.wheel_count_mismatch = record.wheel_count != self.config.geometry.n_wheels
+            self._count_rejections(record.rejected_commands, now)
         elif isinstance(record, Emergency):
             self.emergencies.append(record)
             del self.emergencies[:-32]  # the latest few are what matters
+
+    def _count_rejections(self, counter: int, now: float) -> None:
+        seen, self._rejected_seen = self._rejected_seen, counter
+        if seen is None:
+            return
+        rise = (counter - seen) % REJECTED_MODULUS
+        if rise:
+            self.commands_rejected += rise
+            self._rejections.append((now, rise))
+
+    def rejections(self, now: float | None = None, window: float = REJECTION_WINDOW) -> int:
+        """Commands the base reported refused in the ``window`` seconds up to ``now``."""
+        now = self.clock() if now is None else now
+        return sum(n for t, n in self._rejections if now - t <= window + TIME_EPSILON)
 
     def _drop_baseline(self) -> None:
         if self._baseline is not None:

@@ -30,8 +30,10 @@ LOCISS board (:class:`LocissEmulator`)
 
 Omnidirectional base (:class:`BaseEmulator`)
 --------------------------------------------
-* Consumes ``BASE_WheelCmd`` (E2E checked; rejected frames counted and reported
-  modulo 256 in ``BASE_Status.RejectedCmds``).  Every OK frame feeds the
+* Consumes ``BASE_WheelCmd`` (E2E checked, with the watchdog's 500 ms as the reception
+  timeout; rejected frames counted and reported modulo 256 in ``BASE_Status.RejectedCmds``;
+  ``Fault_CommandE2E`` from a refused frame in an INVALID stream until an OK frame in a
+  VALID one).  Every OK frame feeds the
   watchdog.  ``VELOCITY`` sets the wheel targets (clipped to the wheel speed
   limit ``params.max_wheel_speed / wheel_radius``), ``BRAKE`` and
   ``FAULT_RESET`` hold zero (the latter clears latched faults), ``DISABLE``
@@ -52,20 +54,30 @@ Omnidirectional base (:class:`BaseEmulator`)
   the command's COB-ID); the next valid ``VELOCITY`` command resumes it
   (``ENABLED``, ``EMCY`` error reset).  Counted in the coordinator's time, so in
   lock-step the 500 ms are simulated time.
+* Second producer: a command whose CRC is right but whose alive counter repeats the
+  previous one with other content (two senders used one counter), or
+  :data:`SEQUENCE_FAULT_LIMIT` counter rejections (repeated or out of sequence) among the
+  last :data:`SEQUENCE_WINDOW` commands with a right CRC (two interleaved counter streams,
+  or a sender whose every frame is refused), is a command fault: the base brakes with
+  ``quick_stop_decel``, goes ``FAULT`` with ``Fault_CommandE2E`` set, sends ``EMCY_BASE``
+  (``E2E_ERROR``, detail = the command's COB-ID) and ignores every command, ``FAULT_RESET``
+  included, until :data:`SEQUENCE_CLEAR_RUN` commands in a row were accepted (one stream
+  again; EMCY error reset).  Without that, a forger that stays one counter ahead of the
+  runtime has its frames accepted and every frame of the runtime refused as repeated.
 * ``BASE_Status`` every ``status_period`` (100 ms).
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
 from drivers.codec import Codec
-from drivers.e2e import E2EState
+from drivers.e2e import E2EResult, E2EState
 from drivers.endpoint import FrameReceiver, FrameSender, FrameSink
 from drivers.kinematics import OmniGeometry
 from drivers.messages import (
@@ -88,6 +100,15 @@ from locirl_hw.params import SPEED_LEVELS, PhysicalParams
 __all__ = ["BaseModel", "LocissEmulator", "BaseEmulator", "RobotDevices", "DeviceCounters"]
 
 TWO_PI = 2.0 * math.pi
+
+#: commands with a right CRC whose counter verdicts the base keeps (two E2E windows)
+SEQUENCE_WINDOW = 8
+#: counter rejections (repeated or out of sequence) among them that make a command fault: a
+#: restarted sender costs one, a duplicated frame one; two interleaved streams cost one in two
+SEQUENCE_FAULT_LIMIT = 3
+#: accepted commands in a row that end a command fault (one producer again)
+SEQUENCE_CLEAR_RUN = 8
+_SEQUENCE_REJECTS = (E2EResult.REPEATED, E2EResult.WRONG_SEQUENCE)
 
 
 @dataclass(frozen=True)
@@ -126,6 +147,10 @@ class DeviceCounters:
     configs_rejected: int = 0
     commands_ok: int = 0
     commands_rejected: int = 0
+    #: commands with a right CRC the base ignored because of a command fault
+    commands_ignored: int = 0
+    #: command faults (a second producer, or a stream whose frames are refused)
+    command_faults: int = 0
     watchdog_trips: int = 0
     emcy_sent: int = 0
     frames_unhandled: Counter = field(default_factory=Counter)  # by COB-ID, frames no device took
@@ -204,7 +229,12 @@ class BaseEmulator:
         self.counters = counters
         self._sender = sender
         self._emcy = EmergencyProducer(sender.sink, NodeId.BASE, codec=codec)
-        self._receiver = FrameReceiver(codec, ("BASE_WheelCmd",), now=now)
+        # the command stream's reception timeout is the watchdog's: a runtime that sends once a
+        # 200 ms lock-step cycle (not every 100 ms) must not make every frame follow a NO_DATA,
+        # which would keep the stream INVALID and Fault_CommandE2E set after one refused frame
+        self._receiver = FrameReceiver(
+            codec, ("BASE_WheelCmd",), now=now, timeouts={"BASE_WheelCmd": model.watchdog_timeout}
+        )
         self._cmd_id = codec.protocol.spec("BASE_WheelCmd").frame_id
         self.rng = rng
         n = model.geometry.n_wheels
@@ -221,6 +251,12 @@ class BaseEmulator:
         self.last_command: WheelCommand | None = None
         self.last_command_time = -math.inf  # time of the last valid command
         self.quick_stop = False
+        #: a command fault is latched (see the module doc)
+        self.command_fault = False
+        #: counter verdicts of the last commands with a right CRC, and the accepted run length
+        self._sequence: deque[bool] = deque(maxlen=SEQUENCE_WINDOW)
+        self._accepted_run = 0
+        self._last_data: bytes | None = None
         #: (time, event) of state changes, for tests and the report
         self.events: list[tuple[float, str]] = []
 
@@ -235,17 +271,57 @@ class BaseEmulator:
         rx = self._receiver.receive(msg, now)
         if rx is None:
             return False
+        data = bytes(msg.data)
+        if rx.result in _SEQUENCE_REJECTS:
+            # right CRC, refused counter: a repeat with other content is a second sender
+            self._sequence.append(True)
+            self._accepted_run = 0
+            forged = rx.result is E2EResult.REPEATED and self._last_data is not None and data != self._last_data
+            if forged or sum(self._sequence) >= SEQUENCE_FAULT_LIMIT:
+                self._enter_command_fault(now)
+        elif rx.result is E2EResult.OK:
+            self._sequence.append(False)
+            self._accepted_run += 1
+            self._last_data = data
         if not rx.fresh:
             self.counters.commands_rejected += 1
             if self._receiver.state("BASE_WheelCmd") is E2EState.INVALID:
                 self.faults |= BaseFault.COMMAND_E2E
             return False
+        if self.command_fault:
+            if self._accepted_run < SEQUENCE_CLEAR_RUN:
+                self.counters.commands_ignored += 1
+                return False
+            self._leave_command_fault(now)
         self.counters.commands_ok += 1
         if self._receiver.state("BASE_WheelCmd") is E2EState.VALID:
             self.faults &= ~BaseFault.COMMAND_E2E
         cmd: WheelCommand = rx.record  # type: ignore[assignment]
         self.apply(cmd, now)
         return True
+
+    def _enter_command_fault(self, now: float) -> None:
+        """Brake and report: the commands on this identifier cannot be trusted (module doc)."""
+        self._accepted_run = 0
+        if self.command_fault:
+            return
+        self.command_fault = True
+        self.state = BaseState.FAULT
+        self.faults |= BaseFault.COMMAND_E2E
+        self.target = np.zeros(self.n_wheels)
+        self.quick_stop = True
+        self.counters.command_faults += 1
+        self.events.append((now, "command_fault"))
+        self._send_emcy(EmcyCode.E2E_ERROR, ErrorRegister.COMMUNICATION, self._cmd_id)
+
+    def _leave_command_fault(self, now: float) -> None:
+        """One stream again: standing, enabled, the fault bit cleared; the next command applies."""
+        self.command_fault = False
+        self.state = BaseState.ENABLED
+        self.faults &= ~BaseFault.COMMAND_E2E
+        self._sequence.clear()
+        self.events.append((now, "command_fault_cleared"))
+        self._send_emcy(EmcyCode.ERROR_RESET, 0)
 
     def apply(self, cmd: WheelCommand, now: float) -> None:
         """Act on one valid command (feeds the watchdog)."""

@@ -6,7 +6,9 @@ and E2E (:class:`drivers.endpoint.FrameSender`), and judges what the daemon
 sends with a :class:`drivers.endpoint.FrameReceiver` (so every daemon frame is
 E2E-checked too).  The base integrates the commanded wheel speeds into its
 encoder counters, so dead reckoning is exercised end to end.  Not the real
-emulators (sim_bus/), just enough to script each test.
+emulators (sim_bus/), just enough to script each test; ``emulated_base=True`` puts the
+real base emulator (:class:`sim_bus.emulators.BaseEmulator`) behind the fake's base, so
+that what the base accepts and reports is the emulator's.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from drivers.messages import (
 )
 from drivers.node import GoalSender, SyncProducer
 from locirl_hw.observation import NOTHING, ChannelReport, Reception
+from locirl_hw.params import PhysicalParams
 from locirl_hw.runtime.hardware import shared_protocol
 
 TPR = 4096
@@ -75,7 +78,9 @@ class Step:
 class FakeRobot:
     """The device side of one robot bus (see the module docstring)."""
 
-    def __init__(self, channel: str, robot_id: int = 1, geometry: OmniGeometry | None = None) -> None:
+    def __init__(
+        self, channel: str, robot_id: int = 1, geometry: OmniGeometry | None = None, *, emulated_base: bool = False
+    ) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel)
         self.codec = Codec(shared_protocol())
         self.robot_id = robot_id
@@ -92,6 +97,23 @@ class FakeRobot:
         self.channels: list[ChannelReport] = [NOTHING] * 8
         self.wheel_count = self.geometry.n_wheels
         self.base_state = BaseState.ENABLED
+        #: BASE_Status.RejectedCmds of the scripted base
+        self.rejected = 0
+        self.base = None
+        if emulated_base:
+            from sim_bus.emulators import BaseEmulator, BaseModel, DeviceCounters
+
+            self.base = BaseEmulator(
+                self.tx,
+                self.codec,
+                DeviceCounters(),
+                BaseModel(geometry=self.geometry, max_wheel_accel=None),
+                PhysicalParams(),
+                np.random.default_rng(0),
+            )
+        self.command_id = self.codec.protocol.spec("BASE_WheelCmd").frame_id
+        #: the daemon's last wheel command frame as it was on the wire
+        self.last_command_frame: can.Message | None = None
         self.received: list[Received] = []
         self.commands: list[WheelCommand] = []
         self.configs: list[LocissConfig] = []
@@ -115,6 +137,13 @@ class FakeRobot:
     def send_raw(self, msg: can.Message) -> None:
         self.bus.send(msg)
 
+    def inject(self, msg: can.Message) -> None:
+        """A frame of another node on the bus: the base sees it, and so does the daemon."""
+        if self.base is not None:
+            self.base.handle(msg, self.t)
+            self.speeds = self.base.target.copy()
+        self.bus.send(msg)
+
     def corrupted(self, msg: can.Message, byte: int = 3) -> can.Message:
         data = bytearray(msg.data)
         data[byte] ^= 0x10
@@ -131,11 +160,17 @@ class FakeRobot:
             self.bus.send(self.encoder_frame())
 
     def send_status(self) -> None:
-        self.bus.send(
-            self.tx.frame(
-                BaseStatus(self.base_state, wheel_count=self.wheel_count, supply_voltage=24.0, temperature=30)
-            )
+        if self.base is not None:
+            self.bus.send(self.tx.frame(self.base.status()))
+            return
+        status = BaseStatus(
+            self.base_state,
+            wheel_count=self.wheel_count,
+            supply_voltage=24.0,
+            temperature=30,
+            rejected_commands=self.rejected % 256,
         )
+        self.bus.send(self.tx.frame(status))
 
     def move_without_encoders(self, dt: float) -> None:
         self.angles += self.speeds * dt
@@ -143,6 +178,10 @@ class FakeRobot:
     # -- daemon frames --------------------------------------------------------------------
 
     def _take(self, msg: can.Message) -> Received | None:
+        if msg.arbitration_id == self.command_id and not msg.is_extended_id:
+            self.last_command_frame = msg
+            if self.base is not None:
+                self.base.handle(msg, self.t)
         rx = self.rx.receive(msg, self.t)
         if rx is None:
             return None
@@ -153,7 +192,10 @@ class FakeRobot:
         if isinstance(r, WheelCommand):
             self.commands.append(r)
             n = self.geometry.n_wheels
-            self.speeds = np.zeros(n) if r.mode != WheelMode.VELOCITY else np.asarray(r.speeds[:n], dtype=float)
+            if self.base is not None:  # what the base drives, whoever commanded it
+                self.speeds = self.base.target.copy()
+            else:
+                self.speeds = np.zeros(n) if r.mode != WheelMode.VELOCITY else np.asarray(r.speeds[:n], dtype=float)
         elif isinstance(r, LocissConfig):
             self.configs.append(r)
         elif isinstance(r, Heartbeat):
@@ -207,7 +249,7 @@ class FakeRobot:
             self.send_status()
             self.send_status()
         for msg in extra:
-            self.bus.send(msg)
+            self.inject(msg)
         self.t += PERIOD
         n_cmd, n_cfg, n_emcy = len(self.commands), len(self.configs), len(self.emcys)
         self.sync.send()

@@ -209,6 +209,119 @@ def test_bad_commands_are_rejected_counted_and_do_not_feed_the_watchdog(wire):
     assert base.state is BaseState.WATCHDOG_STOP
 
 
+def _emcys(wire) -> list[int]:
+    return [r.error_code for _, r in wire.host_frames() if isinstance(r, Emergency)]
+
+
+def test_a_second_producer_one_counter_ahead_is_a_command_fault_until_one_stream_remains(wire):
+    """A forger reads each runtime command and sends its own with the next alive counter: the
+    runtime's next frame repeats that counter with other content.  The base brakes, reports it
+    and ignores every command (FAULT_RESET included) until one stream is left."""
+    from sim_bus.emulators import SEQUENCE_CLEAR_RUN
+
+    base = wire.devices.base
+    layout = wire.codec.protocol.spec("BASE_WheelCmd").layout
+    t = 0.0
+    for _ in range(4):
+        wire.host.send(WheelCommand((4.0, 4.0, 4.0)))
+        wire.deliver(t)
+        t += 0.1
+    assert base.state is BaseState.ENABLED and base.target[0] == pytest.approx(4.0)
+    wire.host_frames()
+    runtime = wire.host
+
+    def forged_after(msg, mode=WheelMode.VELOCITY):
+        return wire.codec.encode(WheelCommand((-9.0, -9.0, -9.0), mode), (layout.counter_of(msg.data) + 1) % 15)
+
+    last = runtime.send(WheelCommand((4.0, 4.0, 4.0)))
+    assert wire.deliver(t) == ["command"]
+    wire.host_bus.send(forged_after(last))  # indistinguishable from the runtime's: applied
+    assert wire.deliver(t + 0.01) == ["command"] and base.target[0] == pytest.approx(-9.0)
+    last = runtime.send(WheelCommand((4.0, 4.0, 4.0)))  # repeats the forged counter
+    assert wire.deliver(t + 0.1) == [None]
+    assert base.command_fault and base.state is BaseState.FAULT and base.faults & BaseFault.COMMAND_E2E
+    assert not base.target.any() and base.quick_stop
+    assert _emcys(wire) == [EmcyCode.E2E_ERROR]
+    status = base.status()
+    assert status.state is BaseState.FAULT and status.faults & BaseFault.COMMAND_E2E
+    # the forger goes on, with FAULT_RESET too: nothing is applied
+    t += 0.2
+    for _ in range(6):
+        wire.host_bus.send(forged_after(last, WheelMode.FAULT_RESET))
+        last = runtime.send(WheelCommand((4.0, 4.0, 4.0)))
+        assert wire.deliver(t) == [None, None]
+        t += 0.1
+    assert base.command_fault and not base.target.any() and base.counters.command_faults == 1
+    # the forger stops: the runtime's frames alone, SEQUENCE_CLEAR_RUN in a row end the fault
+    results = []
+    for _ in range(SEQUENCE_CLEAR_RUN):
+        runtime.send(WheelCommand((4.0, 4.0, 4.0)))
+        results += wire.deliver(t)
+        t += 0.1
+    assert results == [None] * (SEQUENCE_CLEAR_RUN - 1) + ["command"]
+    assert not base.command_fault and base.state is BaseState.ENABLED
+    assert not base.faults & BaseFault.COMMAND_E2E and base.target[0] == pytest.approx(4.0)
+    assert _emcys(wire) == [EmcyCode.ERROR_RESET]
+
+
+def test_two_interleaved_counter_streams_are_a_command_fault(wire):
+    """A second sender with a counter of its own: the streams' frames refuse each other as out
+    of sequence, and the count of refusals makes the fault."""
+    from drivers.endpoint import FrameSender
+    from sim_bus.emulators import SEQUENCE_FAULT_LIMIT
+
+    base = wire.devices.base
+    other = FrameSender(Codec(wire.codec.protocol), wire.host_bus)
+    for _ in range(7):  # the other sender's counter is 7 behind
+        other.frame(WheelCommand((4.0, 4.0, 4.0)))
+    results = []
+    for k in range(SEQUENCE_FAULT_LIMIT + 1):
+        wire.host.send(WheelCommand((4.0, 4.0, 4.0)))
+        other.send(WheelCommand((4.0, 4.0, 4.0)))  # the same content: only the counters tell
+        results += wire.deliver(0.1 * k)
+    assert base.command_fault and base.state is BaseState.FAULT
+    assert results[0] == "command" and results.count("command") <= 2
+
+
+def test_one_stream_with_a_restart_and_a_duplicated_frame_is_no_command_fault(wire):
+    base = wire.devices.base
+    t = 0.0
+    for _ in range(5):
+        wire.host.send(WheelCommand((2.0, 2.0, 2.0)))
+        wire.deliver(t)
+        t += 0.1
+    # the sender restarts: its counter starts again (out of sequence once)
+    wire.host = FrameSender(Codec(wire.codec.protocol), wire.host_bus)
+    for _ in range(4):
+        wire.host.send(WheelCommand((3.0, 3.0, 3.0)))
+        wire.deliver(t)
+        t += 0.1
+    dup = wire.host.frame(WheelCommand((3.0, 3.0, 3.0)))
+    wire.host_bus.send(dup)
+    wire.host_bus.send(dup)  # a gateway that delivers a frame twice: repeated, same content
+    assert wire.deliver(t) == ["command", None]
+    assert base.counters.commands_rejected == 2
+    assert not base.command_fault and base.state is BaseState.ENABLED and base.target[0] == pytest.approx(3.0)
+
+
+def test_one_damaged_command_at_the_lockstep_cadence_is_no_command_e2e_fault(wire):
+    """A runtime in lock step commands once a 200 ms cycle, not every 100 ms: the stream stays
+    VALID (the watchdog's 500 ms is its reception timeout), so one damaged frame is refused
+    and counted but does not flag the command stream."""
+    base = wire.devices.base
+    t = 0.0
+    for k in range(12):
+        if k == 6:
+            bad = wire.host.frame(WheelCommand((9.0, 9.0, 9.0)))
+            bad.data[3] ^= 0x10
+            wire.host_bus.send(bad)
+        wire.host.send(WheelCommand((2.0, 2.0, 2.0)))
+        wire.deliver(t)
+        assert not base.status().faults & BaseFault.COMMAND_E2E, k
+        t += 0.2
+    assert base.counters.commands_rejected == 1 and base.state is BaseState.ENABLED
+
+
 def test_host_base_driver_dead_reckons_the_emulated_base(wire):
     """The runtime's BaseDriver, talking to the emulated base: odometry = what the wheels did."""
     t = [0.0]

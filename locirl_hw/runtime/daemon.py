@@ -19,7 +19,12 @@ when all have cleared):
 * LOCISS E2E: report frames arrive but their E2E streams are not VALID;
 * encoders stale: no accepted encoder sample for more than ``encoder_stale_s``;
 * encoders E2E: encoder frames arrive but their E2E stream is not VALID;
-* link down (disconnected or bus-off), base FAULT/ESTOP.
+* link down (disconnected or bus-off), base FAULT/ESTOP;
+* commands refused: the base reports its command stream not valid
+  (``Fault_CommandE2E``) or has refused :data:`REJECTED_COMMANDS_LIMIT` of this
+  node's wheel commands within ``drivers.base.REJECTION_WINDOW`` (another node
+  sends on the command's identifier, or the frames are damaged): a base fault whose
+  EMCY is ``E2E_ERROR``, counted in the summary.
 
 A base that drives another number of wheels than configured, or an exception
 in the cycle, is FAULT (zero command until restart).  No goal is not a fault:
@@ -105,6 +110,9 @@ _ALIGN_MAX_LEAD = 0.1
 #: real time: a complete LOCISS window at most this fraction of a cycle before the deadline
 #: starts the cycle at once (event-triggered; the deadline is the fallback)
 _TRIGGER_LEAD = 0.2
+#: refused wheel commands within drivers.base.REJECTION_WINDOW that stop the robot: one refusal
+#: is what a restart of this node costs (its first counter seldom follows the old one)
+REJECTED_COMMANDS_LIMIT = 2
 
 
 # --- controllers ------------------------------------------------------------------------------
@@ -209,6 +217,8 @@ class _Counters:
     received: int = 0
     overridden: int = 0
     safe_stop_cycles: int = 0
+    #: times the robot stopped because the base refused its wheel commands
+    command_rejection_stops: int = 0
     state_cycles: dict[str, int] = field(default_factory=dict)
 
     def count(self, decision: Decision, obs: Observation) -> None:
@@ -619,11 +629,23 @@ class RobotDaemon:
             faults.add(Fault.ENCODERS_E2E)
         if hs.link not in (LinkState.ACTIVE, LinkState.ERROR_PASSIVE):
             faults.add(Fault.LINK_DOWN)
-        if RobotHardware.base_faulted(hs.base_status):
+        if RobotHardware.base_faulted(hs.base_status) or self._commands_refused(hs):
             faults.add(Fault.BASE_FAULT)
         if hs.wheel_count_mismatch:
             faults.add(Fault.CONFIG_MISMATCH)
         return frozenset(faults)
+
+    @staticmethod
+    def _commands_refused(hs: HardwareState) -> bool:
+        """The base does not take this node's wheel commands (module doc, watchdogs)."""
+        return hs.commands_rejected >= REJECTED_COMMANDS_LIMIT or RobotHardware.base_refuses_commands(hs.base_status)
+
+    def _fault_emcy(self, f: Fault, hs: HardwareState | None) -> tuple[EmcyCode, int]:
+        """The EMCY code and detail for fault ``f``: refused commands are an E2E error of the
+        wheel command (detail: its COB-ID), not a hardware fault of the base."""
+        if f is Fault.BASE_FAULT and hs is not None and self._commands_refused(hs):
+            return EmcyCode.E2E_ERROR, self.hw.wheel_command_id
+        return FAULT_EMCY[f], 0
 
     def _apply_faults(self, faults: frozenset[Fault], hs: HardwareState | None = None) -> None:
         """Log raised/cleared faults, send EMCY, move between ACTIVE, SAFE_STOP and FAULT."""
@@ -632,8 +654,10 @@ class RobotDaemon:
             self._event(logging.WARNING, "fault_raised", fault=f.value, **self._fault_detail(f, hs))
             # power-on (no verified data yet) is not an error worth an EMCY, as a CANopen
             # consumer starts monitoring at the first frame; fatal faults always are
+            if f is Fault.BASE_FAULT and hs is not None and self._commands_refused(hs):
+                self.counters.command_rejection_stops += 1
             if self._ever_active or f.fatal:
-                self.hw.send_emcy(FAULT_EMCY[f])
+                self.hw.send_emcy(*self._fault_emcy(f, hs))
                 self._emcy_pending = True
         for f in sorted(old - faults):
             self._event(logging.INFO, "fault_cleared", fault=f.value)
@@ -664,9 +688,14 @@ class RobotDaemon:
             return {"encoder_age_s": round(hs.encoder_age, 6) if math.isfinite(hs.encoder_age) else None}
         if f is Fault.LINK_DOWN:
             return {"link": hs.link.value, "error": self.hw.supervisor.last_error}
-        if f is Fault.BASE_FAULT and hs.base_status is not None:
-            st: StatusReading = hs.base_status
-            return {"base_state": st.status.state.name, "base_faults": int(st.status.faults)}
+        if f is Fault.BASE_FAULT:
+            detail: dict[str, Any] = {"commands_rejected": hs.commands_rejected}
+            if self._commands_refused(hs):
+                detail["cause"] = "commands_refused"
+            if hs.base_status is not None:
+                st: StatusReading = hs.base_status
+                detail.update(base_state=st.status.state.name, base_faults=int(st.status.faults))
+            return detail
         return {}
 
     def _track_goal(self, now: float) -> Goal | None:
@@ -941,6 +970,8 @@ class RobotDaemon:
             "following_decisions": self.counters.following,
             "received_decisions": self.counters.received,
             "overridden_decisions": self.counters.overridden,
+            "commands_rejected": self.hw.base.commands_rejected,
+            "command_rejection_stops": self.counters.command_rejection_stops,
             "state_cycles": dict(self.counters.state_cycles),
             "timing": self.stats.summary(),
             "e2e": self.hw.e2e_totals(),

@@ -41,6 +41,7 @@ from drivers.kinematics import Pose2D
 from drivers.locis_can import LocissDriver, LocissReading
 from drivers.locis_serial import LocissSerialDriver, SerialFrameLink
 from drivers.messages import (
+    BaseFault,
     BaseState,
     EmcyCode,
     ErrorRegister,
@@ -92,6 +93,8 @@ class HardwareState:
     base_status: StatusReading | None
     wheel_count_mismatch: bool
     link: LinkState
+    #: wheel commands the base reported refused in the last ``drivers.base.REJECTION_WINDOW``
+    commands_rejected: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +160,7 @@ class RobotHardware:
         self.sync_producer = SyncProducer(sink, codec=self.codec, step_period=config.sync_period)
         self.router = FrameRouter(([] if self.locis_uart else [self.locis]) + [self.base, self.goals, self.sync])
         self.sync_id = self.codec.protocol.spec("SYNC").frame_id
+        self.wheel_command_id = self.codec.protocol.spec("BASE_WheelCmd").frame_id
         self.report_ids = frozenset(self.codec.protocol.spec(n).frame_id for n in ("LOCISS_ReportA", "LOCISS_ReportB"))
         enc_spec = self.codec.protocol.spec("BASE_Encoders")
         rep_spec = self.codec.protocol.spec("LOCISS_ReportA")
@@ -286,6 +290,7 @@ class RobotHardware:
             base_status=base.status(now),
             wheel_count_mismatch=base.wheel_count_mismatch,
             link=self.supervisor.state,
+            commands_rejected=base.rejections(now),
         )
 
     def window_arrival(self, now: float) -> float | None:
@@ -302,6 +307,12 @@ class RobotHardware:
     def base_faulted(status: StatusReading | None) -> bool:
         """True if a valid base status says the base cannot drive (FAULT or ESTOP)."""
         return status is not None and status.valid and status.status.state in (BaseState.FAULT, BaseState.ESTOP)
+
+    @staticmethod
+    def base_refuses_commands(status: StatusReading | None) -> bool:
+        """True if a valid base status says the command stream it receives is not valid
+        (``Fault_CommandE2E``: frames refused, or a second producer on the command's identifier)."""
+        return status is not None and status.valid and bool(status.status.faults & BaseFault.COMMAND_E2E)
 
     # -- commands out --------------------------------------------------------------------------
 
