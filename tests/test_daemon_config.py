@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -42,7 +43,18 @@ def test_sample_config_loads_with_defaults():
     assert c.controller == "layered" and c.tables is None and c.tables_path == default_tables()
     assert c.tables_path == resources.default_tables()
     assert c.base == BaseConfig() and c.locis_silent_cycles == 2 and c.encoder_stale_s == 0.3
+    assert c.fault_recovery_cycles == 10
     assert c.goal is None and c.start == (0.0, 0.0) and c.source == str(SAMPLE)
+
+
+def test_the_sample_config_names_every_key():
+    """deploy/robot.sample.toml is where an operator finds a key, its default and its range."""
+    text = SAMPLE.read_text()
+    keys = {m.group(1) for m in re.finditer(r"^#?\s*([a-z_]+)\s*=", text, re.MULTILINE)}
+    tables = {m.group(1) for m in re.finditer(r"^\[([a-z_]+)\]", text, re.MULTILINE)}
+    fields = {f.name for f in dataclasses.fields(RobotConfig)} - {"source"}
+    assert fields - keys - tables == set()
+    assert "fault_recovery_cycles" in keys and "watchdog" in tables
 
 
 def test_minimal_file_and_relative_paths(tmp_path):
@@ -52,14 +64,14 @@ def test_minimal_file_and_relative_paths(tmp_path):
             MINIMAL + 'tables = "t/x.lcrt"\nlog = "logs/r3.jsonl"\n'
             'telemetry = "save:out/run.rrd"\ngoal = [1, 2]\n'
             "heading = 90\n[base]\nwheels = 4\n"
-            "[watchdog]\nlocis_silent_cycles = 3\n",
+            "[watchdog]\nlocis_silent_cycles = 3\nfault_recovery_cycles = 0\n",
         )
     )
     assert c.tables == str(tmp_path / "t" / "x.lcrt")
     assert c.log == str(tmp_path / "logs" / "r3.jsonl")
     assert c.telemetry == f"save:{tmp_path / 'out' / 'run.rrd'}"
     assert c.goal == (1.0, 2.0) and math.isclose(c.heading_rad, math.pi / 2)
-    assert c.base.geometry.n_wheels == 4 and c.locis_silent_cycles == 3
+    assert c.base.geometry.n_wheels == 4 and c.locis_silent_cycles == 3 and c.fault_recovery_cycles == 0
     assert load_config(write(tmp_path, MINIMAL + 'log = ""\n')).log is None
 
 
@@ -102,6 +114,10 @@ def test_minimal_file_and_relative_paths(tmp_path):
         (MINIMAL + "node_id = 5\n", "node_id", "fixes the runtime's node id at 1"),
         (MINIMAL + "[watchdog]\nlocis_silent_cycles = 0\n", "watchdog.locis_silent_cycles", "1..100"),
         (MINIMAL + "[watchdog]\nencoder_stale_s = 0\n", "watchdog.encoder_stale_s", "> 0"),
+        (MINIMAL + "[watchdog]\nfault_recovery_cycles = -1\n", "watchdog.fault_recovery_cycles", "0..1000"),
+        (MINIMAL + "[watchdog]\nfault_recovery_cycles = 1001\n", "watchdog.fault_recovery_cycles", "0..1000"),
+        (MINIMAL + "[watchdog]\nfault_recovery_cycles = 2.5\n", "watchdog.fault_recovery_cycles", "integer"),
+        (MINIMAL + "fault_recovery_cycles = 10\n", "fault_recovery_cycles", "unknown key"),  # in [watchdog]
         (MINIMAL + "[base]\nwheels = 2\n", "base.wheels", "3 or 4"),
         (MINIMAL + "[base]\nmount_angles = [0, 0, 0]\n", "base", "cannot produce every body motion"),
         (MINIMAL + "[base]\ncommand_period = 1.0\n", "base", "command_period < command_timeout"),
@@ -136,6 +152,8 @@ def test_config_in_code_is_validated_too():
         RobotConfig(robot_id=0, bus="virtual:x")
     with pytest.raises(RobotConfigError, match=r"^<RobotConfig>: encoder_stale_s: must be finite"):
         RobotConfig(robot_id=1, bus="virtual:x", encoder_stale_s=math.inf)
+    with pytest.raises(RobotConfigError, match=r"^<RobotConfig>: fault_recovery_cycles: .*0\.\.1000"):
+        RobotConfig(robot_id=1, bus="virtual:x", fault_recovery_cycles=-1)
     c = RobotConfig(robot_id=2, bus="virtual:x", goal=(1, 2), start=[0, 1])
     assert c.goal == (1.0, 2.0) and c.start == (0.0, 1.0) and c.name == "robot2"
     assert c.as_dict()["base"]["wheels"] == 3

@@ -55,6 +55,7 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     [watchdog]
     locis_silent_cycles = 2
     encoder_stale_s = 0.3
+    fault_recovery_cycles = 10      # valid cycles in FAULT before reconfigure + activate (0: never)
 """
 
 from __future__ import annotations
@@ -142,6 +143,9 @@ class RobotConfig:
     base: BaseConfig = field(default_factory=BaseConfig)
     locis_silent_cycles: int = 2
     encoder_stale_s: float = 0.3
+    #: consecutive cycles of valid inputs after which the daemon leaves FAULT by reconfiguring
+    #: and re-activating its drivers (lifecycle.FaultRecovery); 0: FAULT lasts until a restart
+    fault_recovery_cycles: int = 10
     sync_producer: bool = True
     sync_period: float = 0.05
     align_to_locis: bool = True
@@ -241,6 +245,7 @@ _FIELDS = Schema(
         Field("base", Kind.ANY),  # a BaseConfig (_check_base); in a file the [base] table
         Field("locis_silent_cycles", Kind.INT, minimum=1, maximum=100),
         Field("encoder_stale_s", Kind.NUMBER, **POSITIVE, maximum=2.0),
+        Field("fault_recovery_cycles", Kind.INT, minimum=0, maximum=1000),
         Field("sync_producer", Kind.BOOL),
         Field("align_to_locis", Kind.BOOL),
         Field("sync_period", Kind.NUMBER, minimum=0.01, maximum=1.0),
@@ -252,7 +257,7 @@ _FIELDS = Schema(
     )
 )
 #: the fields a file keeps in its [watchdog] table
-_WATCHDOG = Schema(_FIELDS[name] for name in ("locis_silent_cycles", "encoder_stale_s"))
+_WATCHDOG = Schema(_FIELDS[name] for name in ("locis_silent_cycles", "encoder_stale_s", "fault_recovery_cycles"))
 #: the keys of a file's top level
 _FILE = Schema(
     [f for f in _FIELDS if f.name != "base" and f.name not in _WATCHDOG]

@@ -27,7 +27,9 @@ when all have cleared):
   EMCY is ``E2E_ERROR``, counted in the summary.
 
 A base that drives another number of wheels than configured, or an exception
-in the cycle, is FAULT (zero command until restart).  No goal is not a fault:
+in the cycle, is FAULT (zero command; left by reconfiguring and re-activating the
+drivers once the inputs have been valid for ``fault_recovery_cycles`` cycles,
+:mod:`~locirl_hw.runtime.lifecycle`, else a restart).  No goal is not a fault:
 the daemon is ACTIVE and commands zero.  Frames that fail E2E (bad CRC,
 repeated or out-of-sequence counter) are counted by the drivers and never
 reach the controller.
@@ -91,7 +93,7 @@ from locirl_hw.pipeline import Trace
 
 from .config import RobotConfig, RobotConfigError
 from .hardware import HardwareState, RobotHardware, Setpoint
-from .lifecycle import FAULT_EMCY, Fault, Lifecycle
+from .lifecycle import FAULT_EMCY, Fault, FaultRecovery, Lifecycle
 from .logs import close_logger, event, open_logger
 from .loop import DeadlineTimer, LoopStats, spread_times
 
@@ -220,6 +222,9 @@ class _Counters:
     #: times the robot stopped because the base refused its wheel commands
     command_rejection_stops: int = 0
     state_cycles: dict[str, int] = field(default_factory=dict)
+    #: how often each watchdog or fault condition was raised as an error, i.e. with an EMCY
+    #: (Fault values; not the wait for data at power-on or after a recovery)
+    raised: dict[str, int] = field(default_factory=dict)
 
     def count(self, decision: Decision, obs: Observation) -> None:
         """One decision's contribution (a rule controller's decision is never an override)."""
@@ -279,6 +284,9 @@ class RobotDaemon:
         self.stats = LoopStats()
         self.counters = _Counters()
         self.lifecycle = Lifecycle(self._on_state_change)
+        self.recovery = FaultRecovery(config.fault_recovery_cycles)
+        #: E2E counters of driver configurations a recovery replaced (the summary's are lifetime totals)
+        self._e2e_carried: dict[str, dict[str, int]] = {}
         self.hw = RobotHardware(config, bus, clock=lambda: self._now, on_link_change=self._on_link_change)
         self._telemetry = telemetry
         self._owns_telemetry = telemetry is None
@@ -659,11 +667,12 @@ class RobotDaemon:
             if self._ever_active or f.fatal:
                 self.hw.send_emcy(*self._fault_emcy(f, hs))
                 self._emcy_pending = True
+                self.counters.raised[f.value] = self.counters.raised.get(f.value, 0) + 1
+        if self.state is RuntimeState.FAULT:
+            self.faults = old | faults  # latched until the daemon leaves FAULT (recovery or restart)
+            return
         for f in sorted(old - faults):
             self._event(logging.INFO, "fault_cleared", fault=f.value)
-        if self.state is RuntimeState.FAULT:
-            self.faults = old | faults  # FAULT is latched: only a restart clears it
-            return
         self.faults = faults
         fatal = [f for f in faults if f.fatal]
         reason = ",".join(sorted(f.value for f in faults))
@@ -678,6 +687,40 @@ class RobotDaemon:
             if self._emcy_pending:
                 self._emcy_pending = False
                 self.hw.send_emcy(EmcyCode.ERROR_RESET)
+
+    @staticmethod
+    def _base_status_ok(hs: HardwareState) -> bool:
+        """A valid base status is in (recovery asks for one: it says the wheel count is right)."""
+        return hs.base_status is not None and hs.base_status.valid
+
+    def _recover(self, now: float) -> HardwareState:
+        """Leave FAULT after ``fault_recovery_cycles`` cycles of valid inputs, as ros2_control's
+        hardware components do (error -> configure -> activate): the drivers are made safe,
+        configured (new E2E checkers) and activated again, the controller is reset; the pose and
+        the goal are kept.  The data are then verified anew as at power-on (SAFE_STOP, no EMCY
+        until they are) before the robot moves.  Returns the hardware's state afterwards."""
+        latched = sorted(f.value for f in self.faults)
+        self.lifecycle.transition("reconfigure", f"inputs valid for {self.recovery.streak} cycles")
+        totals = self.hw.e2e_totals()
+        try:
+            for driver in (self.hw.base, self.hw.locis):
+                driver.error("reconfigure after FAULT")
+                driver.configure()
+            self.hw.activate()
+        except DriverError as exc:  # e.g. a UART that cannot be reopened: FAULT again
+            self.recovery.failed()
+            self._event(logging.ERROR, "recovery_failed", error=str(exc), failures=self.recovery.failures)
+            self.lifecycle.transition("fault", f"recovery failed: {exc}")
+            return self.hw.read(now)
+        self._e2e_carried = _add_counts(self._e2e_carried, totals)
+        self.controller.reset()
+        self.lifecycle.transition("activate", "recovered")
+        self.recovery.recovered()
+        self._event(logging.WARNING, "recovered", faults=latched, recoveries=self.recovery.recoveries)
+        self._ever_active = False  # verified anew: the wait for data is not an error (no EMCY)
+        hs = self.hw.read(now)
+        self._apply_faults(self._check(hs), hs)
+        return hs
 
     def _fault_detail(self, f: Fault, hs: HardwareState | None) -> dict[str, Any]:
         if hs is None:
@@ -726,7 +769,11 @@ class RobotDaemon:
         hs: HardwareState | None = None
         try:
             hs = self.hw.read(now)
-            self._apply_faults(self._check(hs), hs)
+            faults = self._check(hs)
+            self._apply_faults(faults, hs)
+            recovered = self.recovery.due(self.state, not faults and self._base_status_ok(hs))
+            if recovered:
+                hs = self._recover(now)
             self._log_new_emergencies()
             goal = self._track_goal(now)
             pose = hs.pose
@@ -778,7 +825,8 @@ class RobotDaemon:
                     v = SPEED_LEVELS[self.speed]
                     angle = self.motion_dir * enc.SECTOR
                     setpoint = Setpoint(self.motion_dir, self.speed, v * math.cos(angle), v * math.sin(angle))
-            command = self.hw.write(setpoint, now)
+            # a recovery's fault reaction (the drivers' error()) sent this cycle's zero command
+            command = None if recovered else self.hw.write(setpoint, now)
             if command is not None and decision is not None and math.isfinite(hs.locis_time):
                 latency = (now if self.lockstep else self._clock()) - hs.locis_time
                 self.stats.latency.add(latency)
@@ -797,6 +845,7 @@ class RobotDaemon:
             try:
                 if self.state is not RuntimeState.FAULT:
                     self.faults = self.faults | {Fault.INTERNAL}
+                    self.counters.raised[Fault.INTERNAL.value] = self.counters.raised.get(Fault.INTERNAL.value, 0) + 1
                     self.lifecycle.transition("fault", f"{type(exc).__name__}: {exc}")
                     self.hw.send_emcy(FAULT_EMCY[Fault.INTERNAL])
                     self._emcy_pending = True
@@ -974,7 +1023,14 @@ class RobotDaemon:
             "command_rejection_stops": self.counters.command_rejection_stops,
             "state_cycles": dict(self.counters.state_cycles),
             "timing": self.stats.summary(),
-            "e2e": self.hw.e2e_totals(),
+            "e2e": _add_counts(self._e2e_carried, self.hw.e2e_totals()),
+            # entries into SAFE_STOP and FAULT, the recoveries from FAULT, each condition raised
+            "lifecycle": {
+                "safe_stops": self.lifecycle.entries.get(RuntimeState.SAFE_STOP, 0),
+                "faults": self.lifecycle.entries.get(RuntimeState.FAULT, 0),
+                **self.recovery.counters(),
+            },
+            "watchdog": dict(sorted(self.counters.raised.items())),
             "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs, "encoder_faults": odo.encoder_faults},
             "locis": {
                 "own_id_mismatch": self.hw.locis.diagnostics.own_id_mismatch,
@@ -991,6 +1047,16 @@ class RobotDaemon:
             "link": self.hw.link_counters(),
             "unrouted": {f"0x{k:03X}" if k >= 0 else "non_std": v for k, v in self.hw.router.unrouted.items()},
         }
+
+
+def _add_counts(a: dict[str, dict[str, int]], b: dict[str, dict[str, int]]) -> dict[str, dict[str, int]]:
+    """Two sets of grouped counters, summed key by key."""
+    out = {g: dict(d) for g, d in a.items()}
+    for g, d in b.items():
+        group = out.setdefault(g, {})
+        for k, v in d.items():
+            group[k] = group.get(k, 0) + v
+    return out
 
 
 # --- the command line ----------------------------------------------------------------------------

@@ -1,11 +1,13 @@
-"""The daemon's lifecycle (the states its heartbeat carries) and its watchdog faults.
+"""The daemon's lifecycle (the states its heartbeat carries), its watchdog faults and the
+recovery from FAULT.
 
 ::
 
     UNCONFIGURED --configure--> INACTIVE --activate--> ACTIVE <--> SAFE_STOP
-                                   ^                     |            |
-                                   +---- deactivate -----+------------+
-    ACTIVE / SAFE_STOP / INACTIVE --fault--> FAULT      (stays until restart)
+                                 ^    ^                  |            |
+                                 |    +-- deactivate ----+------------+
+                                 |
+                                 +--reconfigure-- FAULT <--fault-- INACTIVE / ACTIVE / SAFE_STOP
     any --shutdown--> FINALIZED
 
 * ACTIVE: data verified, the controller drives (no goal or goal reached: a
@@ -13,8 +15,14 @@
 * SAFE_STOP: a watchdog tripped (LOCISS silent, encoders stale, E2E not
   valid, link down, base fault); zero command, supervising, back to ACTIVE by
   itself when every fault has cleared;
-* FAULT: something no waiting can fix (the base's wheel count differs from the
-  config, a bug in the cycle); zero command, until the daemon is restarted.
+* FAULT: something waiting alone does not fix (the base's wheel count differs
+  from the config, a bug in the cycle); zero command.  The faults are latched
+  until the daemon leaves FAULT, which it does as ros2_control's hardware
+  components do (error -> configure -> activate): once its inputs have been
+  valid for ``fault_recovery_cycles`` consecutive cycles (:class:`FaultRecovery`),
+  it reconfigures its drivers (INACTIVE) and activates them again; the data
+  are then verified anew (SAFE_STOP until they are) before the robot moves.
+  ``fault_recovery_cycles = 0`` keeps FAULT until a restart.
 
 The states are :class:`drivers.messages.RuntimeState`, i.e. the DBC's
 ``HEARTBEAT_RUNTIME.RuntimeState`` values.
@@ -27,7 +35,7 @@ from enum import Enum
 
 from drivers.messages import EmcyCode, RuntimeState
 
-__all__ = ["RuntimeState", "Lifecycle", "Fault", "FAULT_EMCY", "TransitionError"]
+__all__ = ["RuntimeState", "Lifecycle", "Fault", "FAULT_EMCY", "TransitionError", "FaultRecovery"]
 
 
 class TransitionError(RuntimeError):
@@ -71,6 +79,7 @@ _ALLOWED: dict[str, tuple[tuple[RuntimeState, ...], RuntimeState]] = {
     "resume": ((RuntimeState.SAFE_STOP,), RuntimeState.ACTIVE),
     "deactivate": ((RuntimeState.ACTIVE, RuntimeState.SAFE_STOP), RuntimeState.INACTIVE),
     "fault": ((RuntimeState.INACTIVE, RuntimeState.ACTIVE, RuntimeState.SAFE_STOP), RuntimeState.FAULT),
+    "reconfigure": ((RuntimeState.FAULT,), RuntimeState.INACTIVE),
 }
 
 
@@ -82,6 +91,8 @@ class Lifecycle:
         self.state = RuntimeState.UNCONFIGURED
         self.on_change = on_change
         self.transitions = 0
+        #: how often each state was entered (a SAFE_STOP or a FAULT counts once however long it lasts)
+        self.entries: dict[RuntimeState, int] = {}
 
     @property
     def driving_allowed(self) -> bool:
@@ -106,6 +117,42 @@ class Lifecycle:
         old, self.state = self.state, new
         if old is not new:
             self.transitions += 1
+            self.entries[new] = self.entries.get(new, 0) + 1
             if self.on_change is not None:
                 self.on_change(old, new, reason)
         return new
+
+
+class FaultRecovery:
+    """When the daemon leaves FAULT: after ``required`` consecutive FAULT cycles with valid
+    inputs (0: never).  A cycle with invalid inputs, or one in another state, starts the count
+    again, so a fault that recurs needs the full count of valid cycles each time."""
+
+    def __init__(self, required: int) -> None:
+        if required < 0:
+            raise ValueError(f"required must be >= 0, got {required}")
+        self.required = required
+        #: consecutive FAULT cycles with valid inputs so far
+        self.streak = 0
+        #: FAULTs left by reconfiguring and re-activating, and attempts the drivers refused
+        self.recoveries = 0
+        self.failures = 0
+
+    def due(self, state: RuntimeState, inputs_valid: bool) -> bool:
+        """Count one cycle; True when the daemon should reconfigure and re-activate now."""
+        if not self.required or state is not RuntimeState.FAULT or not inputs_valid:
+            self.streak = 0
+            return False
+        self.streak += 1
+        return self.streak >= self.required
+
+    def recovered(self) -> None:
+        self.recoveries += 1
+        self.streak = 0
+
+    def failed(self) -> None:
+        self.failures += 1
+        self.streak = 0
+
+    def counters(self) -> dict[str, int]:
+        return {"recoveries": self.recoveries, "recovery_failures": self.failures, "valid_streak": self.streak}

@@ -1,8 +1,9 @@
 """Structured logs of the daemon: one JSON object per line.
 
 Records are written for events only - startup, every lifecycle state change,
-every fault raised and cleared, goals, shutdown - plus a periodic summary
-(timing, E2E counters, pose); never one line per cycle at the default level
+every fault raised and cleared, recoveries from FAULT, goals, shutdown - plus a
+periodic summary (timing, E2E, watchdog and lifecycle counters, pose); never one
+line per cycle at the default level
 (``debug`` adds a record per cycle).  Each line has ``ts`` (wall clock, ISO
 8601 UTC), ``level``, ``logger``, ``event``, ``robot`` and the event's fields.
 
