@@ -96,6 +96,7 @@ from .hardware import HardwareState, RobotHardware, Setpoint
 from .lifecycle import FAULT_EMCY, Fault, FaultRecovery, Lifecycle
 from .logs import close_logger, event, open_logger
 from .loop import DeadlineTimer, LoopStats, spread_times
+from .notify import Notifier
 
 __all__ = ["RobotDaemon", "CycleResult", "build_controller", "run_daemon"]
 
@@ -254,6 +255,8 @@ class RobotDaemon:
         closed by the daemon); None opens ``config.telemetry`` (and closes it).
     :param controller: a ready controller instead of the one ``config`` names.
     :param clock: the real-time clock (default ``time.monotonic``).
+    :param notifier: systemd's notification socket (:mod:`~locirl_hw.runtime.notify`; ``locirl
+        run`` passes the one its environment names); None: no notifications.
     :raises RobotConfigError: the controller's tables cannot be loaded.
     """
 
@@ -265,6 +268,7 @@ class RobotDaemon:
         *,
         controller: Controller | None = None,
         clock: Callable[[], float] = time.monotonic,
+        notifier: Notifier | None = None,
     ) -> None:
         self.config = config
         self._clock = clock
@@ -283,6 +287,7 @@ class RobotDaemon:
             raise RobotConfigError(f"{config.source}: log: {config.log}: cannot open: {exc.strerror or exc}") from None
         self.stats = LoopStats()
         self.counters = _Counters()
+        self.notify = notifier if notifier is not None else Notifier()
         self.lifecycle = Lifecycle(self._on_state_change)
         self.recovery = FaultRecovery(config.fault_recovery_cycles)
         #: E2E counters of driver configurations a recovery replaced (the summary's are lifetime totals)
@@ -351,6 +356,7 @@ class RobotDaemon:
             reason=reason,
             cycle=self.cycle_count,
         )
+        self.notify.status(f"{new.name}: {reason}" if reason else new.name)
 
     def _on_link_change(self, old: LinkState, new: LinkState) -> None:
         quiet = new in (LinkState.ACTIVE, LinkState.CLOSED)
@@ -453,6 +459,7 @@ class RobotDaemon:
             if self._finished:
                 return
             self._finished = True
+            self.notify.stopping(f"stopping: {self.stop_reason or 'stop'}")
             if not self.lockstep:
                 self._now = self._clock()
             try:
@@ -476,6 +483,7 @@ class RobotDaemon:
                         self._telemetry.close()
                     except Exception as exc:  # noqa: BLE001 - telemetry must not block shutdown
                         self._event(logging.ERROR, "telemetry_close_failed", error=str(exc))
+                self.notify.close()
                 close_logger(self.log, self._log_handler)
 
     # -- the loop ----------------------------------------------------------------------------
@@ -489,6 +497,7 @@ class RobotDaemon:
             if self.state is RuntimeState.INACTIVE:
                 self.activate()
             self._event(logging.INFO, "running", time_mode=self.config.time_mode, state=self.state.name)
+            self._notify_ready()
             if self.lockstep:
                 self._run_lockstep(stop)
             else:
@@ -499,6 +508,21 @@ class RobotDaemon:
             raise
         finally:
             self.finish()
+
+    def _notify_ready(self) -> None:
+        """READY=1 once the bus, the drivers and the controller are up and the loop supervises the
+        robot (ACTIVE, or SAFE_STOP until its data are verified: STATUS says which)."""
+        self.notify.ready(self.state.name)
+        watchdog = self.notify.watchdog_interval
+        window = self.config.fault_recovery_cycles * self.config.cycle
+        if watchdog is not None and window and 2 * watchdog <= window:
+            self._event(
+                logging.WARNING,
+                "watchdog_shorter_than_recovery",
+                watchdog_s=2 * watchdog,
+                recovery_s=window,
+                note="systemd restarts a FAULT before fault_recovery_cycles can leave it",
+            )
 
     def _run_realtime(self, stop: threading.Event) -> None:
         cfg = self.config
@@ -894,6 +918,8 @@ class RobotDaemon:
         if now >= self._next_summary:
             self._next_summary = now + self.config.summary_period
             self._event(logging.INFO, "summary", **self.summary())
+        if self.lifecycle.supervising:
+            self.notify.watchdog()  # a healthy cycle (not FAULT, not raised): systemd's watchdog
         return result
 
     def _log_new_emergencies(self) -> None:
@@ -1031,6 +1057,7 @@ class RobotDaemon:
                 **self.recovery.counters(),
             },
             "watchdog": dict(sorted(self.counters.raised.items())),
+            "systemd": self.notify.counters(),
             "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs, "encoder_faults": odo.encoder_faults},
             "locis": {
                 "own_id_mismatch": self.hw.locis.diagnostics.own_id_mismatch,
@@ -1070,7 +1097,7 @@ def run_daemon(config_path: str | Path) -> int:
     from .config import load_config
 
     config = load_config(config_path)
-    daemon = RobotDaemon(config)
+    daemon = RobotDaemon(config, notifier=Notifier.from_env())
     stop = threading.Event()
 
     def on_signal(signum: int, _frame: Any) -> None:
