@@ -267,6 +267,33 @@ def test_the_pings_resume_after_a_recovery(systemd):
     assert sum(n for _, n in states[i + 2 :]) == 4  # one per healthy cycle after the recovery
 
 
+@pytest.mark.usefixtures("no_leaked_channels")
+@pytest.mark.parametrize("watchdog_s, warned", [(1.0, True), (2.0, True), (3.0, False)])
+def test_a_watchdog_shorter_than_the_recovery_is_warned_of(systemd, watchdog_s, warned):
+    import logging
+
+    channel = unique_channel("notify-warn")
+    config = RobotConfig(robot_id=1, bus=f"virtual:{channel}", time_mode="lockstep", controller="rules", log=None)
+    fake = FakeRobot(channel, robot_id=1)
+    daemon = RobotDaemon(config, notifier=Notifier(systemd.address, int(watchdog_s * 1e6)))
+    seen: list[logging.LogRecord] = []
+    handler = logging.Handler()
+    handler.emit = seen.append  # type: ignore[method-assign]
+    daemon.log.addHandler(handler)
+    try:
+        daemon.start()
+        fake.step()
+    finally:
+        daemon.stop()
+        daemon.log.removeHandler(handler)
+        fake.drain(0.05)
+        fake.close()
+    warnings = [r for r in seen if getattr(r, "event", None) == "watchdog_shorter_than_recovery"]
+    assert bool(warnings) is warned  # the default recovery takes 10 cycles = 2 s
+    if warned:
+        assert warnings[0].recovery_s == pytest.approx(2.0) and warnings[0].watchdog_s == pytest.approx(watchdog_s)
+
+
 def test_locirl_run_notifies_systemd(systemd, tmp_path):
     """``locirl run`` under Type=notify: READY, watchdog pings while supervising, STOPPING at SIGTERM."""
     cfg = tmp_path / "robot.toml"

@@ -204,6 +204,41 @@ def test_an_exception_in_the_cycle_is_recovered_and_the_controller_reset(rigs):
     assert rig.daemon.summary()["watchdog"] == {"internal": 1}
 
 
+def test_a_recovery_the_drivers_refuse_is_fault_again_and_the_robot_stays_braked(rigs):
+    from drivers.errors import TransportError
+
+    rig = rigs("refused")
+    rig.drive_until_active()
+    rig.wheel_count_fault()
+
+    def refuse():
+        raise TransportError("cannot open the LOCISS UART: gone")
+
+    rig.daemon.hw.locis.configure = refuse  # the LOCISS driver cannot be configured again
+    for _ in range(N):  # the last one tries, fails, and sends its cycle's zero command
+        s = rig.fake.step()
+        assert s.heartbeat.state is RuntimeState.FAULT and s.zero and s.command.mode is WheelMode.BRAKE
+    # from now on without a LOCISS driver: the base driver keeps re-sending its BRAKE (after
+    # the heartbeat), nothing else moves it; a restart (systemd's watchdog: no pings in FAULT)
+    # brings the daemon back
+    fake, n_cmd, n_hb = rig.fake, len(rig.fake.commands), len(rig.fake.heartbeats)
+    for _ in range(2 * N):
+        fake.send_encoders(4, 0.05)
+        fake.send_window()
+        fake.send_status()
+        fake.t += 0.2
+        fake.sync.send()
+        fake.wait_for(lambda rx: rx.name == "HEARTBEAT_RUNTIME")
+    fake.drain(0.05)
+    assert {hb.state for hb in fake.heartbeats[n_hb:]} == {RuntimeState.FAULT}
+    later = fake.commands[n_cmd:]
+    assert later and all(c.mode is WheelMode.BRAKE and not any(c.speeds) for c in later)
+    lc = rig.daemon.summary()["lifecycle"]
+    assert lc["recovery_failures"] == 1 and lc["recoveries"] == 0  # no valid LOCISS data since
+    (rec,) = rig.log.events("recovery_failed")
+    assert "cannot open the LOCISS UART" in rec.error
+
+
 def _no_locis(rig):
     return rig.fake.step(locis=False)
 

@@ -727,7 +727,9 @@ class RobotDaemon:
         self.lifecycle.transition("reconfigure", f"inputs valid for {self.recovery.streak} cycles")
         totals = self.hw.e2e_totals()
         try:
-            for driver in (self.hw.base, self.hw.locis):
+            # LOCISS first: its configure may fail (a UART that cannot be reopened), and the base
+            # then stays active, braking, as in FAULT
+            for driver in (self.hw.locis, self.hw.base):
                 driver.error("reconfigure after FAULT")
                 driver.configure()
             self.hw.activate()
@@ -735,6 +737,8 @@ class RobotDaemon:
             self.recovery.failed()
             self._event(logging.ERROR, "recovery_failed", error=str(exc), failures=self.recovery.failures)
             self.lifecycle.transition("fault", f"recovery failed: {exc}")
+            if self.hw.base.is_active:
+                self.hw.base.stop(now=now)  # this cycle's zero command; the drivers wait for a restart
             return self.hw.read(now)
         self._e2e_carried = _add_counts(self._e2e_carried, totals)
         self.controller.reset()
