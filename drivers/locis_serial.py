@@ -232,8 +232,16 @@ class LocissSerialDriver(LocissDriver):
         for msg in self.link.receive(now):
             self.handle(msg, now)
 
-    def poll(self, now: float | None = None) -> None:
-        """Reopen the link if due, consume every received frame, then the periodic work."""
+    def poll(self, now: float | None = None, *, consume: bool = True) -> None:
+        """Reopen the link if due, consume every received frame, then the periodic work.
+
+        ``consume=False`` leaves the received frames in the port for the next :meth:`pump`:
+        a lock-step reader's clock stands still between two steps, and frames that arrive
+        after one step's cycle belong to the next step, so they must get its time.
+        """
         now = self.clock() if now is None else now
-        self.pump(now)
+        if consume:
+            self.pump(now)
+        else:
+            self.link.poll(now)
         super().poll(now)

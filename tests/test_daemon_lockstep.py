@@ -199,20 +199,25 @@ def test_goal_reached_stops_and_keeps_broadcasting(rigs):
 # --- watchdogs -----------------------------------------------------------------------------------
 
 
-def test_locis_silent_zero_command_within_two_cycles_then_recovery(rigs):
+def test_a_missing_locis_window_stops_the_robot_for_that_cycle_then_recovery(rigs):
+    """No decision on a window older than one cycle: the window of the previous step is what
+    the previous decision saw, so a step without one is a zero command (counted)."""
     rig = rigs("silent", goal=(10.0, 0.0)).start()
     moving = speeds(rig.warm_up())
     assert moving == rig.wheels(0.3, 0.0)
-    s = rig.fake.step(locis=False)  # one window lost: tolerated, acting on the last verified one
-    assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == moving
-    s = rig.fake.step(locis=False)  # second cycle silent: stop
+    s = rig.fake.step(locis=False)  # one window lost: the previous one is a cycle old
     assert s.zero and s.command.mode is WheelMode.BRAKE
     assert s.heartbeat.state is RuntimeState.SAFE_STOP and s.config.speed == 0
-    assert Fault.LOCISS_SILENT in rig.daemon.faults
+    assert rig.daemon.faults == frozenset({Fault.LOCISS_SILENT})
     assert [e.error_code for e in s.emcy] == [EmcyCode.RPDO_TIMEOUT]
-    for _ in range(3):
+    assert rig.daemon.summary()["old_window_cycles"] == 1
+    s = rig.fake.step()  # the next window: its stream missed no deadline, so it is used at once
+    assert s.heartbeat.state is RuntimeState.ACTIVE and speeds(s) == moving
+    assert EmcyCode.ERROR_RESET in [e.error_code for e in s.emcy]
+    for _ in range(4):  # a longer outage
         s = rig.fake.step(locis=False)
         assert s.zero and s.heartbeat.state is RuntimeState.SAFE_STOP
+    assert rig.daemon.summary()["old_window_cycles"] == 5
     # the board comes back: the E2E window must be convincing again, then ACTIVE by itself
     for n in range(1, 5):  # noqa: B007 - n is read after the loop
         s = rig.fake.step()
@@ -222,6 +227,8 @@ def test_locis_silent_zero_command_within_two_cycles_then_recovery(rigs):
     assert s.heartbeat.state is RuntimeState.ACTIVE and n <= 3
     assert speeds(s) == moving and rig.daemon.faults == frozenset()
     assert EmcyCode.ERROR_RESET in [e.error_code for e in s.emcy]
+    # the steps before the stream was VALID again had no verified window younger than a cycle
+    assert rig.daemon.summary()["old_window_cycles"] == 5 + (n - 1)
 
 
 def test_cycles_without_a_decision_are_told_to_the_controller(rigs):
@@ -250,8 +257,8 @@ def test_cycles_without_a_decision_are_told_to_the_controller(rigs):
     decided = spy.log.count("decide")
     assert decided >= 1 and "skip" not in spy.log[-decided:]
     for _ in range(4):
-        rig.fake.step(locis=False)  # the second silent cycle is SAFE_STOP
-    assert spy.log[-3:] == ["skip"] * 3
+        rig.fake.step(locis=False)  # every cycle without a window is SAFE_STOP
+    assert spy.log[-4:] == ["skip"] * 4
     for _ in range(4):
         s = rig.fake.step()
     assert s.heartbeat.state is RuntimeState.ACTIVE and spy.log[-1] == "decide"
@@ -371,13 +378,14 @@ def test_corrupted_and_replayed_frames_are_rejected_counted_and_never_acted_on(r
         moving = speeds(fake.step())
     ahead = [robot(7, code=0, speed=2)] + [NOTHING] * 7  # rules: code 0 on sensor 0 -> turn left
     errors0 = hw.e2e_totals()["locis"]["error"]
-    # 1. a window whose A half (the robot ahead) is corrupted on the wire
+    # 1. a window whose A half (the robot ahead) is corrupted on the wire: no complete window
+    # in this step, and the previous one is a cycle old, so no decision (a zero command)
     a, b = LocissReport.split(fake.window % 16, ahead)
     fake.window += 1
     bad_a = fake.corrupted(fake.tx.frame(a))
     s = fake.step(locis=False, extra=[bad_a, fake.tx.frame(b)])
-    assert rig.daemon.faults == frozenset(), (rig.daemon.faults, hw.e2e_totals())
-    assert speeds(s) == moving and s.config.motion_dir == 0 and s.heartbeat.state is RuntimeState.ACTIVE
+    assert rig.daemon.faults == frozenset({Fault.LOCISS_SILENT}), (rig.daemon.faults, hw.e2e_totals())
+    assert s.zero and s.config.motion_dir == 0 and s.heartbeat.state is RuntimeState.SAFE_STOP
     assert hw.e2e_totals()["locis"]["error"] == errors0 + 1
     for _ in range(3):
         assert speeds(fake.step()) == moving
@@ -586,7 +594,7 @@ def test_json_logs_events_and_periodic_summary_not_per_cycle(rigs, tmp_path):
     changes = [(r["old"], r["new"]) for r in records if r["event"] == "state_change"]
     assert ("ACTIVE", "SAFE_STOP") in changes and changes[-1] == ("INACTIVE", "FINALIZED")
     raised = [r for r in records if r["event"] == "fault_raised" and r["t"] > 1.0]
-    assert [r["fault"] for r in raised] == ["locis_silent"] and raised[0]["locis_age_s"] == pytest.approx(0.4)
+    assert [r["fault"] for r in raised] == ["locis_silent"] and raised[0]["locis_age_s"] == pytest.approx(0.2)
     assert len(records) < 30  # 14 cycles, but no record per cycle
 
 

@@ -122,13 +122,14 @@ def test_realtime_loop_in_process(no_leaked_channels):  # noqa: F811
         syncs = [rx for rx in fake.received if rx.name == "SYNC"]
         assert len(syncs) >= 20  # the runtime is the SYNC producer in real time (50 ms)
         assert [rx.record.step for rx in syncs[:5]] == list(range(syncs[0].record.step, syncs[0].record.step + 5))
-        # the LOCISS board goes silent: zero command and SAFE_STOP within about two cycles, counted
-        # in the daemon's own cycles (at most the last window's cycle and the one missing window
-        # tolerated run ACTIVE); the feed's time limit only bounds a hang
+        # the LOCISS board goes silent: zero command and SAFE_STOP in the first cycle without a
+        # window, counted in the daemon's own cycles (at most the last window's cycle runs ACTIVE:
+        # no decision on a window older than one cycle); the feed's time limit only bounds a hang
         active = daemon.counters.state_cycles["ACTIVE"]
         feed(fake, 5.0, locis=False, until=lambda: daemon.state is RuntimeState.SAFE_STOP)
         assert daemon.state is RuntimeState.SAFE_STOP and Fault.LOCISS_SILENT in daemon.faults
-        assert daemon.counters.state_cycles["ACTIVE"] - active <= 2
+        assert daemon.counters.state_cycles["ACTIVE"] - active <= 1
+        assert daemon.summary()["old_window_cycles"] >= 1
         fake.drain(0.25)
         last = fake.commands[-1]
         assert last.mode is WheelMode.BRAKE and not any(last.speeds)
@@ -136,6 +137,48 @@ def test_realtime_loop_in_process(no_leaked_channels):  # noqa: F811
         daemon.stop()
         fake.close()
     assert daemon.state is RuntimeState.FINALIZED and not daemon.running
+
+
+def test_realtime_decides_only_on_a_window_younger_than_one_cycle(no_leaked_channels):  # noqa: F811
+    """On the monotonic clock: a cycle that finds only the window the previous cycle decided on
+    (older than one cycle) commands zero and counts it; the next window drives again."""
+    ch = unique_channel("rt-age")
+    fake = FakeRobot(ch)
+    clock = [100.0]
+    daemon = RobotDaemon(
+        RobotConfig(robot_id=1, bus=f"virtual:{ch}", controller="rules", goal=(10.0, 0.0), log=None),
+        clock=lambda: clock[0],
+    )
+
+    def cycle(dt: float, *, window: bool = True):
+        clock[0] += dt
+        fake.send_encoders(4, dt / 4)
+        fake.send_status()
+        if window:
+            fake.send_window()
+        return daemon.cycle(clock[0])
+
+    try:
+        daemon.configure()
+        daemon.activate()
+        for _ in range(2):
+            r = cycle(0.2)
+        assert r.state is RuntimeState.ACTIVE and r.decision is not None and r.latency_s == pytest.approx(0.0)
+        # the next window is late: a cycle one period and 1 ms on has only the old one
+        r = cycle(0.201, window=False)
+        assert r.state is RuntimeState.SAFE_STOP and r.decision is None
+        assert r.command is not None and r.command.mode is WheelMode.BRAKE
+        assert daemon.faults == frozenset({Fault.LOCISS_SILENT}) and daemon.summary()["old_window_cycles"] == 1
+        r = cycle(0.02)  # the late window: decided on at once
+        assert r.state is RuntimeState.ACTIVE and r.decision is not None
+        # a window 199 ms old is still this cycle's
+        clock[0] += 0.199
+        r = daemon.cycle(clock[0])
+        assert r.state is RuntimeState.ACTIVE and r.decision is not None
+        assert daemon.summary()["old_window_cycles"] == 1
+    finally:
+        daemon.stop()
+        fake.close()
 
 
 # --- a locirl run process and SIGTERM --------------------------------------------------------------

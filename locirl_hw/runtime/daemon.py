@@ -13,9 +13,12 @@ heartbeat carrying the lifecycle state.
 Watchdogs (any one -> zero command and SAFE_STOP; back to ACTIVE by itself
 when all have cleared):
 
-* LOCISS silent: the newest verified window is ``locis_silent_cycles`` cycles
-  old or older (default 2: one missing window is tolerated and the robot acts
-  on the previous verified window; the second missing one stops it);
+* LOCISS silent: no verified window younger than one cycle
+  (:data:`~locirl_hw.runtime.hardware.WINDOW_MAX_AGE_CYCLES`; the hardware hands
+  out no older one), or the newest is ``locis_silent_cycles`` cycles old: a
+  decision is never taken on a window the previous decision already had, so one
+  missing window stops the robot for that cycle (counted as ``old_window_cycles``)
+  and the next verified window lets it drive on;
 * LOCISS E2E: report frames arrive but their E2E streams are not VALID;
 * encoders stale: no accepted encoder sample for more than ``encoder_stale_s``;
 * encoders E2E: encoder frames arrive but their E2E stream is not VALID;
@@ -113,6 +116,10 @@ _ALIGN_MAX_LEAD = 0.1
 #: real time: a complete LOCISS window at most this fraction of a cycle before the deadline
 #: starts the cycle at once (event-triggered; the deadline is the fallback)
 _TRIGGER_LEAD = 0.2
+#: real time: after a cycle started by its window, the fallback deadline is one period and this
+#: fraction of a cycle later, so that a window that much late still starts its cycle (a later
+#: one would find only the previous window, too old to decide on)
+_FALLBACK_GRACE = 0.1
 #: refused wheel commands within drivers.base.REJECTION_WINDOW that stop the robot: one refusal
 #: is what a restart of this node costs (its first counter seldom follows the old one)
 REJECTED_COMMANDS_LIMIT = 2
@@ -220,6 +227,8 @@ class _Counters:
     received: int = 0
     overridden: int = 0
     safe_stop_cycles: int = 0
+    #: cycles whose newest verified LOCISS window was older than one cycle (no decision on it)
+    old_window_cycles: int = 0
     #: times the robot stopped because the base refused its wheel commands
     command_rejection_stops: int = 0
     state_cycles: dict[str, int] = field(default_factory=dict)
@@ -561,7 +570,7 @@ class RobotDaemon:
                         # event-triggered: the window complete now is this cycle's input, so decide
                         # at once; the deadline (one period + margin on) stays the fallback
                         self.hw.poll(t)
-                        timer.begin_on_event(t, _ALIGN_MARGIN)
+                        timer.begin_on_event(t, _FALLBACK_GRACE * cfg.cycle)
                         self.cycle(t)
                         continue
                     timer.align(arrival, t, _ALIGN_MARGIN, _ALIGN_MAX_LEAD * cfg.cycle)
@@ -797,6 +806,8 @@ class RobotDaemon:
         hs: HardwareState | None = None
         try:
             hs = self.hw.read(now)
+            if hs.locis_reports is None and math.isfinite(hs.locis_time):
+                self.counters.old_window_cycles += 1  # a verified window, too old to decide on
             faults = self._check(hs)
             self._apply_faults(faults, hs)
             recovered = self.recovery.due(self.state, not faults and self._base_status_ok(hs))
@@ -1051,6 +1062,7 @@ class RobotDaemon:
             "overridden_decisions": self.counters.overridden,
             "commands_rejected": self.hw.base.commands_rejected,
             "command_rejection_stops": self.counters.command_rejection_stops,
+            "old_window_cycles": self.counters.old_window_cycles,
             "state_cycles": dict(self.counters.state_cycles),
             "timing": self.stats.summary(),
             "e2e": _add_counts(self._e2e_carried, self.hw.e2e_totals()),

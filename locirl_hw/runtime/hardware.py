@@ -10,8 +10,10 @@ goal receiver, the heartbeat and EMCY producers and the SYNC monitor/producer.
 * I/O: :meth:`receive` blocks until a frame arrives or the timeout passes (the
   loop sleeps there), :meth:`handle` gives one frame to its driver(s);
 * :meth:`read` returns one :class:`HardwareState` - the latest *verified* LOCISS
-  window and its age, the encoder age, E2E verdicts, the dead-reckoned pose,
-  base status and link state; it never blocks and never guesses;
+  window if it is younger than one cycle (:data:`WINDOW_MAX_AGE_CYCLES`: an older one
+  is what the robot saw before its last decision, and no decision is taken on it), its
+  age, the encoder age, E2E verdicts, the dead-reckoned pose, base status and link
+  state; it never blocks and never guesses;
 * :meth:`write` sends the LOCISS transmit config and then the wheel command
   (in that order: the lock-step simulator advances on the wheel command, and
   the config must already be there for the next step).
@@ -58,7 +60,14 @@ from locirl_hw.observation import ChannelReport
 
 from .config import RobotConfig
 
-__all__ = ["RobotHardware", "HardwareState", "Setpoint", "shared_protocol"]
+__all__ = ["RobotHardware", "HardwareState", "Setpoint", "shared_protocol", "WINDOW_MAX_AGE_CYCLES"]
+
+#: a LOCISS window is handed out for a decision only while younger than this many cycles: one
+#: window per cycle, so an older one was already there at the previous decision (lock step: the
+#: window of step k is received at k * cycle, so it is 0 old at SYNC(k) and one cycle at SYNC(k+1))
+WINDOW_MAX_AGE_CYCLES = 1.0
+#: slack (s) when comparing a window's age with the cycle (float noise of step times)
+_AGE_EPSILON = 1e-6
 
 
 @functools.lru_cache(maxsize=1)
@@ -78,9 +87,10 @@ class HardwareState:
     """What the hardware says at ``now`` (the daemon decides from this only)."""
 
     now: float
-    #: the latest complete LOCISS window that passed E2E (by physical channel), or None
+    #: the latest complete LOCISS window that passed E2E (by physical channel), if it is younger
+    #: than WINDOW_MAX_AGE_CYCLES cycles; else None (none yet, or too old to decide on)
     locis_reports: tuple[ChannelReport, ...] | None
-    #: arrival time of that window (-inf: none yet) and its age at ``now``
+    #: arrival time of the latest verified window (-inf: none yet) and its age at ``now``
     locis_time: float
     locis_age: float
     #: LOCISS frames are arriving but their E2E streams are not VALID
@@ -167,6 +177,7 @@ class RobotHardware:
         # the E2E checkers' reception timeouts (1.5 x the DBC cycle time, drivers.e2e)
         self._encoder_timeout = 1.5 * (enc_spec.period or 0.05)
         self._locis_timeout = 1.5 * (rep_spec.period or config.cycle)
+        self._window_max_age = WINDOW_MAX_AGE_CYCLES * config.cycle - _AGE_EPSILON
         self._locis_reports: tuple[ChannelReport, ...] | None = None
         self._locis_time = -math.inf
         #: error frames taken by a blocking receive (the supervisor never saw them)
@@ -255,7 +266,12 @@ class RobotHardware:
     def poll(self, now: float) -> None:
         """Time-driven driver work: reconnect, E2E deadlines, command/config refresh."""
         self.supervisor.poll()
-        self.locis.poll(now)
+        if isinstance(self.locis, LocissSerialDriver) and self.config.time_mode == "lockstep":
+            # the UART's frames after this step's cycle are the next step's: read() takes them
+            # at its SYNC, with its time (on the bus, the daemon holds them until the SYNC)
+            self.locis.poll(now, consume=False)
+        else:
+            self.locis.poll(now)
         self.base.poll(now)
 
     # -- state in ----------------------------------------------------------------------------
@@ -278,11 +294,12 @@ class RobotHardware:
         enc = base.encoder
         encoder_age = math.inf if enc is None else enc.age(now)
         encoders_e2e_invalid = (not base.encoders_usable(now)) and encoder_age <= self._encoder_timeout
+        locis_age = now - self._locis_time
         return HardwareState(
             now=now,
-            locis_reports=self._locis_reports,
+            locis_reports=self._locis_reports if locis_age < self._window_max_age else None,
             locis_time=self._locis_time,
-            locis_age=now - self._locis_time,
+            locis_age=locis_age,
             locis_e2e_invalid=locis_e2e_invalid,
             encoder_age=encoder_age,
             encoders_e2e_invalid=encoders_e2e_invalid,
