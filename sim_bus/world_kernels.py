@@ -35,7 +35,16 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from collections.abc import Iterator
+
+# The parallel kernels run on numba's OpenMP layer when there is one.  libgomp's default wait
+# policy spins for a while at every barrier; on a machine whose cores other processes keep busy
+# a spinning thread holds its core while the thread it waits for is not scheduled, and one
+# launch of a kernel then costs milliseconds instead of microseconds.  Threads that sleep at the
+# barrier are woken by the kernel's next launch within microseconds.  Read by libgomp when numba
+# loads it (the first parallel launch); a value already set is kept.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numba
 import numpy as np
@@ -163,6 +172,213 @@ def _pairwise8(v, n):
 # --- sensing ---------------------------------------------------------------------
 
 
+@njit(cache=True)
+def _sense_world(
+    w,
+    z,
+    act,
+    transmitting,
+    bearing,
+    heading,
+    motion_dir,
+    speed,
+    robot_id,
+    comm_range,
+    obstacle_range,
+    range2,
+    rad2,
+    obst_z,
+    obst_radius,
+    obst_mask,
+    obst_bearing,
+    wall_a,
+    wall_ab,
+    wall_inv_l2,
+    wall_add,
+    wall_mask,
+    edges,
+    kind,
+    sender,
+    sender_id,
+    code,
+    speed_out,
+    distance,
+    side,
+    rar,
+    rai,
+    best_d,
+    best_j,
+    wall_cand,
+    disc_cand,
+    o_dist,
+    o_sec,
+):
+    """World ``w`` of :func:`sense`, with scratch arrays of the caller (written before read)."""
+    R = z.shape[0]
+    NO = obst_z.shape[0]
+    NW = wall_a.shape[0]
+    for i in range(R):
+        zr, zi = z[i, w].real, z[i, w].imag
+        for n in range(NW):
+            ar = wall_a[n, w].real - zr
+            ai = wall_a[n, w].imag - zi
+            rar[i, n] = ar
+            rai[i, n] = ai
+            s = cmul_im(wall_ab[n, w].real, -wall_ab[n, w].imag, ar, ai)
+            side[i, n] = s * (1.0 if wall_mask[n, w] else 0.0)
+    for i in range(R):
+        zir, zii = z[i, w].real, z[i, w].imag
+        for k in range(8):
+            best_d[k] = _INF
+            best_j[k] = -1
+        if act[i, w]:
+            for j in range(R):
+                if j == i or not act[j, w] or not transmitting[j, w]:
+                    continue
+                dzr = z[j, w].real - zir
+                dzi = z[j, w].imag - zii
+                dist = cabs(dzr, dzi)
+                if not dist <= comm_range:
+                    continue
+                d2 = dist * dist
+                blocked = False
+                for lb in range(R + NO):
+                    if lb == i or lb == j:
+                        continue
+                    r2 = rad2[lb, w]
+                    if r2 == 0.0:  # not a body (inactive robot, masked disc): across < 0 never holds
+                        continue
+                    if lb < R:
+                        br_, bi_ = z[lb, w].real - zir, z[lb, w].imag - zii
+                    else:
+                        br_ = obst_z[lb - R, w].real - zir
+                        bi_ = obst_z[lb - R, w].imag - zii
+                    along = cmul_re(br_, bi_, dzr, -dzi)
+                    across = cmul_im(br_, bi_, dzr, -dzi)
+                    across *= across
+                    if across < r2 * d2 and along * (d2 - along) > 0:
+                        blocked = True
+                        break
+                if not blocked:
+                    for n in range(NW):
+                        if side[i, n] * side[j, n] < 0:
+                            ar, ai = rar[i, n], rai[i, n]
+                            ca = cmul_im(dzr, -dzi, ar, ai)
+                            ca *= cmul_im(dzr, -dzi, ar + wall_ab[n, w].real, ai + wall_ab[n, w].imag)
+                            if ca < 0:
+                                blocked = True
+                                break
+                if blocked:
+                    continue
+                k = _sector(bearing[i, j, w] - heading[i, w])
+                if dist < best_d[k]:
+                    best_d[k] = dist
+                    best_j[k] = j
+        for k in range(8):
+            j = best_j[k]
+            if j >= 0:
+                kind[w, i, k] = 2
+                sender[w, i, k] = j
+                sender_id[w, i, k] = robot_id[j, w]
+                code[w, i, k] = (_sector(bearing[j, i, w] - heading[j, w]) - motion_dir[j, w]) % 8
+                speed_out[w, i, k] = speed[j, w]
+                distance[w, i, k] = best_d[k]
+            else:
+                kind[w, i, k] = 0
+                sender[w, i, k] = -1
+                sender_id[w, i, k] = 0
+                code[w, i, k] = 0
+                speed_out[w, i, k] = 0
+                distance[w, i, k] = _INF
+        # reflections: walls only for a robot near some wall line (broad phase), discs always.
+        # Only objects that can be within range are evaluated: a wall whose line, a disc whose
+        # nearest point is beyond obstacle_range (with a margin far above rounding) gives a
+        # distance beyond it on every channel, which never reflects and never wins the minimum
+        # of a reflecting channel
+        if not (act[i, w] and transmitting[i, w]):
+            continue
+        near = False
+        for n in range(NW):
+            line2 = side[i, n] * side[i, n]
+            line2 *= wall_inv_l2[n, w]
+            line2 += wall_add[n, w]
+            wall_cand[n] = line2 <= range2 * (1.0 + 1e-9) + 1e-12
+            if line2 <= range2:
+                near = True
+        n_cand = 0
+        for n in range(NW):
+            wall_cand[n] = wall_cand[n] and near
+            n_cand += wall_cand[n]
+        for o in range(NO):
+            cr = obst_z[o, w].real - zir
+            ci = obst_z[o, w].imag - zii
+            o_dist[o] = cabs(cr, ci)
+            disc_cand[o] = obst_mask[o, w] and o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
+            n_cand += disc_cand[o]
+            o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
+        if n_cand == 0:
+            continue
+        for k in range(8):
+            if best_j[k] >= 0:
+                continue
+            rd = _INF
+            e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
+            e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
+            for n in range(NW):
+                if not wall_cand[n]:
+                    continue
+                ar, ai = rar[i, n], rai[i, n]
+                abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                bbr, bbi = ar + abr, ai + abi
+                t_proj = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                lo_a = cmul_im(e0r, e0i, ar, ai)
+                lo_b = cmul_im(e0r, e0i, bbr, bbi)
+                up_a = cmul_im(e1r, e1i, ar, ai)
+                up_b = cmul_im(e1r, e1i, bbr, bbi)
+                t_lo = lo_a / (lo_a - lo_b)
+                t_up = up_a / (up_a - up_b)
+                lo = _npmax(t_lo if lo_a < 0 else 0.0, t_up if up_a > 0 else 0.0)
+                hi = _npmin(t_lo if lo_b < 0 else 1.0, t_up if up_b > 0 else 1.0)
+                lo = _npmax(lo, 0.0)
+                hi = _npmin(hi, 1.0)
+                if lo > hi:
+                    d = _INF
+                else:
+                    t = _npmin(_npmax(t_proj, lo), hi)
+                    d = cabs(ar + t * abr, ai + t * abi)
+                d += wall_add[n, w]
+                rd = _npmin(rd, d)
+            if NO:
+                do = _INF
+                for o in range(NO):
+                    if not disc_cand[o]:
+                        continue
+                    cr = obst_z[o, w].real - zir
+                    ci = obst_z[o, w].imag - zii
+                    rad = obst_radius[o, w]
+                    dist = o_dist[o]
+                    direct = dist - rad if o_sec[o] == k else _INF
+                    along0 = cmul_re(e0r, e0i, cr, ci)
+                    acr0 = cmul_im(e0r, e0i, cr, ci)
+                    disc0 = rad * rad - acr0 * acr0
+                    miss0 = along0 <= 0 or disc0 < 0
+                    entry0 = _INF if miss0 else along0 - math.sqrt(_npmax(disc0, 0.0))
+                    along1 = cmul_re(e1r, e1i, cr, ci)
+                    acr1 = cmul_im(e1r, e1i, cr, ci)
+                    disc1 = rad * rad - acr1 * acr1
+                    miss1 = along1 <= 0 or disc1 < 0
+                    entry1 = _INF if miss1 else along1 - math.sqrt(_npmax(disc1, 0.0))
+                    d = _npmin(direct, _npmin(entry0, entry1))
+                    if dist < rad:
+                        d = 0.0
+                    do = _npmin(do, d)
+                rd = _npmin(rd, do)
+            if rd <= obstacle_range:
+                kind[w, i, k] = 1
+                sender_id[w, i, k] = robot_id[i, w]
+                distance[w, i, k] = rd
+
+
 @njit(cache=True, parallel=True)
 def sense(
     z,
@@ -193,6 +409,7 @@ def sense(
     code,
     speed_out,
     distance,
+    n_threads,
 ):
     """Receptions and reflections of every channel of every robot (``NumpySensing.sense`` without loss).
 
@@ -201,183 +418,64 @@ def sense(
     ``rad2`` (R + NO, W) squared radii of the bodies that block a line of sight,
     ``obst_bearing`` (R, NO, W) that of each disc centre, ``edges`` (R, 9, W) conjugated
     edge rays, walls as start, vector, 1/length^2, 0/inf mask (NW, W).  Outputs
-    (W, R, 8), written in full.
+    (W, R, 8), written in full.  ``n_threads``: numba's thread count (the worlds are split in
+    that many chunks, each with its scratch arrays; the results do not depend on it).
     """
     R, W = z.shape
     NO = obst_z.shape[0]
     NW = wall_a.shape[0]
-    for w in prange(W):
-        side = np.zeros((R, NW))
+    n_chunks = max(1, min(W, n_threads))
+    for c in prange(n_chunks):  # one chunk per thread: its scratch arrays allocated once
+        side = np.empty((R, NW))
         rar = np.empty((R, NW))
         rai = np.empty((R, NW))
-        for i in range(R):
-            zr, zi = z[i, w].real, z[i, w].imag
-            for n in range(NW):
-                ar = wall_a[n, w].real - zr
-                ai = wall_a[n, w].imag - zi
-                rar[i, n] = ar
-                rai[i, n] = ai
-                s = cmul_im(wall_ab[n, w].real, -wall_ab[n, w].imag, ar, ai)
-                side[i, n] = s * (1.0 if wall_mask[n, w] else 0.0)
         best_d = np.empty(8)
         best_j = np.empty(8, np.int64)
         wall_cand = np.empty(NW, np.bool_)
         disc_cand = np.empty(NO, np.bool_)
         o_dist = np.empty(NO)
         o_sec = np.empty(NO, np.int64)
-        for i in range(R):
-            zir, zii = z[i, w].real, z[i, w].imag
-            for k in range(8):
-                best_d[k] = _INF
-                best_j[k] = -1
-            if act[i, w]:
-                for j in range(R):
-                    if j == i or not act[j, w] or not transmitting[j, w]:
-                        continue
-                    dzr = z[j, w].real - zir
-                    dzi = z[j, w].imag - zii
-                    dist = cabs(dzr, dzi)
-                    if not dist <= comm_range:
-                        continue
-                    d2 = dist * dist
-                    blocked = False
-                    for lb in range(R + NO):
-                        if lb == i or lb == j:
-                            continue
-                        r2 = rad2[lb, w]
-                        if r2 == 0.0:  # not a body (inactive robot, masked disc): across < 0 never holds
-                            continue
-                        if lb < R:
-                            br_, bi_ = z[lb, w].real - zir, z[lb, w].imag - zii
-                        else:
-                            br_ = obst_z[lb - R, w].real - zir
-                            bi_ = obst_z[lb - R, w].imag - zii
-                        along = cmul_re(br_, bi_, dzr, -dzi)
-                        across = cmul_im(br_, bi_, dzr, -dzi)
-                        across *= across
-                        if across < r2 * d2 and along * (d2 - along) > 0:
-                            blocked = True
-                            break
-                    if not blocked:
-                        for n in range(NW):
-                            if side[i, n] * side[j, n] < 0:
-                                ar, ai = rar[i, n], rai[i, n]
-                                ca = cmul_im(dzr, -dzi, ar, ai)
-                                ca *= cmul_im(dzr, -dzi, ar + wall_ab[n, w].real, ai + wall_ab[n, w].imag)
-                                if ca < 0:
-                                    blocked = True
-                                    break
-                    if blocked:
-                        continue
-                    k = _sector(bearing[i, j, w] - heading[i, w])
-                    if dist < best_d[k]:
-                        best_d[k] = dist
-                        best_j[k] = j
-            for k in range(8):
-                j = best_j[k]
-                if j >= 0:
-                    kind[w, i, k] = 2
-                    sender[w, i, k] = j
-                    sender_id[w, i, k] = robot_id[j, w]
-                    code[w, i, k] = (_sector(bearing[j, i, w] - heading[j, w]) - motion_dir[j, w]) % 8
-                    speed_out[w, i, k] = speed[j, w]
-                    distance[w, i, k] = best_d[k]
-                else:
-                    kind[w, i, k] = 0
-                    sender[w, i, k] = -1
-                    sender_id[w, i, k] = 0
-                    code[w, i, k] = 0
-                    speed_out[w, i, k] = 0
-                    distance[w, i, k] = _INF
-            # reflections: walls only for a robot near some wall line (broad phase), discs always.
-            # Only objects that can be within range are evaluated: a wall whose line, a disc whose
-            # nearest point is beyond obstacle_range (with a margin far above rounding) gives a
-            # distance beyond it on every channel, which never reflects and never wins the minimum
-            # of a reflecting channel
-            if not (act[i, w] and transmitting[i, w]):
-                continue
-            near = False
-            for n in range(NW):
-                line2 = side[i, n] * side[i, n]
-                line2 *= wall_inv_l2[n, w]
-                line2 += wall_add[n, w]
-                wall_cand[n] = line2 <= range2 * (1.0 + 1e-9) + 1e-12
-                if line2 <= range2:
-                    near = True
-            n_cand = 0
-            for n in range(NW):
-                wall_cand[n] = wall_cand[n] and near
-                n_cand += wall_cand[n]
-            for o in range(NO):
-                cr = obst_z[o, w].real - zir
-                ci = obst_z[o, w].imag - zii
-                o_dist[o] = cabs(cr, ci)
-                disc_cand[o] = (
-                    obst_mask[o, w] and o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
-                )
-                n_cand += disc_cand[o]
-                o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
-            if n_cand == 0:
-                continue
-            for k in range(8):
-                if best_j[k] >= 0:
-                    continue
-                rd = _INF
-                e0r, e0i = edges[i, k, w].real, edges[i, k, w].imag
-                e1r, e1i = edges[i, k + 1, w].real, edges[i, k + 1, w].imag
-                for n in range(NW):
-                    if not wall_cand[n]:
-                        continue
-                    ar, ai = rar[i, n], rai[i, n]
-                    abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
-                    bbr, bbi = ar + abr, ai + abi
-                    t_proj = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
-                    lo_a = cmul_im(e0r, e0i, ar, ai)
-                    lo_b = cmul_im(e0r, e0i, bbr, bbi)
-                    up_a = cmul_im(e1r, e1i, ar, ai)
-                    up_b = cmul_im(e1r, e1i, bbr, bbi)
-                    t_lo = lo_a / (lo_a - lo_b)
-                    t_up = up_a / (up_a - up_b)
-                    lo = _npmax(t_lo if lo_a < 0 else 0.0, t_up if up_a > 0 else 0.0)
-                    hi = _npmin(t_lo if lo_b < 0 else 1.0, t_up if up_b > 0 else 1.0)
-                    lo = _npmax(lo, 0.0)
-                    hi = _npmin(hi, 1.0)
-                    if lo > hi:
-                        d = _INF
-                    else:
-                        t = _npmin(_npmax(t_proj, lo), hi)
-                        d = cabs(ar + t * abr, ai + t * abi)
-                    d += wall_add[n, w]
-                    rd = _npmin(rd, d)
-                if NO:
-                    do = _INF
-                    for o in range(NO):
-                        if not disc_cand[o]:
-                            continue
-                        cr = obst_z[o, w].real - zir
-                        ci = obst_z[o, w].imag - zii
-                        rad = obst_radius[o, w]
-                        dist = o_dist[o]
-                        direct = dist - rad if o_sec[o] == k else _INF
-                        along0 = cmul_re(e0r, e0i, cr, ci)
-                        acr0 = cmul_im(e0r, e0i, cr, ci)
-                        disc0 = rad * rad - acr0 * acr0
-                        miss0 = along0 <= 0 or disc0 < 0
-                        entry0 = _INF if miss0 else along0 - math.sqrt(_npmax(disc0, 0.0))
-                        along1 = cmul_re(e1r, e1i, cr, ci)
-                        acr1 = cmul_im(e1r, e1i, cr, ci)
-                        disc1 = rad * rad - acr1 * acr1
-                        miss1 = along1 <= 0 or disc1 < 0
-                        entry1 = _INF if miss1 else along1 - math.sqrt(_npmax(disc1, 0.0))
-                        d = _npmin(direct, _npmin(entry0, entry1))
-                        if dist < rad:
-                            d = 0.0
-                        do = _npmin(do, d)
-                    rd = _npmin(rd, do)
-                if rd <= obstacle_range:
-                    kind[w, i, k] = 1
-                    sender_id[w, i, k] = robot_id[i, w]
-                    distance[w, i, k] = rd
+        for w in range(c * W // n_chunks, (c + 1) * W // n_chunks):
+            _sense_world(
+                w,
+                z,
+                act,
+                transmitting,
+                bearing,
+                heading,
+                motion_dir,
+                speed,
+                robot_id,
+                comm_range,
+                obstacle_range,
+                range2,
+                rad2,
+                obst_z,
+                obst_radius,
+                obst_mask,
+                obst_bearing,
+                wall_a,
+                wall_ab,
+                wall_inv_l2,
+                wall_add,
+                wall_mask,
+                edges,
+                kind,
+                sender,
+                sender_id,
+                code,
+                speed_out,
+                distance,
+                side,
+                rar,
+                rai,
+                best_d,
+                best_j,
+                wall_cand,
+                disc_cand,
+                o_dist,
+                o_sec,
+            )
 
 
 # --- motion ----------------------------------------------------------------------
@@ -468,6 +566,7 @@ def integrate(
     collided,
     gap,
     clearance,
+    n_threads,
 ):
     """One cycle of motion (``NumpyMotion._integrate`` with one displacement per substep).
 
@@ -479,173 +578,269 @@ def integrate(
     NW = wall_a.shape[0]
     NO = obst_z.shape[0]
     NS = NW + NO
-    two_r = 2.0 * radius
-    for w in prange(W):
+    n_chunks = max(1, min(W, n_threads))
+    for chunk in prange(n_chunks):  # one chunk per thread: its scratch arrays allocated once
         zs = np.empty((S + 1, R), np.complex128)
-        cap = np.full(R, S, np.int64)
-        arrives = np.zeros(R, np.bool_)
-        any_arrival = False
-        _trajectory(z0, disp, cap, w, S, zs)
-        for i in range(R):
-            if not live[i, w]:
-                continue
-            gr, gi = goal[i, w].real, goal[i, w].imag
-            last = 0 if disp[i, w].real == 0 and disp[i, w].imag == 0 else S  # one point: test it once
-            for n in range(last + 1):
-                if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
-                    arrives[i] = True
-                    any_arrival = True
-                    cap[i] = n
-                    break
-        acap = cap.copy()
-        if any_arrival:  # uncapped, min(n, S) * disp is the trajectory already computed
-            _trajectory(z0, disp, cap, w, S, zs)
-        # a robot whose trajectory is one point (no move, or arrived where it stands): whatever
-        # is computed from its place is the same at every substep, computed once
+        cap = np.empty(R, np.int64)
+        arrives = np.empty(R, np.bool_)
+        acap = np.empty(R, np.int64)
         still = np.empty(R, np.bool_)
-        for i in range(R):
-            still[i] = cap[i] == 0 or (disp[i, w].real == 0 and disp[i, w].imag == 0)
         cm = np.empty((S + 1, R))
-        sblock = np.zeros(R, np.bool_)
-        first = np.full(R, S, np.int64)
-        if NS:
-            c = np.empty((S + 1, R, NS))
-            for i in range(R):
-                _robot_clearances(
-                    zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, static_add, w, c
-                )
-            blocked_any = False
-            for i in range(R):
-                for n in range(S):
-                    hit = False
-                    for s in range(NS):
-                        if c[n + 1, i, s] < _npmin(c[n, i, s], radius):
-                            hit = True
-                            break
-                    if hit:
-                        first[i] = n
-                        blocked_any = True
-                        break
-            if blocked_any:
-                for i in range(R):
-                    sblock[i] = first[i] < acap[i]
-                    cap[i] = min(acap[i], first[i])
-                _trajectory(z0, disp, cap, w, S, zs)
-                for i in range(R):
-                    if cap[i] != acap[i]:  # only a shortened trajectory moved
-                        still[i] = still[i] or cap[i] == 0
-                        _robot_clearances(
-                            zs,
-                            i,
-                            still[i],
-                            S,
-                            NW,
-                            NO,
-                            wall_a,
-                            wall_ab,
-                            wall_inv_l2,
-                            obst_z,
-                            obst_radius,
-                            static_add,
-                            w,
-                            c,
-                        )
-            for n in range(S + 1):
-                for i in range(R):
-                    m = c[n, i, 0]
-                    for s in range(1, NS):
-                        m = _npmin(m, c[n, i, s])
-                    cm[n, i] = m
-        # robot pairs along the capped trajectories
+        sblock = np.empty(R, np.bool_)
+        first = np.empty(R, np.int64)
+        c = np.empty((S + 1, R, NS))
         d = np.empty((S + 1, R, R))
+        dmin = np.empty((R, R))
+        att_p = np.empty((R, R), np.bool_)
+        for w in range(chunk * W // n_chunks, (chunk + 1) * W // n_chunks):
+            _integrate_world(
+                w,
+                z0,
+                disp,
+                live,
+                goal,
+                S,
+                tol,
+                radius,
+                release,
+                fast_path,
+                wall_a,
+                wall_ab,
+                wall_inv_l2,
+                obst_z,
+                obst_radius,
+                static_add,
+                pair_add,
+                contact_pair,
+                contact_static,
+                new_p,
+                new_s,
+                reached_now,
+                in_contact,
+                collided,
+                gap,
+                clearance,
+                zs,
+                cap,
+                arrives,
+                acap,
+                still,
+                cm,
+                sblock,
+                first,
+                c,
+                d,
+                dmin,
+                att_p,
+            )
+
+
+@njit(cache=True)
+def _integrate_world(
+    w,
+    z0,
+    disp,
+    live,
+    goal,
+    S,
+    tol,
+    radius,
+    release,
+    fast_path,
+    wall_a,
+    wall_ab,
+    wall_inv_l2,
+    obst_z,
+    obst_radius,
+    static_add,
+    pair_add,
+    contact_pair,
+    contact_static,
+    new_p,
+    new_s,
+    reached_now,
+    in_contact,
+    collided,
+    gap,
+    clearance,
+    zs,
+    cap,
+    arrives,
+    acap,
+    still,
+    cm,
+    sblock,
+    first,
+    c,
+    d,
+    dmin,
+    att_p,
+):
+    """World ``w`` of :func:`integrate`, with scratch arrays of the caller (set before use)."""
+    R = z0.shape[0]
+    NW = wall_a.shape[0]
+    NO = obst_z.shape[0]
+    NS = NW + NO
+    two_r = 2.0 * radius
+    cap[:] = S
+    arrives[:] = False
+    any_arrival = False
+    _trajectory(z0, disp, cap, w, S, zs)
+    for i in range(R):
+        if not live[i, w]:
+            continue
+        gr, gi = goal[i, w].real, goal[i, w].imag
+        last = 0 if disp[i, w].real == 0 and disp[i, w].imag == 0 else S  # one point: test it once
+        for n in range(last + 1):
+            if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
+                arrives[i] = True
+                any_arrival = True
+                cap[i] = n
+                break
+    acap[:] = cap
+    if any_arrival:  # uncapped, min(n, S) * disp is the trajectory already computed
+        _trajectory(z0, disp, cap, w, S, zs)
+    # a robot whose trajectory is one point (no move, or arrived where it stands): whatever
+    # is computed from its place is the same at every substep, computed once
+    for i in range(R):
+        still[i] = cap[i] == 0 or (disp[i, w].real == 0 and disp[i, w].imag == 0)
+    sblock[:] = False
+    first[:] = S
+    if NS:
         for i in range(R):
-            for n in range(S + 1):
-                d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
-            for j in range(i + 1, R):
-                if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
-                    for n in range(S + 1):
-                        d[n, i, j] = d[n, j, i] = pair_add[i, j, w]
-                    continue
-                for n in range(S + 1):
-                    if n > 0 and still[i] and still[j]:
-                        d[n, i, j] = d[0, i, j]
-                        d[n, j, i] = d[0, j, i]
-                        continue
-                    # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
-                    dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
-                    d[n, i, j] = dd + pair_add[i, j, w]
-                    d[n, j, i] = dd + pair_add[j, i, w]
-        s0 = -1
-        for s in range(S):
-            for i in range(R):
-                for j in range(R):
-                    if d[s + 1, i, j] < _npmin(d[s, i, j], two_r):
-                        s0 = s
+            _robot_clearances(
+                zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, static_add, w, c
+            )
+        blocked_any = False
+        for i in range(R):
+            for n in range(S):
+                hit = False
+                for s in range(NS):
+                    if c[n + 1, i, s] < _npmin(c[n, i, s], radius):
+                        hit = True
                         break
-                if s0 >= 0:
+                if hit:
+                    first[i] = n
+                    blocked_any = True
+                    break
+        if blocked_any:
+            for i in range(R):
+                sblock[i] = first[i] < acap[i]
+                cap[i] = min(acap[i], first[i])
+            _trajectory(z0, disp, cap, w, S, zs)
+            for i in range(R):
+                if cap[i] != acap[i]:  # only a shortened trajectory moved
+                    still[i] = still[i] or cap[i] == 0
+                    _robot_clearances(
+                        zs,
+                        i,
+                        still[i],
+                        S,
+                        NW,
+                        NO,
+                        wall_a,
+                        wall_ab,
+                        wall_inv_l2,
+                        obst_z,
+                        obst_radius,
+                        static_add,
+                        w,
+                        c,
+                    )
+        for n in range(S + 1):
+            for i in range(R):
+                m = c[n, i, 0]
+                for s in range(1, NS):
+                    m = _npmin(m, c[n, i, s])
+                cm[n, i] = m
+    # robot pairs along the capped trajectories
+    for i in range(R):
+        for n in range(S + 1):
+            d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+        for j in range(i + 1, R):
+            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
+                for n in range(S + 1):
+                    d[n, i, j] = d[n, j, i] = pair_add[i, j, w]
+                continue
+            for n in range(S + 1):
+                if n > 0 and still[i] and still[j]:
+                    d[n, i, j] = d[0, i, j]
+                    d[n, j, i] = d[0, j, i]
+                    continue
+                # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
+                dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
+                d[n, i, j] = dd + pair_add[i, j, w]
+                d[n, j, i] = dd + pair_add[j, i, w]
+    s0 = -1
+    for s in range(S):
+        for i in range(R):
+            for j in range(R):
+                if d[s + 1, i, j] < _npmin(d[s, i, j], two_r):
+                    s0 = s
                     break
             if s0 >= 0:
                 break
-        dmin = np.empty((R, R))
+        if s0 >= 0:
+            break
+    for i in range(R):
+        for j in range(R):
+            m = d[0, i, j]
+            for n in range(1, S + 1):
+                m = _npmin(m, d[n, i, j])
+            dmin[i, j] = m
+    att_p[:] = False
+    if fast_path and s0 < 0:
+        att_s = sblock  # read only from here on, as are cap and d
+        cnt = cap
+        d_end = d[S]
+    else:
+        # substep by substep, a robot stopped by a static object counts only once it got there
+        att_s = np.zeros(R, np.bool_)
+        if s0 < 0:
+            s0 = 0
+        cnt, d_end = _resolve(zs, d, s0, cap, live, disp, w, pair_add, sblock, first, S, two_r, att_p, att_s, dmin)
+    # positions and contacts
+    for i in range(R):
+        z0[i, w] = zs[cnt[i], i]
+    for i in range(R):
+        for j in range(R):
+            t = att_p[i, j] or dmin[i, j] < two_r
+            new_p[w, i, j] = t and not contact_pair[i, j, w]
+            t = t or contact_pair[i, j, w]
+            contact_pair[i, j, w] = t and d_end[i, j] < two_r + release
+    g = dmin[0, 0]
+    for i in range(R):
+        for j in range(R):
+            g = _npmin(g, dmin[i, j])
+    gap[w] = g - two_r
+    if NS:
+        cl = _INF
+        first_cl = True
         for i in range(R):
-            for j in range(R):
-                m = d[0, i, j]
-                for n in range(1, S + 1):
-                    m = _npmin(m, d[n, i, j])
-                dmin[i, j] = m
-        att_p = np.zeros((R, R), np.bool_)
-        if fast_path and s0 < 0:
-            att_s = sblock.copy()
-            cnt = cap
-            d_end = d[S].copy()
-        else:
-            # substep by substep, a robot stopped by a static object counts only once it got there
-            att_s = np.zeros(R, np.bool_)
-            if s0 < 0:
-                s0 = 0
-            cnt, d_end = _resolve(zs, d, s0, cap, live, disp, w, pair_add, sblock, first, S, two_r, att_p, att_s, dmin)
-        # positions and contacts
+            v = cm[0, i]
+            for n in range(1, cnt[i] + 1):
+                v = _npmin(v, cm[n, i])
+            ts = v < radius or att_s[i]
+            new_s[w, i] = ts and not contact_static[i, w]
+            ts = ts or contact_static[i, w]
+            contact_static[i, w] = ts and cm[cnt[i], i] < radius + release
+            cl = v if first_cl else _npmin(cl, v)
+            first_cl = False
+        clearance[w] = cl - radius
+    else:
         for i in range(R):
-            z0[i, w] = zs[cnt[i], i]
-        for i in range(R):
-            for j in range(R):
-                t = att_p[i, j] or dmin[i, j] < two_r
-                new_p[w, i, j] = t and not contact_pair[i, j, w]
-                t = t or contact_pair[i, j, w]
-                contact_pair[i, j, w] = t and d_end[i, j] < two_r + release
-        g = dmin[0, 0]
-        for i in range(R):
-            for j in range(R):
-                g = _npmin(g, dmin[i, j])
-        gap[w] = g - two_r
-        if NS:
-            cl = _INF
-            first_cl = True
-            for i in range(R):
-                v = cm[0, i]
-                for n in range(1, cnt[i] + 1):
-                    v = _npmin(v, cm[n, i])
-                ts = v < radius or att_s[i]
-                new_s[w, i] = ts and not contact_static[i, w]
-                ts = ts or contact_static[i, w]
-                contact_static[i, w] = ts and cm[cnt[i], i] < radius + release
-                cl = v if first_cl else _npmin(cl, v)
-                first_cl = False
-            clearance[w] = cl - radius
-        else:
-            for i in range(R):
-                new_s[w, i] = False
-                contact_static[i, w] = False
-            clearance[w] = _INF
-        for i in range(R):
-            reached_now[w, i] = arrives[i] and cnt[i] >= acap[i]
-            hit = new_s[w, i]
-            touch = contact_static[i, w]
-            for j in range(R):
-                hit = hit or new_p[w, i, j]
-                touch = touch or contact_pair[i, j, w]
-            collided[w, i] = hit
-            in_contact[w, i] = touch
+            new_s[w, i] = False
+            contact_static[i, w] = False
+        clearance[w] = _INF
+    for i in range(R):
+        reached_now[w, i] = arrives[i] and cnt[i] >= acap[i]
+        hit = new_s[w, i]
+        touch = contact_static[i, w]
+        for j in range(R):
+            hit = hit or new_p[w, i, j]
+            touch = touch or contact_pair[i, j, w]
+        collided[w, i] = hit
+        in_contact[w, i] = touch
 
 
 @njit(cache=True)
@@ -749,6 +944,71 @@ def _resolve(zs, d_all, s0, cap, live, disp, w, pair_add, sblock, first, S, two_
 # --- evaluation terms ------------------------------------------------------------
 
 
+@njit(cache=True)
+def _distances_world(
+    w,
+    z,
+    goal,
+    act,
+    pair_valid,
+    comm_range,
+    obstacle_range,
+    wall_a,
+    wall_ab,
+    wall_inv_l2,
+    wall_mask,
+    obst_z,
+    obst_radius,
+    obst_mask,
+    d_w,
+    d_r,
+    d_g,
+):
+    """World ``w`` of :func:`distances`."""
+    R = z.shape[0]
+    NW = wall_a.shape[0]
+    NO = obst_z.shape[0]
+    for i in range(R):
+        zr, zi = z[i, w].real, z[i, w].imag
+        a = act[i, w]
+        sr = 0.0
+        for j in range(R):
+            if pair_valid[i, j, w] == 0.0:
+                v = 0.0  # a finite distance times 0
+            else:
+                v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
+            sr = v if j == 0 else sr + v
+        sw = 0.0
+        for n in range(NW):
+            if not wall_mask[n, w]:
+                v = 0.0
+            else:
+                ar = wall_a[n, w].real - zr
+                ai = wall_a[n, w].imag - zi
+                abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+                t = _npmin(_npmax(t, 0.0), 1.0)
+                v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range)
+            sw = v if n == 0 else sw + v
+        so = 0.0
+        for o in range(NO):
+            if not obst_mask[o, w]:
+                v = 0.0
+            else:
+                v = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi) - obst_radius[o, w]
+                v = _npmin(_npmax(v, 0.0), obstacle_range)
+            so = v if o == 0 else so + v
+        dw = 0.0
+        if NW:
+            dw += sw
+        if NO:
+            dw += so
+        f = 1.0 if a else 0.0
+        d_w[w, i] = dw * f
+        d_r[w, i] = sr * f
+        d_g[w, i] = cabs(goal[i, w].real - zr, goal[i, w].imag - zi) * f
+
+
 @njit(cache=True, parallel=True)
 def distances(
     z,
@@ -769,65 +1029,175 @@ def distances(
     d_g,
 ):
     """The evaluation terms d_w, d_r, d_g of every robot (``NumpyEvaluation.distances``), written (W, R)."""
-    R, W = z.shape
-    NW = wall_a.shape[0]
-    NO = obst_z.shape[0]
+    W = z.shape[1]
     for w in prange(W):
-        for i in range(R):
-            zr, zi = z[i, w].real, z[i, w].imag
-            a = act[i, w]
-            sr = 0.0
-            for j in range(R):
-                if pair_valid[i, j, w] == 0.0:
-                    v = 0.0  # a finite distance times 0
-                else:
-                    v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
-                sr = v if j == 0 else sr + v
-            sw = 0.0
-            for n in range(NW):
-                if not wall_mask[n, w]:
-                    v = 0.0
-                else:
-                    ar = wall_a[n, w].real - zr
-                    ai = wall_a[n, w].imag - zi
-                    abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
-                    t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
-                    t = _npmin(_npmax(t, 0.0), 1.0)
-                    v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range)
-                sw = v if n == 0 else sw + v
-            so = 0.0
-            for o in range(NO):
-                if not obst_mask[o, w]:
-                    v = 0.0
-                else:
-                    v = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi) - obst_radius[o, w]
-                    v = _npmin(_npmax(v, 0.0), obstacle_range)
-                so = v if o == 0 else so + v
-            dw = 0.0
-            if NW:
-                dw += sw
-            if NO:
-                dw += so
-            f = 1.0 if a else 0.0
-            d_w[w, i] = dw * f
-            d_r[w, i] = sr * f
-            d_g[w, i] = cabs(goal[i, w].real - zr, goal[i, w].imag - zi) * f
+        _distances_world(
+            w,
+            z,
+            goal,
+            act,
+            pair_valid,
+            comm_range,
+            obstacle_range,
+            wall_a,
+            wall_ab,
+            wall_inv_l2,
+            wall_mask,
+            obst_z,
+            obst_radius,
+            obst_mask,
+            d_w,
+            d_r,
+            d_g,
+        )
+
+
+@njit(cache=True)
+def _distance_sum_world(w, p_self, p_other, active, comm_range, out, v):
+    """World ``w`` of :func:`robot_distance_sum`; ``v`` (R,) scratch."""
+    R = active.shape[1]
+    for i in range(R):
+        for j in range(R):
+            dx = p_self[w, i, 0] - p_other[w, j, 0]
+            dy = p_self[w, i, 1] - p_other[w, j, 1]
+            dd = _npmin(math.sqrt(dx * dx + dy * dy), comm_range)
+            v[j] = dd if (active[w, j] and active[w, i] and i != j) else 0.0
+        out[w, i] = _pairwise8(v, R)
 
 
 @njit(cache=True, parallel=True)
 def robot_distance_sum(p_self, p_other, active, comm_range, out):
     """(W, R): sum over the other active robots j of min(|p_self_i - p_other_j|, comm_range),
-    as :func:`locirl_hw.tables.learn.robot_distance_sum` computes it in numpy."""
+    as :func:`locirl_hw.learning.train.robot_distance_sum` computes it in numpy."""
     W, R = active.shape
     for w in prange(W):
         v = np.empty(R)
-        for i in range(R):
-            for j in range(R):
-                dx = p_self[w, i, 0] - p_other[w, j, 0]
-                dy = p_self[w, i, 1] - p_other[w, j, 1]
-                dd = _npmin(math.sqrt(dx * dx + dy * dy), comm_range)
-                v[j] = dd if (active[w, j] and active[w, i] and i != j) else 0.0
-            out[w, i] = _pairwise8(v, R)
+        _distance_sum_world(w, p_self, p_other, active, comm_range, out, v)
+
+
+@njit(cache=True, parallel=True)
+def sense_and_distances(
+    z,
+    act,
+    transmitting,
+    bearing,
+    heading,
+    motion_dir,
+    speed,
+    robot_id,
+    comm_range,
+    obstacle_range,
+    range2,
+    rad2,
+    obst_z,
+    obst_radius,
+    obst_mask,
+    obst_bearing,
+    wall_a,
+    wall_ab,
+    wall_inv_l2,
+    wall_add,
+    wall_mask,
+    edges,
+    kind,
+    sender,
+    sender_id,
+    code,
+    speed_out,
+    distance,
+    goal,
+    pair_valid,
+    d_w,
+    d_r,
+    d_g,
+    p_then,
+    pos,
+    active,
+    d_r_then,
+    n_threads,
+):
+    """:func:`sense`, :func:`distances` and, if ``p_then`` has worlds, :func:`robot_distance_sum`
+    (``p_then``, ``pos``, ``active`` in the public (W, R, ...) layout) in one parallel loop: the
+    trainer needs all three of one state, and each launch of a parallel loop costs its threads'
+    wake-up."""
+    R, W = z.shape
+    NO = obst_z.shape[0]
+    NW = wall_a.shape[0]
+    then = p_then.shape[0] > 0
+    n_chunks = max(1, min(W, n_threads))
+    for c in prange(n_chunks):  # one chunk per thread: its scratch arrays allocated once
+        side = np.empty((R, NW))
+        rar = np.empty((R, NW))
+        rai = np.empty((R, NW))
+        best_d = np.empty(8)
+        best_j = np.empty(8, np.int64)
+        wall_cand = np.empty(NW, np.bool_)
+        disc_cand = np.empty(NO, np.bool_)
+        o_dist = np.empty(NO)
+        o_sec = np.empty(NO, np.int64)
+        v = np.empty(R)
+        for w in range(c * W // n_chunks, (c + 1) * W // n_chunks):
+            _sense_world(
+                w,
+                z,
+                act,
+                transmitting,
+                bearing,
+                heading,
+                motion_dir,
+                speed,
+                robot_id,
+                comm_range,
+                obstacle_range,
+                range2,
+                rad2,
+                obst_z,
+                obst_radius,
+                obst_mask,
+                obst_bearing,
+                wall_a,
+                wall_ab,
+                wall_inv_l2,
+                wall_add,
+                wall_mask,
+                edges,
+                kind,
+                sender,
+                sender_id,
+                code,
+                speed_out,
+                distance,
+                side,
+                rar,
+                rai,
+                best_d,
+                best_j,
+                wall_cand,
+                disc_cand,
+                o_dist,
+                o_sec,
+            )
+            _distances_world(
+                w,
+                z,
+                goal,
+                act,
+                pair_valid,
+                comm_range,
+                obstacle_range,
+                wall_a,
+                wall_ab,
+                wall_inv_l2,
+                wall_mask,
+                obst_z,
+                obst_radius,
+                obst_mask,
+                d_w,
+                d_r,
+                d_g,
+            )
+            if then:
+                _distance_sum_world(w, p_then, pos, active, comm_range, d_r_then, v)
 
 
 # --- the assumptions, checked on this machine ---------------------------------------

@@ -173,6 +173,53 @@ def test_decision_inputs_and_robot_distance_sum_equal():
         assert _same(out, robot_distance_sum(then, b.pos, b.active, P.comm_range))
 
 
+def test_sense_and_distances_in_one_loop_equal_the_separate_calls():
+    a, b = _curriculum_worlds(3, 80, seed=9)
+    rng = np.random.default_rng(2)
+    then = b.pos.copy()
+    for _ in range(15):
+        s, d_w, d_r, d_g, d_then = b.sense_and_distances(then)
+        ref = a.sense()
+        for f in SENSE:
+            assert _same(getattr(s, f), getattr(ref, f)), f
+        for x, y in zip((d_w, d_r, d_g), a.distances()):
+            assert _same(x, y)
+        assert _same(d_then, robot_distance_sum(then, a.pos, a.active, P.comm_range))
+        assert b.sense_and_distances()[4] is None
+        then = b.pos.copy()
+        beh = rng.integers(0, 32, b.active.shape)
+        a.step(beh)
+        b.step(beh)
+
+
+def test_cycle_inputs_equal_the_decision_inputs():
+    from locirl_hw.learning.kernels import cycle_inputs
+    from locirl_hw.tables.policy_kernels import explore_counts
+    from sim_bus.rollout import decision_inputs
+
+    _, b = _curriculum_worlds(3, 80, seed=10)
+    rng = np.random.default_rng(4)
+    n_all = b.n_worlds * b.n_robots
+    for _ in range(10):
+        b.reached[rng.random(b.reached.shape) < 0.1] = True
+        s = b.sense()
+        idx = np.nonzero(b.active & ~b.reached)
+        wi, ri, gs, own = (np.empty(n_all, np.int64) for _ in range(4))
+        objs, counts = np.empty((n_all, 8), np.int64), np.empty(6, np.int64)
+        n = cycle_inputs(
+            b.active, b.reached, s.kind, s.code, s.speed, b.motion_dir, b.speed, b.goal_atan(), b.heading,
+            wi, ri, gs, own, objs, counts,
+        )  # fmt: skip
+        assert n == idx[0].size and _same(wi[:n], idx[0]) and _same(ri[:n], idx[1])
+        for x, y in zip((gs[:n], own[:n], objs[:n]), decision_inputs(b, s, idx, compiled=False)):
+            assert _same(x, y)
+        from locirl_hw.learning.train import explore_sizes
+
+        for layer in range(4):
+            assert explore_sizes(layer, counts) == explore_counts(objs[:n], layer)
+        b.step(rng.integers(0, 32, b.active.shape))
+
+
 def test_compiled_pass_equals_numpy_pass_with_the_same_draws():
     rng = np.random.default_rng(3)
     scores = (rng.random((N_SITUATIONS, 32)) * 100).astype(np.float32)
@@ -204,7 +251,7 @@ def _digest(tables: ScoreTables) -> str:
     return hashlib.sha1(tables.scores.tobytes() + tables.visited.tobytes()).hexdigest()
 
 
-@pytest.mark.parametrize("layer", [1, 3])
+@pytest.mark.parametrize("layer", [0, 1, 2, 3])
 def test_training_runs_equal(layer):
     results = []
     for compiled in (False, True):
@@ -214,7 +261,7 @@ def test_training_runs_equal(layer):
         st = train_layer(tables, CURRICULA[layer], 12_000, cfg, rng)
         results.append((_digest(tables), st.steps, st.robot_cycles, st.collisions, st.reached, rng.random()))
     assert results[0] == results[1]
-    assert results[0][3] > 0  # the run had collisions to learn from
+    assert results[0][3] > 0 or layer == 0  # the run had collisions to learn from (layer 1: none to have)
 
 
 def test_shorter_decides_as_numpy_even_at_the_limit():

@@ -8,8 +8,17 @@ numpy allocates and sweeps three arrays of that size each time.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
+
+from .. import encoding as enc
+from ..tables.policy_kernels import GROUPS, sensor_objects_rows
+
+N_DIR = enc.N_DIRECTIONS
+STOP = enc.STOP
+_SECTOR = enc.SECTOR
 
 
 @njit(cache=True, inline="always")
@@ -78,3 +87,136 @@ def apply_updates(scores, baseline, rows, behaviours, e, rate, acc, count):
     for k in range(n):
         if scores[rows[k], behaviours[k]] < 0:
             scores[rows[k], behaviours[k]] = np.float32(0.0)
+
+
+@njit(cache=True)
+def cycle_inputs(
+    active, reached, kind, code, rx_speed, motion_dir, speed, goal_atan, heading, wi, ri, goal_sector, own, objs, counts
+):
+    """The trainer's deciding robots and their decision inputs in one pass (all arrays (W, R, ...)).
+
+    The robots that decide (active, not arrived) go to ``wi``/``ri`` in ``np.nonzero`` order; their
+    goal sector (from ``goal_atan``, numpy's ``arctan2`` of the goal vector, as
+    :func:`sim_bus.rollout.goal_polar` takes it), own speed and object codes
+    (:func:`locirl_hw.tables.policy_kernels.sensor_objects_rows`) to ``goal_sector``/``own``/``objs``.
+    ``counts`` (6,): how many look-ups each layer's selection calls make
+    (:func:`locirl_hw.tables.policy_kernels.explore_counts`): all robots, seen sensors, robots
+    seeing something in each sensor group, robots seeing anything.  Returns the number deciding."""
+    W, R = active.shape
+    n = 0
+    for w in range(W):
+        for i in range(R):
+            if active[w, i] and not reached[w, i]:
+                wi[n] = w
+                ri[n] = i
+                n += 1
+    sensor_objects_rows(kind, code, rx_speed, motion_dir, wi[:n], ri[:n], objs[:n])
+    for c in range(6):
+        counts[c] = 0
+    counts[0] = n
+    for m in range(n):
+        w, i = wi[m], ri[m]
+        sector = np.int64(math.floor((goal_atan[w, i] - heading[w, i]) / _SECTOR + 0.5)) % N_DIR
+        goal_sector[m] = (sector - motion_dir[w, i]) % N_DIR
+        own[m] = speed[w, i]
+        seen_any = False
+        for s in range(N_DIR):
+            if objs[m, s] >= 0:
+                counts[1] += 1
+                seen_any = True
+        for g in range(3):
+            for c in range(3):
+                if objs[m, GROUPS[g, c]] >= 0:
+                    counts[2 + g] += 1
+                    break
+        if seen_any:
+            counts[5] += 1
+    return n
+
+
+@njit(cache=True)
+def evaluate_and_record(
+    slot,
+    p_rows,
+    p_b,
+    p_pos,
+    p_dw,
+    p_dr,
+    p_dg,
+    dw,
+    dr,
+    dg,
+    dr_then,
+    alpha,
+    beta,
+    gamma,
+    scores,
+    baseline,
+    rate,
+    acc,
+    count,
+    n,
+    wi,
+    ri,
+    rows,
+    executed,
+    pos,
+    visits,
+    behaviour,
+):
+    """One cycle of the trainer's bookkeeping, as its numpy code does it (``train_layer``).
+
+    The look-ups recorded in ``slot`` (``window`` cycles ago) are evaluated against now,
+    ``E = alpha*dd_w + beta*(d_r - dr_then) - gamma*dd_g`` per robot, and applied in
+    ``np.nonzero`` order (:func:`apply_updates`); then this cycle's look-ups ``rows`` (n, k) and
+    behaviours ``executed`` of the deciding robots (``wi``, ``ri``) and the state (``pos``,
+    ``dw``, ``dr``, ``dg``) take the slot, ``visits`` counts the rows, and ``behaviour`` (W, R)
+    is the command (STOP for the others).  Returns the learning steps (robots with a look-up)."""
+    W, R = dw.shape
+    k = p_rows.shape[3]
+    m = 0
+    for w in range(W):
+        for r in range(R):
+            for c in range(k):
+                if p_rows[slot, w, r, c] >= 0:
+                    m += 1
+    if m:
+        rr = np.empty(m, np.int64)
+        bb = np.empty(m, np.int64)
+        ee = np.empty(m, np.float32)
+        m = 0
+        for w in range(W):
+            for r in range(R):
+                e = alpha * (dw[w, r] - p_dw[slot, w, r]) + beta * (dr[w, r] - dr_then[w, r])
+                e = e - gamma * (dg[w, r] - p_dg[slot, w, r])
+                for c in range(k):
+                    if p_rows[slot, w, r, c] >= 0:
+                        rr[m] = p_rows[slot, w, r, c]
+                        bb[m] = p_b[slot, w, r]
+                        ee[m] = np.float32(e)
+                        m += 1
+        apply_updates(scores, baseline, rr, bb, ee, rate, acc, count)
+    for w in range(W):
+        for r in range(R):
+            for c in range(k):
+                p_rows[slot, w, r, c] = -1
+            behaviour[w, r] = STOP
+            p_pos[slot, w, r, 0] = pos[w, r, 0]
+            p_pos[slot, w, r, 1] = pos[w, r, 1]
+            p_dw[slot, w, r] = dw[w, r]
+            p_dr[slot, w, r] = dr[w, r]
+            p_dg[slot, w, r] = dg[w, r]
+    steps = 0
+    for q in range(n):
+        w, r = wi[q], ri[q]
+        used = False
+        for c in range(k):
+            row = rows[q, c]
+            p_rows[slot, w, r, c] = row
+            if row >= 0:
+                visits[row] += 1
+                used = True
+        p_b[slot, w, r] = executed[q]
+        behaviour[w, r] = executed[q]
+        steps += used
+    return steps

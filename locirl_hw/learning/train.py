@@ -57,11 +57,12 @@ from sim_bus.rollout import decision_inputs, greedy_rollout
 from .. import encoding as enc
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
+from ..tables import policy_kernels
 from ..tables.policy import BatchPolicy
-from ..tables.scores import LAYERS, ScoreTables
+from ..tables.scores import FINAL_OFFSET, GROUP_OFFSET, LAYERS, SINGLE_OFFSET, ScoreTables
 from .config import TrainConfig
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
-from .kernels import accumulate_ratios, apply_updates
+from .kernels import accumulate_ratios, apply_updates, cycle_inputs, evaluate_and_record
 
 
 @dataclass
@@ -156,6 +157,174 @@ def penalise_overrides(
         rr, bb = rows[n_i, k_i], chosen[n_i]
         np.subtract.at(scores, (rr, bb), np.float32(penalty))
         np.maximum.at(scores, (rr, bb), 0.0)
+
+
+def explore_sizes(layer: int, counts: np.ndarray) -> list[int]:
+    """:func:`locirl_hw.tables.policy_kernels.explore_counts` of the explored ``layer`` from the
+    ``counts`` of :func:`locirl_hw.learning.kernels.cycle_inputs`."""
+    if layer == 0:
+        return [int(counts[0])]
+    if layer == 2:
+        return [int(c) for c in counts[2:5] if c]
+    c = int(counts[1 if layer == 1 else 5])
+    return [c] if c else []
+
+
+def explore_draws(
+    rng: np.random.Generator, sizes: list[int], greedy: bool, epsilon: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The explored layer's draws, as ``BatchPolicy._compose_compiled`` makes them (per selection
+    call: roulette uniforms, then epsilon uniforms, then the wild behaviours): u, wild_u, wild_b, starts."""
+    starts = np.zeros((4, 2), dtype=np.int64)
+    us, wus, wbs = [], [], []
+    n_u = n_wild = 0
+    for c, m in enumerate(sizes):
+        starts[c] = n_u, n_wild
+        if not greedy:
+            us.append(rng.random(m))
+        if epsilon > 0:
+            wu = rng.random(m)
+            wb = rng.integers(0, enc.N_BEHAVIOURS, int((wu < epsilon).sum()))
+            wus.append(wu)
+            wbs.append(wb)
+            n_wild += wb.size
+        n_u += m
+    u = np.concatenate(us) if us else np.zeros(0)
+    wild_u = np.concatenate(wus) if wus else np.zeros(0)
+    wild_b = np.concatenate(wbs).astype(np.int64) if wbs else np.zeros(0, dtype=np.int64)
+    return u, wild_u, wild_b, starts
+
+
+class _FastCycle:
+    """The compiled trainer's cycle from sensing to the recorded slot, for the default options
+    (no deployment rules, no clearance penalty, no stop cost): the policy's compiled pass with its
+    draws in the same order, and the evaluation and recording in one kernel, into arrays allocated
+    once.  The same results as the general loop of :func:`train_layer` (tested)."""
+
+    def __init__(self, n_worlds: int, n_robots: int) -> None:
+        n = n_worlds * n_robots
+        self.wi = np.empty(n, np.int64)
+        self.ri = np.empty(n, np.int64)
+        self.goal_sector = np.empty(n, np.int64)
+        self.own = np.empty(n, np.int64)
+        self.objs = np.empty((n, enc.N_DIRECTIONS), np.int64)
+        self.counts = np.zeros(6, np.int64)
+        self.behaviour = np.empty(n, np.int64)
+        self.b_goal = np.empty(n, np.int64)
+        self.goal_rows = np.empty(n, np.int64)
+        self.single_rows = np.empty((n, enc.N_DIRECTIONS), np.int64)
+        self.single_b = np.empty((n, enc.N_DIRECTIONS), np.int64)
+        self.group_rows = np.empty((n, 3), np.int64)
+        self.group_b = np.empty((n, 3), np.int64)
+        self.final_rows = np.empty(n, np.int64)
+
+    def decide(self, world, sensing, policy: BatchPolicy, layer: int, rng: np.random.Generator) -> int:
+        """Decision inputs and the pass through the layers of the deciding robots; returns how many."""
+        n = cycle_inputs(
+            world.active,
+            world.reached,
+            sensing.kind,
+            sensing.code,
+            sensing.speed,
+            world.motion_dir,
+            world.speed,
+            world.goal_atan(),
+            world.heading,
+            self.wi,
+            self.ri,
+            self.goal_sector,
+            self.own,
+            self.objs,
+            self.counts,
+        )
+        sizes = explore_sizes(layer, self.counts)
+        u, wild_u, wild_b, starts = explore_draws(rng, sizes, policy.explore_greedy, float(policy.epsilon))
+        policy_kernels.compose(
+            self.goal_sector[:n],
+            self.own[:n],
+            self.objs[:n],
+            policy.scores,
+            policy.visited,
+            policy.choice,
+            policy.usable_layers,
+            layer,
+            policy.explore_greedy,
+            float(policy.epsilon),
+            u,
+            wild_u,
+            wild_b,
+            starts,
+            self.behaviour[:n],
+            self.b_goal[:n],
+            self.goal_rows[:n],
+            self.single_rows[:n],
+            self.single_b[:n],
+            self.group_rows[:n],
+            self.group_b[:n],
+            self.final_rows[:n],
+            SINGLE_OFFSET,
+            GROUP_OFFSET,
+            FINAL_OFFSET,
+        )
+        return n
+
+    def rows(self, layer: int, n: int) -> np.ndarray:
+        """(n, k) rows of ``layer`` looked up this cycle (``Forward.rows_of_layer``)."""
+        return (self.goal_rows[:n, None], self.single_rows[:n], self.group_rows[:n], self.final_rows[:n, None])[layer]
+
+
+class ThreadChooser:
+    """numba's thread count for the trainer's loop, chosen by measuring it.
+
+    The compiled kernels spread their worlds over numba's threads, and each launch waits for every
+    thread; on a machine whose cores other processes keep busy a second thread is often not
+    running when a launch needs it, and one thread does the cycle sooner.  So every ``period``
+    cycles each count (all threads, one) runs ``trial`` cycles, and the count with the shorter time
+    per robot-cycle is kept until the next trial.  The results do not depend on the count (the
+    kernels take one world per iteration), only the speed does.
+    """
+
+    def __init__(self, period: int = 400, trial: int = 12) -> None:
+        import numba
+
+        self._numba = numba
+        self.initial = numba.get_num_threads()
+        self.options = [self.initial, 1] if self.initial > 1 else [self.initial]
+        self.period, self.trial = period, trial
+        self.tick = 0
+        self.chosen = self.initial
+        self._spent = [0.0] * len(self.options)
+        self._work = [0] * len(self.options)
+        self._t = 0.0
+
+    def _phase(self) -> int | None:
+        """The option on trial in this cycle (None: the chosen count runs)."""
+        k = self.tick % self.period
+        return k // self.trial if k < self.trial * len(self.options) else None
+
+    def start(self) -> None:
+        """Before a cycle: set the count it runs with."""
+        ph = self._phase()
+        n = self.options[ph] if ph is not None else self.chosen
+        if n != self._numba.get_num_threads():
+            self._numba.set_num_threads(n)
+        self._t = time.perf_counter()
+
+    def stop(self, robot_cycles: int) -> None:
+        """After a cycle of ``robot_cycles``: account for it; after the last trial cycle, choose."""
+        ph = self._phase()
+        if ph is not None:
+            self._spent[ph] += time.perf_counter() - self._t
+            self._work[ph] += max(robot_cycles, 1)
+            if self.tick % self.period == self.trial * len(self.options) - 1:
+                rate = [w / max(t, 1e-9) for t, w in zip(self._spent, self._work)]
+                self.chosen = self.options[int(np.argmax(rate))]
+                self._spent = [0.0] * len(self.options)
+                self._work = [0] * len(self.options)
+        self.tick += 1
+
+    def restore(self) -> None:
+        self._numba.set_num_threads(self.initial)
 
 
 def no_progress(total: int, desc: str):
@@ -254,6 +423,17 @@ def train_layer(
 
     phys, lp = cfg.physical, cfg.learning
     compiled = compiled_here(cfg)
+    # the default options take the compiled cycle (_FastCycle): rules, clearance and stop cost
+    # take the general one; the kernel sums d_r as numpy does up to 128 robots
+    fast = (
+        compiled
+        and not cfg.shield
+        and not (cfg.clearance > 0 and cfg.clearance_penalty > 0)
+        and not cfg.stop_cost > 0
+        and cur.n_robots <= 128
+        and cfg.n_worlds > 1
+        and tables.scores.dtype == np.float32
+    )
     world = World(
         phys,
         cfg.n_worlds,
@@ -328,22 +508,9 @@ def train_layer(
     avg_from = int(steps * (1.0 - cfg.average)) if cfg.average > 0 else steps + 1
     avg_sum = None
     avg_n = 0
-    while stats.steps < steps:
-        if stats.steps >= avg_from and tick % 10 == 0:
-            if compiled:
-                if avg_sum is None:
-                    avg_sum = np.zeros((n_rows, enc.N_BEHAVIOURS), dtype=np.float32)
-                accumulate_ratios(scores, first, avg_sum)
-            else:
-                layer_scores = scores[layer_rows]
-                tot = layer_scores.sum(axis=1, keepdims=True)
-                ratio = np.divide(layer_scores, tot, out=np.zeros_like(layer_scores), where=tot > 0)
-                avg_sum = ratio if avg_sum is None else avg_sum + ratio
-            avg_n += 1
-        if stats.steps >= next_check:
-            checkpoint()
-            next_check += check_every
-        policy.explore_greedy = stats.steps >= polish_from
+
+    def general(tick: int) -> tuple[int, int, int]:
+        """The cycle from sensing to the recorded slot, every option (numpy or compiled)."""
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
@@ -401,6 +568,66 @@ def train_layer(
         p_dw[slot], p_dr[slot], p_dg[slot] = dw, dr, dg
         np.add.at(visits, rows[used], 1)
         tick += 1
+        return int(used.any(axis=1).sum()), int(deciding.sum()), tick
+
+    cycle = _FastCycle(cfg.n_worlds, cur.n_robots) if fast else None
+    threads = ThreadChooser()
+
+    while stats.steps < steps:
+        if stats.steps >= avg_from and tick % 10 == 0:
+            if compiled:
+                if avg_sum is None:
+                    avg_sum = np.zeros((n_rows, enc.N_BEHAVIOURS), dtype=np.float32)
+                accumulate_ratios(scores, first, avg_sum)
+            else:
+                layer_scores = scores[layer_rows]
+                tot = layer_scores.sum(axis=1, keepdims=True)
+                ratio = np.divide(layer_scores, tot, out=np.zeros_like(layer_scores), where=tot > 0)
+                avg_sum = ratio if avg_sum is None else avg_sum + ratio
+            avg_n += 1
+        if stats.steps >= next_check:
+            checkpoint()
+            next_check += check_every
+        policy.explore_greedy = stats.steps >= polish_from
+        threads.start()
+        if fast:
+            slot = tick % window
+            own = cfg.robot_credit == "own"
+            sensing, dw, dr, dg, dr_own = world.sense_and_distances(p_pos[slot] if own else None)
+            assert cycle is not None  # made when fast
+            n_dec = cycle.decide(world, sensing, policy, cur.layer, rng)
+            n_steps = evaluate_and_record(
+                slot,
+                p_rows,
+                p_b,
+                p_pos,
+                p_dw,
+                p_dr,
+                p_dg,
+                dw,
+                dr,
+                dg,
+                dr_own if own else p_dr[slot],
+                float(lp.alpha),
+                float(lp.beta),
+                float(lp.gamma),
+                scores,
+                baseline,
+                float(cfg.baseline_rate),
+                upd_acc,
+                upd_count,
+                n_dec,
+                cycle.wi,
+                cycle.ri,
+                cycle.rows(cur.layer, n_dec),
+                cycle.behaviour,
+                world.pos,
+                visits,
+                behaviour,
+            )
+            tick += 1
+        else:
+            n_steps, n_dec, tick = general(tick)
 
         result = world.step(behaviour)
         # a collision disables every behaviour of the robot still waiting for its evaluation
@@ -416,9 +643,9 @@ def train_layer(
             ok = hr >= 0
             scores[hr[ok], hb[ok]] = 0.0
             p_rows[:, hit_w, hit_i, :] = -1
-        n_steps = int(used.any(axis=1).sum())
         stats.steps += n_steps
-        stats.robot_cycles += int(deciding.sum())
+        stats.robot_cycles += n_dec
+        threads.stop(n_dec)
         # robot contacts are symmetric with an empty diagonal: each pair counted twice
         stats.collisions += int(np.count_nonzero(result.new_robot_contacts)) // 2 + int(
             np.count_nonzero(result.new_static_contacts)
@@ -444,6 +671,7 @@ def train_layer(
                 f"collisions {1000 * stats.collisions / stats.robot_cycles:.2f}/1000"
             )
     bar.close()
+    threads.restore()
     if best is not None:
         checkpoint()  # the final scores compete too
     elif avg_sum is not None:

@@ -89,16 +89,17 @@ def _explore(scores, row, greedy, u, wild_u, eps, wild_b, cursor):
                 top = scores[row, c]
                 b = c
     else:
-        acc = np.float32(0.0)
-        cs = np.empty(N_BEH, np.float32)
+        # numpy's float32 cumulative sum, once for the total and again (the same additions, so the
+        # same values) to count the partial sums at most the drawn point: no array per row
+        total = np.float32(0.0)
         for c in range(N_BEH):
-            acc = np.float32(acc + scores[row, c])
-            cs[c] = acc
-        total = cs[N_BEH - 1]
+            total = np.float32(total + scores[row, c])
         x = u[cursor[0]] * np.float64(total)
+        acc = np.float32(0.0)
         cnt = 0
         for c in range(N_BEH):
-            if np.float64(cs[c]) <= x:
+            acc = np.float32(acc + scores[row, c])
+            if np.float64(acc) <= x:
                 cnt += 1
         b = min(cnt, N_BEH - 1) if total > 0 else STOP
     if eps > 0 and wild_u[cursor[0]] < eps:

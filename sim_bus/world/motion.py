@@ -48,6 +48,7 @@ that is blocked before the point of arrival does not arrive.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from locirl_hw import encoding as enc
@@ -407,6 +408,7 @@ class CompiledMotion(NumpyMotion, KeptState):
                 collided,
                 gap,
                 clearance,
+                numba.get_num_threads(),
             )
         rn = reached_now.T
         self._reached |= rn

@@ -35,6 +35,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from locirl_hw import encoding as enc
@@ -304,6 +305,49 @@ class CompiledSensing(KeptState):
 
     def sense(self) -> Sensing:
         """As :meth:`NumpySensing.sense` (compiled; ``ir_loss`` drawn as there)."""
+        args, out = self._sense_args()
+        with kernels.threads_for(self.n_worlds):
+            kernels.sense(*args, *out, numba.get_num_threads())  # type: ignore[call-arg]  # numba's stub
+        return self._lose(out)
+
+    def sense_and_distances(
+        self, pos_then: np.ndarray | None = None
+    ) -> tuple[Sensing, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """:meth:`sense` and :meth:`~sim_bus.world.evaluation.NumpyEvaluation.distances` of the
+        same state in one parallel loop, and with ``pos_then`` (W, R, 2) each robot's d_r had it
+        stood at ``pos_then`` while the others are where they are now (the trainer's credit of
+        a robot's own move; None: not computed).  Equal to the separate calls bit for bit."""
+        W, R = self.n_worlds, self.n_robots
+        if W == 1:  # a single world's distances are numpy's (CompiledEvaluation.distances)
+            then1 = None
+            if pos_then is not None:
+                then1 = np.empty((W, R))
+                kernels.robot_distance_sum(pos_then, self.pos, self.active, self.params.comm_range, then1)
+            return (self.sense(), *self.distances(), then1)  # type: ignore[attr-defined]
+        args, out = self._sense_args()
+        d = self._derived()
+        d_w, d_r, d_g = np.empty((W, R)), np.empty((W, R)), np.empty((W, R))
+        then = np.empty((W, R)) if pos_then is not None else np.empty((0, 0))
+        p_then = pos_then if pos_then is not None else np.empty((0, R, 2))
+        with kernels.threads_for(self.n_worlds):
+            kernels.sense_and_distances(  # type: ignore[call-arg]  # numba's stub
+                *args,
+                *out,
+                self._goal_z,
+                d["pair_valid"],
+                d_w,
+                d_r,
+                d_g,
+                p_then,
+                self.pos,
+                self.active,
+                then,
+                numba.get_num_threads(),
+            )
+        return self._lose(out), d_w, d_r, d_g, (then if pos_then is not None else None)
+
+    def _sense_args(self) -> tuple[list, list]:
+        """The inputs of :func:`sim_bus.world_kernels.sense` and its (W, R, 8) outputs, allocated."""
         p = self.params
         W, R, NO = self.n_worlds, self.n_robots, self.n_obstacles
         z = self._z
@@ -319,39 +363,40 @@ class CompiledSensing(KeptState):
             obst_bearing = np.zeros((R, 0, W))
         edges = self._edges()[:, :, 0, :] if (self.n_walls or NO) else np.zeros((R, 9, W), np.complex128)
         shape = (W, R, N_CHANNELS)
-        kind = np.empty(shape, np.int8)
-        sender = np.empty(shape, np.int64)
-        sender_id = np.empty(shape, np.int64)
-        code = np.empty(shape, np.int64)
-        speed = np.empty(shape, np.int64)
-        distance = np.empty(shape)
-        with kernels.threads_for(self.n_worlds):
-            kernels.sense(
-                z,
-                self._active,
-                self._transmitting,
-                bearing,
-                self._heading,
-                self._motion_dir,
-                self._speed,
-                self._robot_id,
-                p.comm_range,
-                p.obstacle_range,
-                p.obstacle_range**2,
-                d["rad2"],
-                *discs,
-                obst_bearing,
-                *walls,
-                edges,
-                kind,
-                sender,
-                sender_id,
-                code,
-                speed,
-                distance,
-            )
+        out = [
+            np.empty(shape, np.int8),
+            np.empty(shape, np.int64),
+            np.empty(shape, np.int64),
+            np.empty(shape, np.int64),
+            np.empty(shape, np.int64),
+            np.empty(shape),
+        ]
+        args = [
+            z,
+            self._active,
+            self._transmitting,
+            bearing,
+            self._heading,
+            self._motion_dir,
+            self._speed,
+            self._robot_id,
+            p.comm_range,
+            p.obstacle_range,
+            p.obstacle_range**2,
+            d["rad2"],
+            *discs,
+            obst_bearing,
+            *walls,
+            edges,
+        ]
+        return args, out
+
+    def _lose(self, out: list) -> Sensing:
+        """The kernel's outputs as :class:`Sensing`, with ``ir_loss`` drawn and applied as in numpy."""
+        kind, sender, sender_id, code, speed, distance = out
+        p = self.params
         if p.ir_loss > 0.0:
-            drop = self.rng.random((W, R, N_CHANNELS)) < p.ir_loss
+            drop = self.rng.random((self.n_worlds, self.n_robots, N_CHANNELS)) < p.ir_loss
             kind[drop] = Reception.NONE
             sender[drop] = -1
             sender_id[drop] = 0

@@ -237,6 +237,12 @@ class WorldState:
         eh = np.exp(1j * heading)
         return (np.conj(eh)[:, None, :] * self._e9)[:, :, None, :]
 
+    def goal_atan(self) -> np.ndarray:
+        """(W, R) world-frame ``arctan2`` of each robot's goal vector (goal - position), numpy's
+        (the body-frame goal bearing is this minus ``heading``)."""
+        g = self._goal_z - self._z
+        return np.arctan2(g.imag, g.real).T
+
     def reset_contacts(self, worlds_mask) -> None:
         """Forget the contact state of the worlds selected by ``worlds_mask`` (bool (W,) or indices)."""
         self._contact_pair[..., worlds_mask] = False
