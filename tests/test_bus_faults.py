@@ -2,12 +2,16 @@
 
 * a second producer of wheel commands: a node that sends BASE_WheelCmd frames with a right
   CRC, one alive counter ahead of the runtime's, so that the base would take the forged
-  frames and refuse every frame of the runtime as repeated.
+  frames and refuse every frame of the runtime as repeated;
+* a flood on one robot's bus in the simulator: the other robots' frames are handled in
+  the coordinator's next turn, and its work per turn is bounded.
 """
 
 from __future__ import annotations
 
 import json
+import threading
+import time
 
 import can
 import pytest
@@ -163,3 +167,59 @@ def test_commands_the_base_keeps_refusing_stop_the_runtime(rigs):
             break
     assert s.heartbeat.state is RuntimeState.ACTIVE and not s.zero
     assert rig.daemon.summary()["command_rejection_stops"] == 1
+
+
+# --- a flood on one robot's bus in the simulator ------------------------------------------------
+
+
+def _wait(predicate, limit: float = 10.0) -> None:
+    """Wait for the reader threads (a bound on a hang, not a timing requirement)."""
+    deadline = time.monotonic() + limit
+    while not predicate():
+        assert time.monotonic() < deadline, "the reader threads did not deliver"
+        time.sleep(0.005)
+
+
+def test_a_flooded_bus_neither_delays_another_robots_frames_nor_the_coordinator():
+    from drivers.codec import Codec
+    from drivers.endpoint import FrameSender
+    from drivers.messages import LocissConfig
+    from sim_bus.hil import HilSimulator
+    from sim_bus.scenario import load_scenario, resolve_scenario
+
+    sim = HilSimulator(load_scenario(resolve_scenario("fig16"))).open()
+    flood_bus = can.Bus(interface="virtual", channel=sim.links[0].channel)
+    other = can.Bus(interface="virtual", channel=sim.links[1].channel)
+    stop = threading.Event()
+    junk = can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)
+    try:
+        a, b = sim.links[0], sim.links[1]
+        unhandled_a = lambda: a.devices.counters.frames_unhandled[0x555]  # noqa: E731
+        for _ in range(2 * sim.RX_QUEUE_FRAMES):
+            flood_bus.send(junk)
+        _wait(lambda: a.rx_overruns > 0)  # robot 1's queue is full: the rest is dropped, counted
+        assert len(a.rx) == sim.RX_QUEUE_FRAMES
+        FrameSender(Codec(), other).send(LocissConfig(2, 4, 3, True))  # robot 2's runtime speaks
+        _wait(lambda: len(b.rx) == 1)
+        sim._pump(0.0)  # one turn: robot 2's frame is not queued behind robot 1's flood
+        assert b.devices.counters.configs_ok == 1 and b.got_cfg
+        assert unhandled_a() == sim.RX_BATCH
+
+        # a flood that goes on while the coordinator drains: it handles what was queued, and stops
+        def flood() -> None:
+            while not stop.is_set():
+                flood_bus.send(junk)
+
+        flooder = threading.Thread(target=flood)
+        flooder.start()
+        before = unhandled_a()
+        sim._drain()
+        assert unhandled_a() - before <= sim.RX_QUEUE_FRAMES
+        assert all(link.rx_overruns == 0 for link in sim.links[1:])
+    finally:
+        stop.set()
+        if "flooder" in locals():
+            flooder.join()
+        sim.close()
+        flood_bus.shutdown()
+        other.shutdown()

@@ -163,7 +163,7 @@ def test_realtime_decides_only_on_a_window_younger_than_one_cycle(no_leaked_chan
         daemon.activate()
         for _ in range(2):
             r = cycle(0.2)
-        assert r.state is RuntimeState.ACTIVE and r.decision is not None and r.latency_s == pytest.approx(0.0)
+        assert r.state is RuntimeState.ACTIVE and r.decision is not None and r.latency_s == pytest.approx(0.0, abs=1e-3)
         # the next window is late: a cycle one period and 1 ms on has only the old one
         r = cycle(0.201, window=False)
         assert r.state is RuntimeState.SAFE_STOP and r.decision is None
@@ -178,6 +178,54 @@ def test_realtime_decides_only_on_a_window_younger_than_one_cycle(no_leaked_chan
         assert daemon.summary()["old_window_cycles"] == 1
     finally:
         daemon.stop()
+        fake.close()
+
+
+def test_realtime_ages_a_frame_by_its_receive_timestamp(no_leaked_channels):  # noqa: F811
+    """A loop that gets round to its frames late (a flooded bus, an interpreter busy with other
+    daemons) sees them as old as their receive timestamps say: a window that waited in the
+    receive queue for more than a cycle is not decided on."""
+    from drivers.messages import LocissReport
+
+    ch = unique_channel("rt-queued")
+    fake = FakeRobot(ch)
+    stamped = can.Bus(interface="virtual", channel=ch, preserve_timestamps=True)  # frames keep their stamps
+    clock = [100.0]
+    daemon = RobotDaemon(
+        RobotConfig(robot_id=1, bus=f"virtual:{ch}", controller="rules", goal=(10.0, 0.0), log=None),
+        clock=lambda: clock[0],
+    )
+
+    def devices(window: bool) -> None:
+        clock[0] += 0.2
+        fake.send_encoders(4, 0.05)
+        fake.send_status()
+        if window:
+            fake.send_window()
+
+    try:
+        daemon.configure()
+        daemon.activate()
+        for _ in range(2):
+            devices(window=True)
+            r = daemon.cycle(clock[0])
+        assert r.state is RuntimeState.ACTIVE
+        for waited, decided in ((0.05, True), (0.25, False)):
+            devices(window=False)
+            halves = LocissReport.split(fake.window % 16, fake.channels)
+            fake.window += 1
+            for half in halves:  # received ``waited`` s ago, taken from the queue only now
+                frame = fake.tx.frame(half)
+                frame.timestamp = time.time() - waited
+                stamped.send(frame)
+            r = daemon.cycle(clock[0])
+            assert (r.decision is not None) is decided, waited
+            if decided:
+                assert r.latency_s == pytest.approx(waited, abs=0.02)
+        assert r.state is RuntimeState.SAFE_STOP and daemon.summary()["old_window_cycles"] == 1
+    finally:
+        daemon.stop()
+        stamped.shutdown()
         fake.close()
 
 

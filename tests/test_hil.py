@@ -326,6 +326,54 @@ def test_realtime_in_process_short_run(fig16):
     assert res.timing.ticks >= 40
 
 
+def test_realtime_flood_on_one_robots_bus_leaves_the_others_deciding_on_fresh_windows(fig16):
+    """A node floods robot 1's bus as fast as a thread can send, from before the run starts.
+    The other robots, their daemons in the same process, keep deciding on windows younger than
+    one cycle and their bases keep being commanded: the flood costs them their share of the
+    interpreter, not the coordinator's attention.  Without the flood such a run has no old
+    window; with it, the flooding thread and robot 1's reader and daemon keep the interpreter
+    busy, and a window the simulator sends more than the fallback grace late now and then
+    leaves one cycle without a window younger than one cycle (a zero command, counted): hence
+    the bound of one cycle in five, far from a starved coordinator (the old shared queue let
+    a flood delay every robot's frames by seconds)."""
+    import dataclasses
+    import threading
+
+    short = dataclasses.replace(fig16, duration=4.0)
+    stop = threading.Event()
+    box: dict = {}
+
+    def flood(channel: str) -> None:
+        bus = can.Bus(interface="virtual", channel=channel)
+        junk = can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)
+        try:
+            while not stop.is_set():
+                bus.send(junk)
+        finally:
+            bus.shutdown()
+
+    def on_started(sim, daemons):
+        box["daemons"] = daemons
+        box["thread"] = threading.Thread(target=flood, args=(sim.links[0].channel,), daemon=True)
+        box["thread"].start()
+
+    try:
+        res = run_hil(short, controller="rules", time_mode="realtime", on_started=on_started)
+    finally:
+        stop.set()
+        if "thread" in box:
+            box["thread"].join(timeout=5)
+    others = [d.summary() for d in box["daemons"].daemons[1:]]
+    seen = [(s["old_window_cycles"], s["decisions"], s["timing"]["latency_ms"]["max"]) for s in others]
+    assert all(s["decisions"] >= 10 for s in others), seen
+    assert all(s["old_window_cycles"] <= s["decisions"] // 5 for s in others), seen
+    assert all(dev["watchdog_trips"] == 0 and dev["rx_overruns"] == 0 for dev in res.devices[1:])
+    assert box["daemons"].daemons[0].summary()["unrouted"].get("0x555", 0) > 0  # the flood was there
+    start = np.array([r.start for r in fig16.robots[1:]])
+    moved = np.linalg.norm(np.array(res.recording.positions[-1])[1:] - start, axis=1)
+    assert (moved > 0.4).all()
+
+
 def test_demo_writes_every_output(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--controller", "rules", "--json"]) == 0

@@ -125,6 +125,21 @@ _FALLBACK_GRACE = 0.1
 REJECTED_COMMANDS_LIMIT = 2
 
 
+#: real time: the longest wait in the receive queue a frame's receive timestamp is trusted to
+#: tell; a longer or negative one means a timestamp on another clock than the host's epoch time
+_MAX_QUEUE_WAIT = 5.0
+
+
+def _received_at(msg: can.Message, now: float, wall: float) -> float:
+    """Real time: when ``msg`` arrived, on the daemon's clock ``now`` (taken at ``wall``, the
+    host's epoch time): earlier by the time it waited in the receive queue, as its receive
+    timestamp says (python-can stamps frames with the epoch time of reception).  A loop that
+    falls behind (a flooded bus, an interpreter busy with other threads) then sees its data as
+    old as they are, not as fresh as the moment it got round to them."""
+    waited = wall - msg.timestamp
+    return now - waited if 0.0 < waited <= _MAX_QUEUE_WAIT else now
+
+
 # --- controllers ------------------------------------------------------------------------------
 
 _tables_lock = threading.Lock()
@@ -557,9 +572,10 @@ class RobotDaemon:
             frames = self.hw.receive(min(max(0.0, wake - now), _IDLE_WAKE))
             t = clock()
             self._now = t
+            wall = time.time()
             window = False
             for msg in frames:
-                self._handle(msg, t)
+                self._handle(msg, _received_at(msg, t, wall))
                 window = window or msg.arbitration_id in report_ids
             if window and cfg.align_to_locis:
                 # run the cycle right after each LOCISS window, not up to a cycle later
@@ -653,8 +669,9 @@ class RobotDaemon:
         if now is None:
             now = self._now if self.lockstep else self._clock()
         self._now = now
+        wall = time.time()
         for msg in self.hw.receive(0.0):
-            self._handle(msg, now)
+            self._handle(msg, now if self.lockstep else _received_at(msg, now, wall))
         return self._run_cycle(now)
 
     def _check(self, hs: HardwareState) -> frozenset[Fault]:

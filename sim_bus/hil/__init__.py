@@ -19,9 +19,12 @@ Buses (``bus=``)
   ``socketcan_channels`` to choose others).
 
 Whatever the bus, the simulator reads each robot's bus through one
-connection (a reader thread per bus feeds one queue, so the coordinator works
-single-threaded and in arrival order), and a second, silent connection per bus
-sees every frame for the candump log (:attr:`HilOptions.log_dir`).
+connection (a reader thread per bus feeds that bus's bounded queue; the
+coordinator works single-threaded, takes the queues in turn and each in arrival
+order, so that a flood on one bus costs the others nothing but its bounded share;
+frames a full queue cannot take are counted as ``rx_overruns``), and a second,
+silent connection per bus sees every frame for the candump log
+(:attr:`HilOptions.log_dir`).
 
 Time modes
 ----------

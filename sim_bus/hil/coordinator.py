@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -40,10 +39,23 @@ _instance_counter = itertools.count()
 class HilSimulator:
     """The simulator side of one hardware-in-the-loop run (see the module doc).
 
+    Each robot's bus has a reader thread of its own that fills that bus's queue
+    (:attr:`RobotLink.rx`); the coordinator takes the queues in turn, at most
+    :attr:`RX_BATCH` frames of one bus before the next bus's, so that a flood on one bus
+    (python-can's ``virtual`` interface has no bit rate to limit it) neither delays the
+    other robots' frames nor the simulator's ticks: a queue holds at most
+    :attr:`RX_QUEUE_FRAMES` frames and the frames beyond are dropped and counted per bus
+    (``rx_overruns``), as a CAN controller's receive FIFO overruns.
+
     Use: ``sim = HilSimulator(scenario, options); sim.open()``, start the daemons
     on ``sim.daemon_bus(i)``, ``result = sim.run()``, ``sim.close()`` (or use it as
     a context manager around everything).
     """
+
+    #: frames one bus's queue holds: more than a saturated 1 Mbit/s bus carries in a 50 ms tick
+    RX_QUEUE_FRAMES = 1024
+    #: frames of one bus handled in a turn before the next bus's
+    RX_BATCH = 32
 
     def __init__(self, scenario: Scenario, options: HilOptions | None = None) -> None:
         self.scenario = scenario
@@ -55,7 +67,8 @@ class HilSimulator:
         self.codec = Codec()
         self.links: list[RobotLink] = []
         self.gateway: SocketcandGateway | None = None
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        #: set by a reader thread when its bus's queue gets a frame (the coordinator waits on it)
+        self._arrived = threading.Event()
         self._stop = threading.Event()
         self._readers: list[threading.Thread] = []
         self._opened = False
@@ -110,6 +123,11 @@ class HilSimulator:
         except Exception:
             self.close()
             raise
+        if opt.time_mode == "realtime":
+            # the world's compiled kernels load on their first call (a few hundred ms of file
+            # reads and imports): here, before any thread competes for the interpreter and before
+            # the wall clock runs, on a world of its own (the run's generator draws nothing)
+            world_from_scenario(self.scenario, seed=opt.seed).sense()
         for link in self.links:
             t = threading.Thread(target=self._reader, args=(link,), daemon=True, name=f"hil-reader-r{link.robot_id}")
             t.start()
@@ -128,7 +146,8 @@ class HilSimulator:
         return f"virtual:{chan}"
 
     def _reader(self, link: RobotLink) -> None:
-        bus, q, stop = link.bus, self._q, self._stop
+        bus, rx, stop, arrived = link.bus, link.rx, self._stop, self._arrived
+        limit = self.RX_QUEUE_FRAMES
         while not stop.is_set():
             try:
                 msg = bus.recv(timeout=0.1)
@@ -137,8 +156,13 @@ class HilSimulator:
                     return
                 time.sleep(0.01)
                 continue
-            if msg is not None:
-                q.put((link, msg, time.monotonic()))
+            if msg is None:
+                continue
+            if len(rx) >= limit:
+                link.rx_overruns += 1  # only this thread writes it
+                continue
+            rx.append((msg, time.monotonic()))
+            arrived.set()
 
     def close(self) -> None:
         """Stop the readers, close the gateway, the logs and every bus (idempotent)."""
@@ -197,18 +221,37 @@ class HilSimulator:
                 link.heartbeat_wall = wall
                 link.got_hb = True
 
+    def _turn(self, budget: int) -> int:
+        """Hand at most ``budget`` queued frames of each bus to its devices, bus after bus, in
+        each bus's arrival order; returns how many were handled."""
+        handled = 0
+        for link in self.links:
+            rx = link.rx
+            for _ in range(min(budget, len(rx))):
+                msg, wall = rx.popleft()
+                self._handle(link, msg, wall)
+                handled += 1
+        return handled
+
     def _pump(self, timeout: float) -> bool:
-        """Handle one queued frame, waiting up to ``timeout`` s; False if none came."""
-        try:
-            link, msg, wall = self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
-        except queue.Empty:
+        """One turn over the buses' queues (:attr:`RX_BATCH` frames of each at most), waiting up
+        to ``timeout`` s for a frame if all are empty; False if none came."""
+        if self._turn(self.RX_BATCH):
+            return True
+        if timeout <= 0:
             return False
-        self._handle(link, msg, wall)
-        return True
+        self._arrived.clear()
+        if not any(link.rx for link in self.links):  # a frame that came before the clear
+            self._arrived.wait(timeout)
+        return self._turn(self.RX_BATCH) > 0
 
     def _drain(self) -> None:
-        while self._pump(0.0):
-            pass
+        """Handle what the queues hold now, not what a flooded bus keeps adding meanwhile."""
+        for link in self.links:
+            rx = link.rx
+            for _ in range(len(rx)):
+                msg, wall = rx.popleft()
+                self._handle(link, msg, wall)
 
     def _drain_sniffer(self, link: RobotLink) -> None:
         if link.sniffer is None or link.logger is None:
@@ -462,6 +505,7 @@ class HilSimulator:
             "watchdog_trips": sum(lk.devices.counters.watchdog_trips for lk in self.links),
             "commands_rejected": sum(lk.devices.counters.commands_rejected for lk in self.links),
             "configs_rejected": sum(lk.devices.counters.configs_rejected for lk in self.links),
+            "rx_overruns": sum(lk.rx_overruns for lk in self.links),
             "speedup": round(self.metrics.sim_time / wall, 2) if wall > 0 else None,
         }
         return HilResult(
@@ -482,6 +526,7 @@ class HilSimulator:
                     "commands_rejected": c.commands_rejected,
                     "watchdog_trips": c.watchdog_trips,
                     "emcy_sent": c.emcy_sent,
+                    "rx_overruns": link.rx_overruns,
                     "base_state": base.state.name,
                     "heartbeat_goal_id": None if link.heartbeat is None else link.heartbeat.goal_id,
                     "heartbeat_state": None if link.heartbeat is None else link.heartbeat.state.name,

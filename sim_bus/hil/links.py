@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import deque
+
 import can
 
 from drivers.codec import Codec
@@ -60,6 +62,11 @@ class RobotLink:
         self.report_wall: float | None = None  # real time: last LOCISS window sent (wall)
         self.waiting_command = False
         self.window: tuple[ChannelReport, ...] | None = None  # the latest sensed window
+        #: frames read from this bus and not yet handed to the devices (frame, wall time of
+        #: arrival), filled by the bus's reader thread; bounded (HilSimulator.RX_QUEUE_FRAMES)
+        self.rx: deque[tuple[can.Message, float]] = deque()
+        #: frames dropped because ``rx`` was full (the devices' receive FIFO overran)
+        self.rx_overruns = 0
 
     def reset_step(self) -> None:
         self.got_hb = self.got_cmd = self.got_cfg = False
