@@ -10,7 +10,8 @@ applies them; every message reads ``SOURCE: KEY: what is wrong``:
 * :meth:`Checker.check`: one value against its field (kind, finiteness, then bounds,
   choices and non-empty strings; ``bounds=False`` stops after the kind, for a file
   whose values a record validates again);
-* :func:`read_toml`: reading a file (regular, at most :data:`MAX_FILE_BYTES`, UTF-8, TOML).
+* :func:`read_toml`: reading a file (regular, at most :data:`MAX_FILE_BYTES`, UTF-8, TOML,
+  nesting and integers within what the parser handles).
 
 Records built in code (a robot config) run the same field checks on their
 attributes, so a file and code meet the same rules and the same messages.
@@ -140,6 +141,20 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
+def _is_finite(value: int | float) -> bool:
+    """Finite as a float: an integer no float holds (1e400 written out) is not."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, a long one cut short (an integer of hundreds of digits)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:20]}...{text[-10:]} ({len(text)} characters)"
+
+
 _POINT_ELEMENT = Field("", Kind.FLOAT)
 
 
@@ -184,32 +199,32 @@ class Checker:
         kind = field.kind
         if kind is Kind.INT:
             if not _is_int(value):
-                raise self.fail(key, f"expected an integer, got {type(value).__name__} {value!r}")
+                raise self.fail(key, f"expected an integer, got {type(value).__name__} {_short(value)}")
             if bounds and field.violated_bound(value) is not None:
-                raise self.fail(key, f"expected an integer {field.bounds_text()}, got {value!r}")
+                raise self.fail(key, f"expected an integer {field.bounds_text()}, got {_short(value)}")
             return value
         if kind is Kind.NUMBER or kind is Kind.FLOAT:
             if not _is_number(value):
-                raise self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
-            if not math.isfinite(value):
-                raise self.fail(key, f"must be finite, got {value!r}")
+                raise self.fail(key, f"expected a number, got {type(value).__name__} {_short(value)}")
+            if not _is_finite(value):
+                raise self.fail(key, f"must be finite, got {_short(value)}")
             broken = field.violated_bound(value) if bounds else None
             if broken is not None:
-                raise self.fail(key, f"must be {broken}, got {value!r}")
+                raise self.fail(key, f"must be {broken}, got {_short(value)}")
             return float(value) if kind is Kind.FLOAT else value
         if kind is Kind.STR:
             if not isinstance(value, str):
-                raise self.fail(key, f"expected a string, got {type(value).__name__} {value!r}")
+                raise self.fail(key, f"expected a string, got {type(value).__name__} {_short(value)}")
             if bounds:
                 self._string(field, value, key)
             return value
         if kind is Kind.BOOL:
             if not isinstance(value, bool):
-                raise self.fail(key, f"expected true or false, got {type(value).__name__} {value!r}")
+                raise self.fail(key, f"expected true or false, got {type(value).__name__} {_short(value)}")
             return value
         if kind is Kind.POINT:
             if not isinstance(value, (list, tuple)) or len(value) != 2:
-                raise self.fail(key, f"expected a point [x, y], got {value!r}")
+                raise self.fail(key, f"expected a point [x, y], got {_short(value)}")
             return (
                 self.check(_POINT_ELEMENT, value[0], f"{key}[0]"),
                 self.check(_POINT_ELEMENT, value[1], f"{key}[1]"),
@@ -228,9 +243,9 @@ class Checker:
         if field.choices and value not in field.choices:
             hint = difflib.get_close_matches(value, field.choices, n=1)
             extra = f" (did you mean '{hint[0]}'?)" if hint else ""
-            raise self.fail(key, f"expected one of {', '.join(field.choices)}, got {value!r}{extra}")
+            raise self.fail(key, f"expected one of {', '.join(field.choices)}, got {_short(value)}{extra}")
         if field.nonempty and not value:
-            raise self.fail(key, f"expected {field.expect or 'a non-empty string'}, got {value!r}")
+            raise self.fail(key, f"expected {field.expect or 'a non-empty string'}, got {_short(value)}")
 
 
 def _join(where: str, key: str) -> str:
@@ -242,7 +257,8 @@ def read_toml(
 ) -> dict[str, Any]:
     """The parsed TOML of the file ``path``; any failure raises ``error`` with one line
     naming the file: unreadable, not a regular file, larger than ``max_bytes``, not
-    UTF-8, not valid TOML."""
+    UTF-8, not valid TOML (nesting deeper than the parser's recursion and integers longer
+    than Python converts included)."""
     p = Path(path)
     too_large = f"{p}: cannot read: larger than {max_bytes} bytes"
     try:
@@ -270,3 +286,7 @@ def read_toml(
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{p}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser recurses once per level of arrays or inline tables
+        raise error(f"{p}: not valid TOML: arrays or inline tables nested too deeply") from None
+    except ValueError as exc:  # an integer beyond Python's int-string conversion limit
+        raise error(f"{p}: not valid TOML: {str(exc).split(';')[0]}") from None

@@ -1,7 +1,8 @@
 """Scenario files: a strict TOML loader and the shipped paper scenarios.
 
 Every mistake in a file - an unknown or misspelt key, a wrong type, a missing
-field, a non-finite number, overlapping robots, a duplicated id - raises one
+field, a non-finite number, overlapping robots, a duplicated id, more control
+cycles than a run can count - raises one
 :class:`ScenarioError` naming the file and the key, so that a typo never runs
 silently as a different experiment.  The tables' fields are described once
 (:mod:`locirl_hw.toml_schema`).
@@ -84,6 +85,9 @@ class Scenario:
 MAX_DURATION = 86_400.0
 MAX_EXTENT = 10_000.0
 MIN_WALL = 1e-3
+#: the most control cycles a scenario's duration may hold (a day of 10 ms cycles): a tiny
+#: ``params.cycle`` would otherwise make a run of more cycles than an integer counts
+MAX_CYCLES = 10_000_000
 
 _TOP = Schema(
     (
@@ -131,6 +135,12 @@ def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
             raise ck.fail("params", str(exc).removeprefix("params.")) from None
     else:
         params = PhysicalParams()
+    if duration / params.cycle > MAX_CYCLES:
+        raise ck.fail(
+            "duration",
+            f"{duration:g} s is {duration / params.cycle:.3g} control cycles of {params.cycle:g} s; "
+            f"a scenario runs at most {MAX_CYCLES:,}",
+        )
 
     walls = []
     for i, w in enumerate(ck.get(data, _TOP["walls"])):

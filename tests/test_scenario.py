@@ -66,6 +66,9 @@ def test_good_file_loads(tmp_path):
         ("comm_range = 1.0", "comm_range = 1.0\nobstacle_range = 1e308", "params"),
         ("to = [5.0, 3.5]", "to = [-1.0, 3.5000000001]", "walls[0]"),  # a wall of no length
         ("to = [5.0, 3.5]", "to = [5.0e300, 3.5]", "walls[0].to"),
+        ("to = [5.0, 3.5]", "to = [1" + "0" * 400 + ", 3.5]", "walls[0].to[0]"),  # no float holds it
+        ("comm_range = 1.0", "cycle = 5e-324", "duration"),  # more control cycles than a run counts
+        ("comm_range = 1.0", "cycle = 1e-7", "duration"),  # 100 million cycles
         ("goal = [4.0, 0.0]\nheading", "goal = [2.0, 3.45]\nheading", "robots[0].goal"),  # goal in the wall
         ("goal = [4.0, 0.0]\nheading", "goal = [2.1, -1.0]\nheading", "robots[0].goal"),  # goal in the disc
     ],

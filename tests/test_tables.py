@@ -139,6 +139,29 @@ def test_roulette_follows_the_ratios():
     assert abs(freq[20] - 0.7) < 0.02 and abs(freq[3] - 0.1) < 0.02
 
 
+@pytest.mark.parametrize(
+    "header, reason",
+    [
+        (b'{"physical": {"cycle": 1' + b"0" * 400 + b"}}", "params.cycle: an integer too large for a float"),
+        (b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+        (b'{"seed": ' + b"1" * 5000 + b"}", "Exceeds the limit (4300 digits) for integer string conversion"),
+        (b"\xff", "'utf-8' codec can't decode byte 0xff in position 0"),
+    ],
+)
+def test_a_header_json_cannot_hold_is_refused(tmp_path, header, reason):
+    """JSON the parser cannot hold (too deep, too long an integer) or the parameters cannot
+    (an integer no float holds) is a corrupt header, not the parser's own exception."""
+    import struct
+
+    from locirl_hw.tables.format import MAGIC
+
+    p = tmp_path / "t.lcrt"
+    p.write_bytes(MAGIC + struct.pack("<I", len(header)) + header)
+    with pytest.raises(TableFileError) as info:
+        load_tables(p)
+    assert str(info.value).startswith(f"{p}: corrupt header: {reason}")
+
+
 def test_the_header_is_covered_by_its_hash_and_checked(tmp_path):
     import json
     import struct

@@ -40,6 +40,17 @@ def message(field: Field, value, **kw) -> str:
         (Field("x", Kind.FLOAT), "1", "f.toml: x: expected a number, got str '1'"),
         (Field("p", Kind.POINT), [1.0], "f.toml: p: expected a point [x, y], got [1.0]"),
         (Field("p", Kind.POINT), [1.0, math.inf], "f.toml: p[1]: must be finite, got inf"),
+        # an integer no float holds: refused as the non-finite number it would become
+        (
+            Field("x", Kind.NUMBER),
+            10**400,
+            "f.toml: x: must be finite, got 10000000000000000000...0000000000 (401 characters)",
+        ),
+        (
+            Field("p", Kind.POINT),
+            [0, -(10**400)],
+            "f.toml: p[1]: must be finite, got -1000000000000000000...0000000000 (402 characters)",
+        ),
         (
             Field("m", Kind.STR, choices=("lockstep", "realtime")),
             "lockstop",
@@ -100,6 +111,24 @@ def test_read_toml_refuses_what_is_not_a_small_utf8_file(tmp_path):
     crlf = tmp_path / "crlf.toml"
     crlf.write_bytes(b'a = 1\r\nb = """x\r\ny"""\r\n')
     assert read_toml(crlf, Bad) == {"a": 1, "b": "x\ny"}
+
+
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("a = " + "[" * 5000 + "]" * 5000, "arrays or inline tables nested too deeply"),
+        ("a = " + "{b = " * 3000 + "1" + "}" * 3000, "arrays or inline tables nested too deeply"),
+        ("a = " + "1" * 5000, "Exceeds the limit (4300 digits) for integer string conversion: value has 5000 digits"),
+    ],
+)
+def test_read_toml_refuses_what_the_parser_cannot_hold(tmp_path, text, reason):
+    """Nesting beyond the parser's recursion and integers beyond Python's conversion limit are
+    refused as any invalid TOML is, not with the parser's own exception."""
+    p = tmp_path / "deep.toml"
+    p.write_text(text)
+    with pytest.raises(Bad) as info:
+        read_toml(p, Bad)
+    assert str(info.value) == f"{p}: not valid TOML: {reason}"
 
 
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")

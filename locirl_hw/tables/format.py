@@ -18,9 +18,10 @@ header itself (its canonical JSON without this key; files written before it was 
 carry none and are checked without it).
 
 :func:`load_tables` refuses, with one :class:`TableFileError` naming the file,
-a file that is missing, truncated, corrupted (either hash), of another format version
-or shape, with physical parameters that are malformed or out of their safe ranges, or
-learned for physical parameters the runtime does not have.
+a file that is missing, truncated, corrupted (either hash; a header JSON too deep or
+with an integer too long to parse), of another format version or shape, with physical
+parameters that are malformed or out of their safe ranges, or learned for physical
+parameters the runtime does not have.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import datetime as _dt
 import hashlib
 import json
 import struct
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,6 +120,9 @@ def _physical(p: Path, header: dict[str, Any]) -> PhysicalParams:
     if not isinstance(physical, dict):
         raise TableFileError(f"{p}: corrupt header: physical: expected an object, got {type(physical).__name__}")
     known = {k: v for k, v in physical.items() if k in PhysicalParams.__dataclass_fields__}
+    for k, v in known.items():  # PhysicalParams' finiteness check cannot take such an integer
+        if isinstance(v, int) and abs(v) > sys.float_info.max:
+            raise TableFileError(f"{p}: corrupt header: params.{k}: an integer too large for a float")
     try:
         return PhysicalParams(**known)
     except (TypeError, ValueError) as exc:
@@ -138,12 +143,19 @@ def read_header(path: str | Path) -> tuple[dict[str, Any], bytes]:
         raise TableFileError(f"{p}: truncated table file (header cut short)")
     try:
         header = json.loads(data[12 : 12 + hlen])
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TableFileError(f"{p}: corrupt header: {exc}") from None
+    except RecursionError:
+        raise TableFileError(f"{p}: corrupt header: nested too deeply") from None
+    except ValueError as exc:  # not JSON, not UTF-8, or an integer beyond the int-string conversion limit
+        raise TableFileError(f"{p}: corrupt header: {str(exc).split(';')[0]}") from None
     if not isinstance(header, dict):
         raise TableFileError(f"{p}: corrupt header: not an object")
-    if "header_sha256" in header and header["header_sha256"] != _header_hash(header):
-        raise TableFileError(f"{p}: corrupt header (header_sha256 mismatch)")
+    if "header_sha256" in header:
+        try:
+            sound = header["header_sha256"] == _header_hash(header)
+        except RecursionError:  # parsed, but too deep to write back out
+            sound = False
+        if not sound:
+            raise TableFileError(f"{p}: corrupt header (header_sha256 mismatch)")
     _physical(p, header)
     return header, data[12 + hlen :]
 
