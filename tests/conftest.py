@@ -35,6 +35,8 @@ SLOW_TESTS = {
     "tests/drivers/test_drivers_framing.py::test_fuzz_stream_garbage_and_truncation_then_good_frame",
     "tests/test_compiled_world.py::test_curriculum_with_validations_equal",
     "tests/test_compiled_world.py::test_training_runs_equal",
+    "tests/test_fuzz_inputs.py::test_scenario_files_campaign",
+    "tests/test_fuzz_inputs.py::test_table_files_campaign",
     "tests/test_ranging.py::test_both_paths_agree_with_other_body_orientations_where_the_sidestep_acts",
     "tests/test_ranging.py::test_the_batched_rollout_and_the_runtime_agree_with_and_without_ranging",
     "tests/test_ranging.py::test_the_ranging_update_put_off_until_the_command_is_out_changes_no_decision",
