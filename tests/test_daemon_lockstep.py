@@ -165,6 +165,47 @@ def test_goal_over_can_sets_and_changes_the_direction(rigs):
     assert s.zero and s.heartbeat.goal_state is GoalState.NONE and s.heartbeat.state is RuntimeState.ACTIVE
 
 
+class Recorder:
+    """A rule controller that records the observation of every decision."""
+
+    def __init__(self):
+        from locirl_hw.controllers.rules import RuleController
+
+        self.inner = RuleController()
+        self.name = "recorder"
+        self.seen = []
+
+    def reset(self):
+        self.inner.reset()
+
+    def decide(self, obs):
+        self.seen.append(obs)
+        return self.inner.decide(obs)
+
+
+def test_a_goal_over_can_aims_a_standing_robot_as_a_config_goal_does(rigs):
+    """A standing robot takes a new goal's direction as its motion direction, whether the goal
+    came in the config (the power-on direction) or over CAN; a moving one keeps its own."""
+    by_config = rigs("aim-config", goal=(0.0, 2.0))
+    by_config.daemon = RobotDaemon(by_config.config, controller=Recorder())
+    by_can = rigs("aim-can")
+    by_can.daemon = RobotDaemon(by_can.config, controller=Recorder())
+    by_config.start(), by_can.start()
+    by_config.warm_up()
+    by_can.warm_up()  # no goal: ACTIVE, standing, facing sector 0
+    by_can.fake.goals.set_goal(0.0, 2.0, goal_id=3)  # due north, over CAN
+    s = by_can.fake.step()
+    first_config, first_can = by_config.daemon.controller.seen[0], by_can.daemon.controller.seen[0]
+    assert first_can.motion_dir == first_config.motion_dir == 2 and first_can.speed == 0
+    assert first_can.goal_bearing == pytest.approx(first_config.goal_bearing)
+    assert s.config.motion_dir == 2 and speeds(s) == by_can.wheels(0.0, 0.3)
+    # moving north at full speed: a new goal due east does not turn its motion direction by itself
+    by_can.fake.goals.set_goal(5.0, 0.0, goal_id=4)
+    by_can.fake.step()
+    moving = by_can.daemon.controller.seen[-1]
+    assert (moving.motion_dir, moving.speed) == (2, 3)
+
+
 def test_body_frame_with_a_heading(rigs):
     # the body is turned 90 degrees: a goal due north is straight ahead in the body frame
     rig = rigs("heading", heading=90.0, goal=(0.0, 3.0)).start()

@@ -802,10 +802,23 @@ class RobotDaemon:
                 self._event(logging.INFO, "goal_cleared", goal_id=self._goal.goal_id if self._goal else None)
             else:
                 self._event(logging.INFO, "goal_set", goal_id=goal.goal_id, x=goal.x, y=goal.y)
+                if self.speed == 0:
+                    self.motion_dir = self._aim(goal)
             self._goal = goal
             self._goal_reached_logged = False
             self.controller.reset()
         return goal
+
+    def _aim(self, goal: Goal) -> int:
+        """The motion direction a standing robot takes for a new goal: the goal's body sector
+        from the dead-reckoned pose, as the power-on direction is for the config goal (the
+        direct runner starts its robots so), whether the goal came from the config or over CAN.
+        A moving robot keeps the direction it moves in: that is a fact its decisions build on."""
+        pose = self.hw.base.pose
+        dx, dy = goal.x - pose.x, goal.y - pose.y
+        if math.hypot(dx, dy) <= 0:
+            return self.motion_dir
+        return enc.sector_of_angle(body_bearing(dx, dy, pose.theta))
 
     def _run_cycle(self, now: float, t_wall: float | None = None) -> CycleResult | None:
         if self.state not in (RuntimeState.ACTIVE, RuntimeState.SAFE_STOP, RuntimeState.FAULT):

@@ -26,10 +26,10 @@ def robot_configs(
 
     The odometry frame is the world frame (``start`` = the scenario start).  The
     goal is sent over CAN at start (:meth:`HilSimulator.send_goals`, goal id 1,
-    which the heartbeats then echo); it is also in the config, only because the
-    daemon takes its power-on motion direction from the config goal (towards it,
-    as the direct runner starts), and a goal that arrives later does not change
-    it: without it, the first decision would see another goal sector.  The
+    which the heartbeats then echo); it is also in the config, so that a daemon
+    run on its own drives there too.  Either way the standing robot takes the
+    goal's direction as its motion direction (as the direct runner starts), so
+    the first decision sees the same goal sector.  The
     devices do not need the runtime's SYNC in real time, so ``sync_producer`` is
     off.
     """
