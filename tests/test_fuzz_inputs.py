@@ -14,8 +14,10 @@ Each campaign runs a few hundred cases in the default run and 10,000 in the ``sl
 
 from __future__ import annotations
 
+import atexit
 import functools
 import math
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -67,8 +69,10 @@ _SETTINGS = {
 
 @functools.cache
 def workdir() -> Path:
-    """One directory for the files of all cases (each case overwrites its file)."""
-    return Path(tempfile.mkdtemp(prefix="locirl-fuzz-"))
+    """One directory for the files of all cases (each case overwrites its file), removed at exit."""
+    path = Path(tempfile.mkdtemp(prefix="locirl-fuzz-"))
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
 
 
 def fed(data: bytes, name: str) -> Path:
