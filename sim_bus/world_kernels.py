@@ -240,6 +240,11 @@ def _sense_world(
                 dist = cabs(dzr, dzi)
                 if not dist <= comm_range:
                     continue
+                # only a sender nearer than the channel's nearest so far can win it: the lines of
+                # sight of the others need no test (the same winners, fewer tests)
+                k = _sector(bearing[i, j, w] - heading[i, w])
+                if not dist < best_d[k]:
+                    continue
                 d2 = dist * dist
                 blocked = False
                 for lb in range(R + NO):
@@ -270,10 +275,8 @@ def _sense_world(
                                 break
                 if blocked:
                     continue
-                k = _sector(bearing[i, j, w] - heading[i, w])
-                if dist < best_d[k]:
-                    best_d[k] = dist
-                    best_j[k] = j
+                best_d[k] = dist
+                best_j[k] = j
         for k in range(8):
             j = best_j[k]
             if j >= 0:

@@ -38,7 +38,7 @@ from locirl_hw.learning.train import train, train_layer  # noqa: E402
 from locirl_hw.tables.format import load_tables  # noqa: E402
 from locirl_hw.tables.scores import ScoreTables  # noqa: E402
 
-TARGET = 500_000
+TARGET = 1_000_000
 
 
 def warm_up(worlds: int) -> float:
