@@ -35,6 +35,7 @@ SLOW_TESTS = {
     "tests/drivers/test_drivers_framing.py::test_fuzz_stream_garbage_and_truncation_then_good_frame",
     "tests/test_compiled_world.py::test_curriculum_with_validations_equal",
     "tests/test_compiled_world.py::test_training_runs_equal",
+    "tests/test_fuzz_inputs.py::test_robot_configs_campaign",
     "tests/test_fuzz_inputs.py::test_scenario_files_campaign",
     "tests/test_fuzz_inputs.py::test_table_files_campaign",
     "tests/test_ranging.py::test_both_paths_agree_with_other_body_orientations_where_the_sidestep_acts",

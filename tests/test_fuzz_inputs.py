@@ -1,12 +1,12 @@
-"""Fuzzing the files a user gives the stack: scenario files and table files.
+"""Fuzzing the files a user gives the stack: scenario files, robot configs, table files.
 
 Each campaign feeds bytes through the loader a user's command calls (``load_scenario``,
-``load_tables`` and ``table_info``) and holds that every input is either accepted or
-refused with the loader's own error (``ScenarioError``, ``TableFileError``): no other
-exception, and every case ends (sizes are bounded; the deadline catches a hang). An
-accepted scenario must also run: a few control cycles of the batched world with the deployed
-tables, with numpy's overflow and invalid-operation errors raised, every position finite and
-the runners' cycle count an integer.
+``load_config``, ``load_tables`` and ``table_info``) and holds that every input is either
+accepted or refused with the loader's own error (``ScenarioError``, ``RobotConfigError``,
+``TableFileError``): no other exception, and every case ends (sizes are bounded; the
+deadline catches a hang). An accepted scenario must also run: a few control cycles of the
+batched world with the deployed tables, with numpy's overflow and invalid-operation errors
+raised, every position finite and the runners' cycle count an integer.
 
 Each campaign runs a few hundred cases in the default run and 10,000 in the ``slow`` run
 (tests/conftest.py marks the ``*_campaign`` tests slow; docs/evaluation.md, "Fuzzing the inputs").
@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fuzz_strategies import (
+    Raw,
     TableCase,
     deep,
     files_from,
@@ -41,6 +42,8 @@ from hypothesis import strategies as st
 from locirl_hw.params import SAFE_RANGES, PhysicalParams
 from locirl_hw.pipeline.config import DeploymentRules
 from locirl_hw.resources import default_tables
+from locirl_hw.runtime import config as robot_config
+from locirl_hw.runtime.config import RobotConfigError, load_config
 from locirl_hw.tables.format import TableFileError, TableMeta, load_tables, save_tables, table_info
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.scores import N_SITUATIONS, ScoreTables
@@ -338,3 +341,118 @@ def test_the_sound_files_are_accepted() -> None:
     run_a_few_cycles(load_scenario(fed(GOOD_SCENARIO, "good.toml")))
     doc = {"name": "x", "duration": 1.0, "robots": [{"id": 1, "start": [0, 0], "goal": [1, 1]}]}
     assert load_scenario(fed(toml_document(doc, True).encode(), "doc.toml")).robots[0].goal == (1.0, 1.0)
+
+
+# --- robot configs -----------------------------------------------------------------------------------
+
+
+def config_values(valid: bool) -> dict[str, st.SearchStrategy[Any]]:
+    """Values of the robot config's fields within their bounds (``valid``) or near them; strings
+    of the forms the bus, telemetry, path and port fields take, sound or (without ``valid``) not."""
+
+    def strings(good: tuple[str, ...], bad: tuple[str, ...]) -> st.SearchStrategy[str]:
+        return st.sampled_from(good if valid else good + bad)
+
+    return (
+        schema_values(robot_config._FIELDS, valid)
+        | schema_values(robot_config._BASE, valid)
+        | {
+            "bus": strings(
+                ("virtual:robot1", "socketcan:can0", "slcan:/dev/ttyACM0@500000", "socketcand:127.0.0.1:29536/r1"),
+                ("socketcand:[::1]:99999/x", "slcan:/dev/ttyACM0@", "virtual:", "", ":", "socketcand:h:x/y"),
+            ),
+            "telemetry": strings(
+                ("off", "save:run.rrd", "save:/tmp/x.rrd", " off "),
+                (
+                    "connect:http://[::1",
+                    "connect:rerun+http://h:0/proxy",
+                    "connect:",
+                    "save:",
+                    "offf",
+                    "save:~no-such-user/r",
+                ),
+            ),
+            "tables": strings(
+                ("t.lcrt", "/abs/t.lcrt", "~/t.lcrt", "../" * 50 + "t"), ("", " ", "a\x00b", "~no-such-user/t")
+            ),
+            "log": strings(("-", "", "log.jsonl", "/dev/null", "~/log.jsonl"), (" ", "\x00", "~no-such-user/log")),
+            "mount_angles": st.lists(numbers(-720.0, 720.0, valid=valid), min_size=3, max_size=4)
+            if valid
+            else st.lists(numbers(-720.0, 720.0), max_size=5),
+            "locis_uart": strings(("/dev/ttyUSB0", "socket://h:1"), ("", "  ")),
+            "recording_id": st.text(min_size=1, max_size=8) if valid else st.text(max_size=8),
+        }
+    )
+
+
+CONFIG_VALID = config_values(valid=True)
+CONFIG_NEAR = config_values(valid=False)
+
+GOOD_CONFIG = (Path(__file__).parents[1] / "deploy" / "robot.sample.toml").read_bytes()
+
+
+@st.composite
+def config_docs(draw: st.DrawFn) -> dict[str, Any]:
+    """A robot config: the required keys and some optional ones (top level, [base],
+    [watchdog]) with values near their bounds, then mutated field by field."""
+    v = CONFIG_VALID
+    doc: dict[str, Any] = {"robot_id": draw(v["robot_id"]), "bus": draw(v["bus"])}
+    top = [f.name for f in robot_config._FIELDS if f.name in v and f.name not in doc]
+    for name in draw(st.lists(st.sampled_from(top), max_size=8, unique=True)):
+        where = doc.setdefault("watchdog", {}) if name in robot_config._WATCHDOG else doc
+        where[name] = draw(v[name])
+    if draw(st.booleans()):
+        base = sorted(f.name for f in robot_config._BASE if f.name in v)
+        doc["base"] = {name: draw(v[name]) for name in draw(st.lists(st.sampled_from(base), unique=True))}
+        if "wheels" in doc["base"] and draw(st.booleans()):
+            doc["base"]["wheels"] = draw(st.sampled_from((3, 4)))
+    return draw(mutated(doc, CONFIG_NEAR))
+
+
+def check_config_file(data: bytes) -> None:
+    try:
+        with np.errstate(over="raise", invalid="raise"):  # the base's geometry is computed on loading
+            load_config(fed(data, "robot.toml"))
+    except RobotConfigError as exc:
+        refused(exc)
+        return
+    event("accepted")
+
+
+config_files = files_from(config_docs(), GOOD_CONFIG)
+
+
+def config_examples(test: Callable) -> Callable:
+    """Inputs that once escaped the loader, and the shipped sample."""
+    for data in (
+        GOOD_CONFIG,
+        b'robot_id = 1\nbus = "virtual:x"\nheading = 1' + b"0" * 400,  # a number no float holds
+        b'robot_id = 1\nbus = "virtual:x"\n[base]\nmount_angles = [1' + b"0" * 400 + b", 1, 2]",
+        b'robot_id = 1\nbus = "virtual:x"\nseed = ' + Raw(deep(5000)).encode(),
+        # a wheel radius so small that the base's Jacobian overflows
+        b'robot_id = 1\nbus = "virtual:robot1"\nbase = {wheel_radius = 5e-324}\n',
+        # a path that names another user's home directory, which does not exist
+        b'robot_id = 1\nbus = "virtual:robot1"\nlog = "~no-such-user/log"\n',
+    ):
+        test = example(data)(test)
+    return test
+
+
+@config_examples
+@given(config_files)
+@settings(max_examples=QUICK, **_SETTINGS)
+def test_robot_configs_are_accepted_or_refused(data: bytes) -> None:
+    check_config_file(data)
+
+
+@pytest.mark.timeout(CAMPAIGN_TIMEOUT)
+@config_examples
+@given(config_files)
+@settings(max_examples=CAMPAIGN, **_SETTINGS)
+def test_robot_configs_campaign(data: bytes) -> None:
+    check_config_file(data)
+
+
+def test_the_sample_config_is_accepted() -> None:
+    """The config campaign starts from a file the loader accepts."""
+    assert load_config(fed(GOOD_CONFIG, "good.toml")).robot_id == 1

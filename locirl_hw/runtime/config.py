@@ -266,8 +266,9 @@ _FILE = Schema(
 #: a file's [base] table (drivers.base.BaseConfig and its OmniGeometry check the rest)
 _BASE = Schema(
     (
-        Field("wheel_distance", Kind.NUMBER, **POSITIVE, maximum=2.0),
-        Field("wheel_radius", Kind.NUMBER, **POSITIVE, maximum=0.5),
+        # lower bounds: the kinematics divide by the radius; no omni base is built smaller
+        Field("wheel_distance", Kind.NUMBER, minimum=0.02, maximum=2.0),
+        Field("wheel_radius", Kind.NUMBER, minimum=0.005, maximum=0.5),
         Field("wheel_speed_limit", Kind.NUMBER, **POSITIVE, maximum=200.0),  # rad/s
         Field("command_period", Kind.NUMBER, minimum=0.005, maximum=1.0),
         Field("command_timeout", Kind.NUMBER, **POSITIVE, maximum=2.0),
@@ -342,10 +343,13 @@ def _validate(c: RobotConfig) -> None:
 # --- files --------------------------------------------------------------------------------
 
 
-def _resolve(base_dir: Path | None, path: str) -> str:
+def _resolve(base_dir: Path | None, path: str, key: str) -> str:
     if base_dir is None or not path:
         return path
-    p = Path(path).expanduser()
+    try:
+        p = Path(path).expanduser()
+    except RuntimeError as exc:  # "~user" of no such user, or no home directory
+        raise RobotConfigError(f"{key}: cannot expand {path!r}: {exc}") from None
     return str(p if p.is_absolute() else base_dir / p)
 
 
@@ -403,11 +407,11 @@ def parse_config(data: dict[str, Any], source: str = IN_CODE, base_dir: Path | N
             continue
         value = ck.check(_FILE[key], value, key, bounds=False)
         if key == "tables":
-            value = _resolve(base_dir, value)
+            value = _resolve(base_dir, value, key)
         elif key == "log" and value not in ("-", ""):
-            value = _resolve(base_dir, value)
+            value = _resolve(base_dir, value, key)
         elif key == "telemetry" and value.startswith("save:"):
-            value = "save:" + _resolve(base_dir, value[len("save:") :].strip())
+            value = "save:" + _resolve(base_dir, value[len("save:") :].strip(), key)
         kwargs[key] = value
     if kwargs.get("log") == "":
         kwargs["log"] = None
