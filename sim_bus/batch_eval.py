@@ -49,10 +49,12 @@ def run_batched(
     rules: DeploymentRules | None = None,
     seed: int = 0,
     overrides: np.ndarray | None = None,
+    policy_type: type[BatchPolicy] = BatchPolicy,
 ) -> list[BatchOutcome]:
     """Run every scenario (same robot count and physical parameters) to its end, greedily, behind
     the deployment rules ``rules`` (default: all on); ``overrides`` (2,), if given, accumulates the
-    decisions with a reception and those of them the rules changed."""
+    decisions with a reception and those of them the rules changed.  ``policy_type``: a subclass of
+    the batched policy (research tools record or change its decisions through it)."""
     if not scenarios:
         return []
     first = scenarios[0]
@@ -72,7 +74,7 @@ def run_batched(
         load_scenario_into(world, w, s)
     world.reset_contacts(np.ones(n, dtype=bool))
     q = tables.quantised()
-    policy = BatchPolicy(q.scores.astype(np.float32), q.visited, rules=rules or DeploymentRules())
+    policy = policy_type(q.scores.astype(np.float32), q.visited, rules=rules or DeploymentRules())
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
     collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), overrides=overrides)

@@ -53,9 +53,7 @@ class Recorder:
         st = np.zeros(received.shape, dtype=bool) if stalled is None else np.asarray(stalled, dtype=bool)
         self.stalled += int((received & st).sum())
         take = received & ~st
-        key = goal.astype(np.int64) * enc.N_SPEEDS + speed
-        for j in range(enc.N_DIRECTIONS):
-            key = key * (enc.N_OBJECTS + 1) + (objs[:, j] + 1)
+        key = observation_keys(goal, speed, objs)
         assert fwd.tables is not None  # the rules are on: the forward pass keeps the tables' choice
         self.keys.append(key[take])
         self.rows.append(fwd.final_rows[take])
@@ -79,28 +77,25 @@ class RecordingPolicy(BatchPolicy):
 
 def record(tables: ScoreTables, seeds: list[int], robots: tuple[int, ...]) -> tuple[Recorder, dict]:
     """Run random instances of each robot count behind every rule, recording the decisions."""
-    import sim_bus.batch_eval as batch_eval
-
     rec = Recorder()
+    policy = type("Recording", (RecordingPolicy,), {"recorder": rec})
     outcome = {"instances": 0, "success": 0, "collisions": 0}
-
-    def policy_factory(*args, **kwargs) -> BatchPolicy:
-        p = RecordingPolicy(*args, **kwargs)
-        p.recorder = rec
-        return p
-
-    real = batch_eval.BatchPolicy
-    batch_eval.BatchPolicy = policy_factory  # type: ignore[assignment,misc]
-    try:
-        for n in robots:
-            side = 5.0 * np.sqrt(n / 6.0)
-            outs = run_batched(tables, [random_instance(s, n=n, side=side) for s in seeds], rules=DeploymentRules())
-            outcome["instances"] += len(outs)
-            outcome["success"] += sum(o.success for o in outs)
-            outcome["collisions"] += sum(o.collisions for o in outs)
-    finally:
-        batch_eval.BatchPolicy = real  # type: ignore[misc]
+    for n in robots:
+        side = 5.0 * np.sqrt(n / 6.0)
+        scenarios = [random_instance(s, n=n, side=side) for s in seeds]
+        outs = run_batched(tables, scenarios, rules=DeploymentRules(), policy_type=policy)
+        outcome["instances"] += len(outs)
+        outcome["success"] += sum(o.success for o in outs)
+        outcome["collisions"] += sum(o.collisions for o in outs)
     return rec, outcome
+
+
+def observation_keys(goal: np.ndarray, speed: np.ndarray, objs: np.ndarray) -> np.ndarray:
+    """One integer per robot for everything a table over Table 1's inputs sees."""
+    key = goal.astype(np.int64) * enc.N_SPEEDS + speed
+    for j in range(enc.N_DIRECTIONS):
+        key = key * (enc.N_OBJECTS + 1) + (objs[:, j] + 1)
+    return key
 
 
 def in_sample(keys: np.ndarray, final: np.ndarray) -> tuple[float, int]:
