@@ -311,6 +311,13 @@ def _sense_world(
         n_cand = 0
         for n in range(NW):
             wall_cand[n] = wall_cand[n] and near
+            if wall_cand[n]:
+                # nor a wall whose segment is beyond range: no point of it inside a wedge is nearer
+                ar, ai = rar[i, n], rai[i, n]
+                abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
+                t = _npmin(_npmax(cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w], 0.0), 1.0)
+                if cabs(t * abr + ar, t * abi + ai) > obstacle_range * (1.0 + 1e-9) + 1e-12:
+                    wall_cand[n] = False
             n_cand += wall_cand[n]
         for o in range(NO):
             cr = obst_z[o, w].real - zir
