@@ -209,6 +209,7 @@ def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
         robot_radius=0.25,
         ir_loss=0.05,
         goal=(1.0, 2.0),
+        fault_recovery_cycles=3,
     )
     p = tmp_path / "r3.toml"
     p.write_text(config_toml(c))
@@ -223,6 +224,7 @@ def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
         "ir_loss",
         "goal",
         "robot_id",
+        "fault_recovery_cycles",
     ):
         assert getattr(back, key) == getattr(c, key), key
     assert back.as_dict()["base"] == c.as_dict()["base"] and back.base.hold_heading is False

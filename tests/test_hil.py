@@ -227,6 +227,14 @@ def test_processes_over_socketcand_equal_in_process(fig16, tmp_path):
     assert _same_outcome(proc.summary, {}) == _same_outcome(inproc.summary, {})
     np.testing.assert_array_equal(np.array(proc.recording.positions), np.array(inproc.recording.positions))
     assert sorted(p.name for p in tmp_path.glob("robot*.toml")) == [f"robot{i}.toml" for i in (1, 2, 3, 4)]
+    # each daemon's fault counters reach the run's summary, from processes as from threads
+    for run in (proc, inproc):
+        entries = run.summary["daemons"]
+        assert sorted(d["robot"] for d in entries) == [1, 2, 3, 4]
+        for d in entries:
+            assert d["lifecycle"]["faults"] == 0 and d["commands_rejected"] == 0
+            assert d["e2e"] and "jumps_refused" in d["sync"] and isinstance(d["watchdog"], dict)
+            assert d["decisions"] > 0
 
 
 def test_killed_daemon_process_is_stopped_by_the_base_watchdog(fig16, tmp_path):

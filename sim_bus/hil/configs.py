@@ -134,4 +134,5 @@ def config_toml(config) -> str:
     lines.append("[watchdog]")
     lines.append(f"locis_silent_cycles = {config.locis_silent_cycles}")
     lines.append(f"encoder_stale_s = {_toml_value(config.encoder_stale_s)}")
+    lines.append(f"fault_recovery_cycles = {config.fault_recovery_cycles}")
     return "\n".join(lines) + "\n"

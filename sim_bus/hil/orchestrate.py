@@ -50,7 +50,7 @@ def run_hil(
     daemons are up (tests use it to inject faults).  ``config_overrides`` replaces fields
     of every robot's :class:`~locirl_hw.runtime.RobotConfig` (e.g. ``align_to_locis``).  The
     summary gets a ``controller`` entry and, under ``daemons``, each daemon's final counters
-    (in-process runs).
+    (:data:`DAEMON_SUMMARY_KEYS`; from processes, their last ``stopped`` log records).
     """
     import tempfile
 
@@ -124,23 +124,14 @@ def run_hil(
                 if isinstance(daemons, InProcessDaemons):
                     _add_overrides(result.summary, daemons.summaries())
                     result.summary["daemons"] = [
-                        {
-                            "robot": d.config.robot_id,
-                            "state": s["state"],
-                            "decisions": s["decisions"],
-                            "stalled_decisions": s["stalled_decisions"],
-                            "shielded_decisions": s["shielded_decisions"],
-                            "sidestepped_decisions": s["sidestepped_decisions"],
-                            "following_decisions": s["following_decisions"],
-                            "timing": s["timing"],
-                            "odometry": s["odometry"],
-                        }
-                        for d, s in zip(daemons.daemons, daemons.summaries())
+                        _daemon_entry(d.config.robot_id, s) for d, s in zip(daemons.daemons, daemons.summaries())
                     ]
                 if isinstance(daemons, ProcessDaemons):
                     daemons.stop()  # their last records hold their counters
                     assert workdir is not None  # daemon processes have one (a temporary one by default)
-                    _add_overrides(result.summary, _final_records(Path(workdir) / "daemons.log"))
+                    finals = _final_records(Path(workdir) / "daemons.log")
+                    _add_overrides(result.summary, finals)
+                    result.summary["daemons"] = [_daemon_entry(r.get("robot"), r) for r in finals]
                 return result
             finally:
                 daemons.stop()  # while their buses are still there
@@ -149,6 +140,36 @@ def run_hil(
             tel.close()
         if tmp is not None:
             tmp.cleanup()
+
+
+#: a daemon's counters in a HIL run's summary: decisions, timing and odometry, and what an
+#: operator needs to see of its faults (E2E results, lifecycle entries and recoveries, the
+#: watchdog conditions raised, SYNC plausibility, old LOCISS windows, refused commands)
+DAEMON_SUMMARY_KEYS = (
+    "state",
+    "faults",
+    "decisions",
+    "stalled_decisions",
+    "shielded_decisions",
+    "sidestepped_decisions",
+    "following_decisions",
+    "timing",
+    "odometry",
+    "e2e",
+    "lifecycle",
+    "watchdog",
+    "sync",
+    "old_window_cycles",
+    "commands_rejected",
+    "command_rejection_stops",
+    "state_cycles",
+)
+
+
+def _daemon_entry(robot: object, counters: dict) -> dict:
+    """One daemon's entry under a HIL summary's ``daemons``, from its summary (in-process) or its
+    final ``stopped`` record (processes); a key the record lacks is left out."""
+    return {"robot": robot, **{k: counters[k] for k in DAEMON_SUMMARY_KEYS if k in counters}}
 
 
 def _add_overrides(summary: dict, daemons: list[dict]) -> None:
