@@ -57,7 +57,9 @@ from .messages import (
     NmtState,
     NodeId,
     Record,
+    RuntimeFault,
     RuntimeState,
+    RuntimeStatus,
     Sync,
     WheelCommand,
     WheelMode,
@@ -235,6 +237,28 @@ def _heartbeat_in(d: dict[str, Any]) -> Heartbeat:
         GoalState(d["GoalState"]),
         d["GoalId"],
         NmtState(d["NmtState"]),
+    )
+
+
+def _runtime_status_out(r: RuntimeStatus) -> dict[str, Any]:
+    return {
+        "Faults": int(r.faults),
+        "SafeStops": r.safe_stops,
+        "FaultEntries": r.fault_entries,
+        "Recoveries": r.recoveries,
+        "E2EErrors": r.e2e_errors,
+        "ValidStreak": r.valid_streak,
+    }
+
+
+def _runtime_status_in(d: dict[str, Any]) -> RuntimeStatus:
+    return RuntimeStatus(
+        RuntimeFault(d["Faults"]),
+        d["SafeStops"],
+        d["FaultEntries"],
+        d["Recoveries"],
+        d["E2EErrors"],
+        d["ValidStreak"],
     )
 
 
@@ -477,6 +501,7 @@ class Protocol:
             "BASE_Encoders": (_encoders_out, _encoders_in),
             "BASE_Status": (_status_out, _status_in),
             "HEARTBEAT_RUNTIME": (_heartbeat_out, _heartbeat_in),
+            "STATUS_RUNTIME": (_runtime_status_out, _runtime_status_in),
             "GOAL_Set": (_goal_set_out, _goal_set_in),
             "GOAL_Clear": (_goal_clear_out, _goal_clear_in),
         }
@@ -552,6 +577,7 @@ _NAME_OF_TYPE: dict[type, str] = {
     EncoderSample: "BASE_Encoders",
     BaseStatus: "BASE_Status",
     Heartbeat: "HEARTBEAT_RUNTIME",
+    RuntimeStatus: "STATUS_RUNTIME",
     GoalSet: "GOAL_Set",
     GoalClear: "GOAL_Clear",
 }

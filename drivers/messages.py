@@ -116,6 +116,21 @@ class BaseFault(IntFlag):
     COMMAND_E2E = 0x80
 
 
+class RuntimeFault(IntFlag):
+    """The runtime's current faults as bits of ``STATUS_RUNTIME.Faults`` (one per reason the
+    runtime does not drive; ``locirl_hw.runtime.lifecycle.FAULT_BIT`` maps its faults here)."""
+
+    NONE = 0
+    LOCISS_SILENT = 0x01
+    LOCISS_E2E = 0x02
+    ENCODERS_STALE = 0x04
+    ENCODERS_E2E = 0x08
+    LINK_DOWN = 0x10
+    BASE_FAULT = 0x20
+    CONFIG_MISMATCH = 0x40
+    INTERNAL = 0x80
+
+
 class ErrorRegister(IntFlag):
     """CANopen error register (object 0x1001) carried in EMCY frames."""
 
@@ -279,6 +294,49 @@ class Heartbeat:
             object.__setattr__(self, "nmt", NMT_OF_RUNTIME_STATE[RuntimeState(self.state)])
 
 
+#: STATUS_RUNTIME's counters wrap modulo these (8- and 12-bit fields); ValidStreak saturates
+STATUS_COUNT_MODULUS: Final = 256
+STATUS_E2E_MODULUS: Final = 4096
+STATUS_STREAK_MAX: Final = 255
+
+
+@dataclass(frozen=True, slots=True)
+class RuntimeStatus:
+    """The runtime's fault counters as they are on the wire (STATUS_RUNTIME, once a second).
+
+    The counts are already wrapped (or, ``valid_streak``, saturated); :meth:`of_counts`
+    builds one from the runtime's unbounded totals.
+    """
+
+    faults: RuntimeFault = RuntimeFault.NONE
+    safe_stops: int = 0  # entries into SAFE_STOP, modulo 256
+    fault_entries: int = 0  # entries into FAULT, modulo 256
+    recoveries: int = 0  # FAULTs left by reconfiguring, modulo 256
+    e2e_errors: int = 0  # E2E results other than OK, modulo 4096
+    valid_streak: int = 0  # consecutive valid FAULT cycles, saturating at 255
+
+    @classmethod
+    def of_counts(
+        cls,
+        faults: RuntimeFault,
+        *,
+        safe_stops: int,
+        fault_entries: int,
+        recoveries: int,
+        e2e_errors: int,
+        valid_streak: int,
+    ) -> RuntimeStatus:
+        """The record of the runtime's totals: counts wrapped, the streak saturated."""
+        return cls(
+            RuntimeFault(faults),
+            safe_stops % STATUS_COUNT_MODULUS,
+            fault_entries % STATUS_COUNT_MODULUS,
+            recoveries % STATUS_COUNT_MODULUS,
+            e2e_errors % STATUS_E2E_MODULUS,
+            min(valid_streak, STATUS_STREAK_MAX),
+        )
+
+
 @dataclass(frozen=True, slots=True)
 class GoalSet:
     """Set or replace the goal: position in metres in the odometry frame, tagged ``goal_id``."""
@@ -304,6 +362,7 @@ Record = (
     | EncoderSample
     | BaseStatus
     | Heartbeat
+    | RuntimeStatus
     | GoalSet
     | GoalClear
 )

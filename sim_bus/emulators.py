@@ -507,7 +507,7 @@ class RobotDevices:
     """
 
     #: the runtime's frames the devices see but have no use for
-    _IGNORED_NAMES = ("HEARTBEAT_RUNTIME", "EMCY_RUNTIME", "SYNC", "GOAL_Set", "GOAL_Clear")
+    _IGNORED_NAMES = ("HEARTBEAT_RUNTIME", "STATUS_RUNTIME", "EMCY_RUNTIME", "SYNC", "GOAL_Set", "GOAL_Clear")
 
     def __init__(
         self,

@@ -35,6 +35,7 @@ from drivers.messages import (
     LocissConfig,
     LocissReport,
     RuntimeState,
+    RuntimeStatus,
     WheelCommand,
     WheelMode,
 )
@@ -69,6 +70,8 @@ class Step:
     config: LocissConfig | None
     heartbeat: Heartbeat | None
     emcy: list[Emergency] = field(default_factory=list)
+    #: the fault counters (STATUS_RUNTIME) sent in this step, if any
+    status: RuntimeStatus | None = None
 
     @property
     def zero(self) -> bool:
@@ -89,7 +92,8 @@ class FakeRobot:
         self.goals = GoalSender(self.bus, codec=self.codec)
         self.sync = SyncProducer(self.bus, codec=self.codec, step_period=PERIOD, first_step=1)
         self.rx = FrameReceiver(
-            self.codec, ("BASE_WheelCmd", "LOCISS_Config", "HEARTBEAT_RUNTIME", "EMCY_RUNTIME", "SYNC")
+            self.codec,
+            ("BASE_WheelCmd", "LOCISS_Config", "HEARTBEAT_RUNTIME", "STATUS_RUNTIME", "EMCY_RUNTIME", "SYNC"),
         )
         self.angles = np.zeros(self.geometry.n_wheels)
         self.speeds = np.zeros(self.geometry.n_wheels)
@@ -119,6 +123,8 @@ class FakeRobot:
         self.configs: list[LocissConfig] = []
         self.heartbeats: list[Heartbeat] = []
         self.emcys: list[Emergency] = []
+        #: STATUS_RUNTIME frames, with the fake's time at their arrival
+        self.statuses: list[tuple[float, RuntimeStatus]] = []
         self.t = 0.0
 
     def close(self) -> None:
@@ -202,6 +208,8 @@ class FakeRobot:
             self.heartbeats.append(r)
         elif isinstance(r, Emergency):
             self.emcys.append(r)
+        elif isinstance(r, RuntimeStatus):
+            self.statuses.append((self.t, r))
         return rx
 
     def drain(self, timeout: float = 0.0) -> list[Received]:
@@ -238,7 +246,7 @@ class FakeRobot:
         extra: list[can.Message] = (),
     ) -> Step:
         """One lock-step step: device frames, SYNC(k), then the daemon's reply (config,
-        wheel command, heartbeat)."""
+        wheel command, fault counters once a second, heartbeat)."""
         if encoders:
             self.send_encoders(4, PERIOD / 4)
         else:
@@ -251,7 +259,7 @@ class FakeRobot:
         for msg in extra:
             self.inject(msg)
         self.t += PERIOD
-        n_cmd, n_cfg, n_emcy = len(self.commands), len(self.configs), len(self.emcys)
+        n_cmd, n_cfg, n_emcy, n_status = len(self.commands), len(self.configs), len(self.emcys), len(self.statuses)
         self.sync.send()
         self.wait_for(lambda rx: rx.name == "BASE_WheelCmd")
         self.wait_for(lambda rx: rx.name == "HEARTBEAT_RUNTIME")
@@ -261,6 +269,7 @@ class FakeRobot:
             self.configs[-1] if len(self.configs) > n_cfg else None,
             self.heartbeats[-1],
             self.emcys[n_emcy:],
+            self.statuses[-1][1] if len(self.statuses) > n_status else None,
         )
 
 

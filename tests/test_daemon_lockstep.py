@@ -30,7 +30,9 @@ from drivers.messages import (
     LocissConfig,
     LocissReport,
     NmtState,
+    RuntimeFault,
     RuntimeState,
+    RuntimeStatus,
     WheelMode,
 )
 from locirl_hw import encoding as enc
@@ -38,6 +40,7 @@ from locirl_hw.controllers.ranging import GRID_SLACK, MEMORY
 from locirl_hw.observation import NOTHING
 from locirl_hw.params import LearningParams, PhysicalParams
 from locirl_hw.runtime import Fault, RobotConfig, RobotDaemon
+from locirl_hw.runtime.lifecycle import FAULT_BIT
 from locirl_hw.tables.format import TableMeta, save_tables
 from locirl_hw.tables.scores import ScoreTables, goal_row
 
@@ -406,6 +409,74 @@ def test_an_exception_in_the_cycle_is_a_fault_with_a_zero_command(rigs):
     s = rig.fake.step()
     assert s.heartbeat.state is RuntimeState.FAULT and s.zero
     assert rig.daemon.faults == frozenset({Fault.INTERNAL})
+
+
+# --- the fault counters on the bus (STATUS_RUNTIME) -----------------------------------------------
+
+
+def status_of_summary(summary: dict) -> RuntimeStatus:
+    """What STATUS_RUNTIME should carry for a summary: its faults as bits, its lifecycle counts,
+    its E2E results other than OK (``lost`` is no result) over every stream group."""
+    lifecycle = summary["lifecycle"]
+    return RuntimeStatus.of_counts(
+        RuntimeFault(sum(RuntimeFault[Fault(f).name] for f in summary["faults"])),
+        safe_stops=lifecycle["safe_stops"],
+        fault_entries=lifecycle["faults"],
+        recoveries=lifecycle["recoveries"],
+        e2e_errors=sum(v for d in summary["e2e"].values() for k, v in d.items() if k not in ("ok", "lost")),
+        valid_streak=lifecycle["valid_streak"],
+    )
+
+
+def test_every_fault_has_its_own_status_bit():
+    assert set(FAULT_BIT) == set(Fault)
+    assert {FAULT_BIT[f].name for f in Fault} == {f.name for f in Fault}
+    assert sorted(FAULT_BIT.values()) == [1 << i for i in range(len(Fault))]
+
+
+def test_fault_counters_go_out_once_a_second_through_safe_stop_and_fault(rigs):
+    """STATUS_RUNTIME every 5th cycle (1 s of the daemon's lock-step clock), from the first
+    cycle on, through a SAFE_STOP (stale encoders), a FAULT (wheel count) and its recovery,
+    each time with the counters of the daemon's summary when it is sent (the cycle's end may
+    count more: its E2E deadlines are polled after the heartbeat)."""
+    rig = rigs("status", goal=(10.0, 0.0), fault_recovery_cycles=3)
+    summaries: list[RuntimeStatus] = []  # summary() as the daemon sends each status
+    send = rig.daemon.hw.send_runtime_status
+
+    def send_and_note(status: RuntimeStatus) -> RuntimeStatus:
+        summaries.append(status_of_summary(rig.daemon.summary()))
+        return send(status)
+
+    rig.daemon.hw.send_runtime_status = send_and_note
+    rig.start()
+    fake = rig.fake
+    script: list[dict] = [{}, {}, {"extra": "corrupted encoders"}, {}, {"encoders": False}, {"encoders": False}]
+    script += [{}] * 3 + [{"wheels": 4}] + [{}] * 10  # FAULT at step 9, recovered at 12
+    with_status: list[int] = []
+    seen: dict[RuntimeState, RuntimeStatus] = {}
+    for i, what in enumerate(script):
+        fake.wheel_count = what.get("wheels", 3)
+        extra = [fake.corrupted(fake.encoder_frame())] if "extra" in what else []
+        s = fake.step(encoders=what.get("encoders", True), extra=extra)
+        if s.status is None:
+            continue
+        with_status.append(i)
+        assert s.status == summaries[-1], i
+        seen.setdefault(s.heartbeat.state, s.status)
+    assert with_status == list(range(0, len(script), 5)) and len(summaries) == len(with_status)
+    times = [t for t, _ in fake.statuses]
+    assert [round(b - a, 6) for a, b in zip(times, times[1:])] == [1.0] * (len(times) - 1)  # simulated time
+    # step 0: power-on, no data yet; step 5: the encoders are stale
+    assert seen[RuntimeState.SAFE_STOP].faults & RuntimeFault.LOCISS_SILENT
+    _, stale = fake.statuses[1]
+    assert stale.faults == RuntimeFault.ENCODERS_STALE and stale.safe_stops == 2 and stale.e2e_errors >= 1
+    # step 10: FAULT, one valid cycle towards the recovery
+    fault = seen[RuntimeState.FAULT]
+    assert fault.faults == RuntimeFault.CONFIG_MISMATCH and fault.fault_entries == 1 and fault.valid_streak == 1
+    # step 15: recovered and driving again
+    _, after = fake.statuses[3]
+    assert after.faults == RuntimeFault.NONE and after.recoveries == 1 and after.valid_streak == 0
+    assert rig.daemon.state is RuntimeState.ACTIVE
 
 
 # --- E2E: corrupted and replayed frames ----------------------------------------------------------

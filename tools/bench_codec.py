@@ -53,7 +53,9 @@ from drivers.messages import (  # noqa: E402
     LocissConfig,
     LocissReport,
     NodeId,
+    RuntimeFault,
     RuntimeState,
+    RuntimeStatus,
     Sync,
     WheelCommand,
 )
@@ -84,6 +86,7 @@ RECORDS = {
     "BASE_Encoders": EncoderSample((1024, 3071, 2048)),
     "BASE_Status": BaseStatus(BaseState.ENABLED, BaseFault.NONE, 3, 24.1, 38, 0),
     "HEARTBEAT_RUNTIME": Heartbeat(RuntimeState.ACTIVE, 4711, 13, 3, 2, GoalState.ACTIVE, 1),
+    "STATUS_RUNTIME": RuntimeStatus(RuntimeFault.ENCODERS_STALE, 3, 1, 1, 27, 0),
     "GOAL_Set": GoalSet(1, 4.0, -1.5),
     "GOAL_Clear": GoalClear(1),
 }

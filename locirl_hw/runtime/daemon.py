@@ -8,7 +8,8 @@ tables or rules) choose a behaviour, and executes it: new motion direction
 ``(m + d) mod 8``, body velocity ``SPEED_LEVELS[s]`` in body direction
 ``45 m`` degrees (the base keeps its orientation, omega 0), LOCISS transmit
 config (own id, motion direction, speed level) and the wheel command, then the
-heartbeat carrying the lifecycle state.
+heartbeat carrying the lifecycle state; once a second (:meth:`RobotDaemon._send_status`, by
+the daemon's clock) the fault counters of its summary go out before it (STATUS_RUNTIME).
 
 Watchdogs (any one -> zero command and SAFE_STOP; back to ACTIVE by itself
 when all have cleared):
@@ -85,7 +86,7 @@ from drivers.base import StatusReading
 from drivers.errors import ConfigError as DriverConfigError
 from drivers.errors import DriverError, LifecycleError
 from drivers.kinematics import Pose2D
-from drivers.messages import EmcyCode, RuntimeState, Sync, WheelCommand
+from drivers.messages import EmcyCode, RuntimeState, RuntimeStatus, Sync, WheelCommand
 from drivers.node import Goal
 from drivers.transport import LinkState
 from locirl_hw import encoding as enc
@@ -96,7 +97,7 @@ from locirl_hw.pipeline import Trace
 
 from .config import RobotConfig, RobotConfigError
 from .hardware import HardwareState, RobotHardware, Setpoint
-from .lifecycle import FAULT_EMCY, Fault, FaultRecovery, Lifecycle
+from .lifecycle import FAULT_EMCY, Fault, FaultRecovery, Lifecycle, fault_mask
 from .logs import close_logger, event, open_logger
 from .loop import DeadlineTimer, LoopStats, spread_times
 from .notify import Notifier
@@ -334,6 +335,8 @@ class RobotDaemon:
         self._period_warned = False
         self._foreign_sync_warned = False
         self._next_summary = self._now + config.summary_period
+        #: when STATUS_RUNTIME is due next (None: at the first cycle)
+        self._next_status: float | None = None
         self._seen_emcy = (0, 0)
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
@@ -395,6 +398,30 @@ class RobotDaemon:
     def _heartbeat(self) -> None:
         self.hw.send_heartbeat(
             self.state, self.cycle_count, behaviour=self.behaviour, motion_dir=self.motion_dir, speed=self.speed
+        )
+
+    def _send_status(self, now: float) -> None:
+        """STATUS_RUNTIME if it is due at ``now``: every ``status_period`` of the daemon's clock
+        (in lock step every 5th cycle), with half a cycle's slack so that real-time jitter does
+        not push it to the cycle after; the values are the summary's (:meth:`_fault_counters`)."""
+        period = self.hw.status_period
+        due = self._next_status
+        if due is not None and now < due - self.config.cycle / 2:
+            return
+        nxt = now + period if due is None else due + period
+        if nxt <= now:  # the clock jumped or the loop stalled for more than a period
+            nxt = now + period
+        self._next_status = nxt
+        lifecycle, e2e = self._fault_counters()
+        self.hw.send_runtime_status(
+            RuntimeStatus.of_counts(
+                fault_mask(self.faults),
+                safe_stops=lifecycle["safe_stops"],
+                fault_entries=lifecycle["faults"],
+                recoveries=lifecycle["recoveries"],
+                e2e_errors=e2e_errors(e2e),
+                valid_streak=lifecycle["valid_streak"],
+            )
         )
 
     # -- lifecycle ------------------------------------------------------------------------------
@@ -906,6 +933,7 @@ class RobotDaemon:
                 self.counters.count(decision, obs)  # after the command too: the counts may ask for work
             if t_wall is not None:
                 self.stats.response.add(time.perf_counter() - t_wall)
+            self._send_status(now)
             self._heartbeat()
             self.hw.poll(now)
         except Exception as exc:  # a bug must not leave the robot driving
@@ -919,6 +947,7 @@ class RobotDaemon:
                     self.hw.send_emcy(FAULT_EMCY[Fault.INTERNAL])
                     self._emcy_pending = True
                 command = self.hw.write(Setpoint(self.motion_dir, 0, brake=True), now)
+                self._send_status(now)  # not if already sent this cycle (it is due no more)
                 self._heartbeat()
             except Exception as exc2:  # noqa: BLE001
                 self._event(logging.CRITICAL, "fault_reaction_failed", error=str(exc2))
@@ -1073,9 +1102,20 @@ class RobotDaemon:
 
     # -- diagnostics -----------------------------------------------------------------------------
 
+    def _fault_counters(self) -> tuple[dict[str, int], dict[str, dict[str, int]]]:
+        """The summary's ``lifecycle`` (entries into SAFE_STOP and FAULT, recoveries) and ``e2e``
+        (lifetime E2E results per stream group) counters; STATUS_RUNTIME carries them too."""
+        lifecycle = {
+            "safe_stops": self.lifecycle.entries.get(RuntimeState.SAFE_STOP, 0),
+            "faults": self.lifecycle.entries.get(RuntimeState.FAULT, 0),
+            **self.recovery.counters(),
+        }
+        return lifecycle, _add_counts(self._e2e_carried, self.hw.e2e_totals())
+
     def summary(self) -> dict[str, Any]:
         """Counters and timing so far (the periodic and the final log record)."""
         pose = self.hw.base.pose
+        lifecycle, e2e = self._fault_counters()
         odo = self.hw.base.odometry
         return {
             "cycle": self.cycle_count,
@@ -1095,13 +1135,9 @@ class RobotDaemon:
             "old_window_cycles": self.counters.old_window_cycles,
             "state_cycles": dict(self.counters.state_cycles),
             "timing": self.stats.summary(),
-            "e2e": _add_counts(self._e2e_carried, self.hw.e2e_totals()),
+            "e2e": e2e,
             # entries into SAFE_STOP and FAULT, the recoveries from FAULT, each condition raised
-            "lifecycle": {
-                "safe_stops": self.lifecycle.entries.get(RuntimeState.SAFE_STOP, 0),
-                "faults": self.lifecycle.entries.get(RuntimeState.FAULT, 0),
-                **self.recovery.counters(),
-            },
+            "lifecycle": lifecycle,
             "watchdog": dict(sorted(self.counters.raised.items())),
             "systemd": self.notify.counters(),
             "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs, "encoder_faults": odo.encoder_faults},
@@ -1120,6 +1156,16 @@ class RobotDaemon:
             "link": self.hw.link_counters(),
             "unrouted": {f"0x{k:03X}" if k >= 0 else "non_std": v for k, v in self.hw.router.unrouted.items()},
         }
+
+
+#: the E2E results that are not OK (``lost`` counts frames missing between two OK results)
+_E2E_ERROR_RESULTS = ("repeated", "wrong_sequence", "error", "no_data")
+
+
+def e2e_errors(e2e: dict[str, dict[str, int]]) -> int:
+    """The E2E results other than OK in a summary's ``e2e`` counters, over every stream group
+    (STATUS_RUNTIME.E2EErrors before its wrap)."""
+    return sum(d.get(k, 0) for d in e2e.values() for k in _E2E_ERROR_RESULTS)
 
 
 def _add_counts(a: dict[str, dict[str, int]], b: dict[str, dict[str, int]]) -> dict[str, dict[str, int]]:

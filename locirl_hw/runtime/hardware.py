@@ -2,7 +2,8 @@
 
 :class:`RobotHardware` owns the bus (through a :class:`~drivers.transport.BusSupervisor`)
 and every driver of the runtime node: the LOCISS driver, the base driver, the
-goal receiver, the heartbeat and EMCY producers and the SYNC monitor/producer.
+goal receiver, the heartbeat, fault-counter (STATUS_RUNTIME) and EMCY producers and the
+SYNC monitor/producer.
 
 * lifecycle: :meth:`configure` (open the bus, build the E2E checkers),
   :meth:`activate`, :meth:`deactivate` (the base brakes, LOCISS announces
@@ -38,6 +39,7 @@ from drivers.base import BaseDriver, StatusReading
 from drivers.codec import Codec, Protocol
 from drivers.dispatch import FrameRouter
 from drivers.e2e import E2ECounters
+from drivers.endpoint import FrameSender
 from drivers.errors import TransportError
 from drivers.kinematics import Pose2D
 from drivers.locis_can import LocissDriver, LocissReading
@@ -51,6 +53,7 @@ from drivers.messages import (
     Heartbeat,
     NodeId,
     RuntimeState,
+    RuntimeStatus,
     Sync,
     WheelCommand,
 )
@@ -167,6 +170,10 @@ class RobotHardware:
         self.sync = SyncMonitor(codec=self.codec, clock=clock)
         self.heartbeat = HeartbeatProducer(sink, codec=self.codec)
         self.emcy = EmergencyProducer(sink, NodeId.RUNTIME, codec=self.codec)
+        #: STATUS_RUNTIME's sender (its own alive counter)
+        self.status = FrameSender(self.codec, sink)
+        #: STATUS_RUNTIME's period from the DBC (s)
+        self.status_period = self.codec.protocol.spec("STATUS_RUNTIME").period or 1.0
         self.sync_producer = SyncProducer(sink, codec=self.codec, step_period=config.sync_period)
         self.router = FrameRouter(([] if self.locis_uart else [self.locis]) + [self.base, self.goals, self.sync])
         self.sync_id = self.codec.protocol.spec("SYNC").frame_id
@@ -355,6 +362,11 @@ class RobotHardware:
             goal_state=self.goals.goal_state,
             goal_id=0 if goal is None else goal.goal_id,
         )
+
+    def send_runtime_status(self, status: RuntimeStatus) -> RuntimeStatus:
+        """Send the fault counters (STATUS_RUNTIME); a failed send is counted by the sender."""
+        self.status.send(status)
+        return status
 
     def send_emcy(self, code: EmcyCode, detail: int = 0) -> None:
         register = ErrorRegister.NONE if code == EmcyCode.ERROR_RESET else ErrorRegister.COMMUNICATION

@@ -30,12 +30,21 @@ The states are :class:`drivers.messages.RuntimeState`, i.e. the DBC's
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from enum import Enum
 
-from drivers.messages import EmcyCode, RuntimeState
+from drivers.messages import EmcyCode, RuntimeFault, RuntimeState
 
-__all__ = ["RuntimeState", "Lifecycle", "Fault", "FAULT_EMCY", "TransitionError", "FaultRecovery"]
+__all__ = [
+    "RuntimeState",
+    "Lifecycle",
+    "Fault",
+    "FAULT_EMCY",
+    "FAULT_BIT",
+    "fault_mask",
+    "TransitionError",
+    "FaultRecovery",
+]
 
 
 class TransitionError(RuntimeError):
@@ -71,6 +80,27 @@ FAULT_EMCY: dict[Fault, EmcyCode] = {
     Fault.CONFIG_MISMATCH: EmcyCode.CONFIG_MISMATCH,
     Fault.INTERNAL: EmcyCode.SOFTWARE,
 }
+
+#: the bit of each fault in STATUS_RUNTIME.Faults (every fault has one: the operator sees them all)
+FAULT_BIT: dict[Fault, RuntimeFault] = {
+    Fault.LOCISS_SILENT: RuntimeFault.LOCISS_SILENT,
+    Fault.LOCISS_E2E: RuntimeFault.LOCISS_E2E,
+    Fault.ENCODERS_STALE: RuntimeFault.ENCODERS_STALE,
+    Fault.ENCODERS_E2E: RuntimeFault.ENCODERS_E2E,
+    Fault.LINK_DOWN: RuntimeFault.LINK_DOWN,
+    Fault.BASE_FAULT: RuntimeFault.BASE_FAULT,
+    Fault.CONFIG_MISMATCH: RuntimeFault.CONFIG_MISMATCH,
+    Fault.INTERNAL: RuntimeFault.INTERNAL,
+}
+
+
+def fault_mask(faults: Iterable[Fault]) -> RuntimeFault:
+    """The STATUS_RUNTIME bitmask of a set of faults."""
+    mask = RuntimeFault.NONE
+    for f in faults:
+        mask |= FAULT_BIT[f]
+    return mask
+
 
 _ALLOWED: dict[str, tuple[tuple[RuntimeState, ...], RuntimeState]] = {
     "configure": ((RuntimeState.UNCONFIGURED,), RuntimeState.INACTIVE),

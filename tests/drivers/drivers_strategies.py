@@ -21,7 +21,9 @@ from drivers.messages import (
     LocissReport,
     NmtState,
     NodeId,
+    RuntimeFault,
     RuntimeState,
+    RuntimeStatus,
     Sync,
     WheelCommand,
     WheelMode,
@@ -73,6 +75,15 @@ heartbeats = st.builds(
     st.integers(0, 15),
     st.sampled_from(list(NmtState)),
 )
+runtime_statuses = st.builds(
+    RuntimeStatus,
+    st.integers(0, 255).map(RuntimeFault),
+    st.integers(0, 255),
+    st.integers(0, 255),
+    st.integers(0, 255),
+    st.integers(0, 4095),
+    st.integers(0, 255),
+)
 goal_sets = st.builds(GoalSet, st.integers(0, 15), grid(-8388607, 8388607, 0.001), grid(-8388607, 8388607, 0.001))
 goal_clears = st.builds(GoalClear, st.integers(0, 15))
 
@@ -86,6 +97,7 @@ RECORDS = {
     "BASE_Encoders": encoder_samples,
     "BASE_Status": base_statuses,
     "HEARTBEAT_RUNTIME": heartbeats,
+    "STATUS_RUNTIME": runtime_statuses,
     "GOAL_Set": goal_sets,
     "GOAL_Clear": goal_clears,
 }

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.codec import Codec
-from drivers.e2e import E2EResult, E2EState
+from drivers.e2e import E2EResult, E2EState, crc8
 from drivers.endpoint import FrameReceiver, FrameSender
 from drivers.errors import DecodeError, EncodeError
 from drivers.messages import (
@@ -24,7 +24,9 @@ from drivers.messages import (
     Heartbeat,
     LocissConfig,
     LocissReport,
+    RuntimeFault,
     RuntimeState,
+    RuntimeStatus,
     Sync,
     WheelCommand,
 )
@@ -42,6 +44,7 @@ ALL_MESSAGES = (
     "BASE_Encoders",
     "BASE_Status",
     "HEARTBEAT_RUNTIME",
+    "STATUS_RUNTIME",
     "GOAL_Set",
     "GOAL_Clear",
 )
@@ -115,6 +118,9 @@ def test_channel_without_sender_must_be_empty(codec: Codec):
         EncoderSample((0, 0, 0), 16),
         BaseStatus(BaseState.ENABLED, BaseFault(0), 3, -1.0),
         Sync(2**32),
+        RuntimeStatus(safe_stops=256),
+        RuntimeStatus(e2e_errors=4096),
+        RuntimeStatus(valid_streak=-1),
         Emergency(2, 0x10000),
         LocissReport(2, 0),
         LocissReport(0, 0, (ChannelReport(),) * 3),
@@ -145,7 +151,7 @@ def test_encode_sets_classic_11_bit_frames(codec: Codec):
 # --- fuzzing ---------------------------------------------------------------------------------
 
 frame_ids = st.one_of(
-    st.sampled_from([0x080, 0x081, 0x082, 0x083, 0x182, 0x183, 0x201, 0x202, 0x203, 0x282, 0x283, 0x301, 0x701]),
+    st.sampled_from([0x080, 0x081, 0x082, 0x083, 0x181, 0x182, 0x183, 0x201, 0x202, 0x203, 0x282, 0x283, 0x301, 0x701]),
     st.integers(0, 0x7FF),
 )
 
@@ -231,6 +237,45 @@ def test_receiver_stream_becomes_valid_and_counts(codec: Codec, sink):
     assert receiver.counters()["BASE_Status"].ok == 5
     # a frame of a message this receiver does not consume is not its business
     assert receiver.receive(codec.encode(Sync(1)), 0.5) is None
+
+
+def test_runtime_status_round_trips_with_e2e(codec: Codec, sink):
+    """STATUS_RUNTIME through the runtime's sender and an operator's receiver: once a second,
+    OK and VALID, the record unchanged; its CRC covers the data ID 0x181, so a changed bit, a
+    repeated frame or the same payload under another identifier is refused."""
+    sender = FrameSender(codec, sink)
+    receiver = FrameReceiver(codec, ("STATUS_RUNTIME",))
+    records = [
+        RuntimeStatus.of_counts(
+            RuntimeFault.ENCODERS_STALE | RuntimeFault.INTERNAL,
+            safe_stops=300,
+            fault_entries=2,
+            recoveries=1,
+            e2e_errors=5000,
+            valid_streak=400,
+        ),
+        RuntimeStatus(RuntimeFault.NONE, 44, 2, 1, 904, 0),
+        RuntimeStatus(RuntimeFault(0xFF), 255, 255, 255, 4095, 255),
+    ]
+    assert records[0] == RuntimeStatus(RuntimeFault(0x84), 44, 2, 1, 904, 255)  # wrapped, saturated
+    frames = []
+    for i, record in enumerate(records):
+        frame = sender.send(record)
+        assert frame is not None and frame.arbitration_id == 0x181 and frame.dlc == 8
+        rx = receiver.receive(frame, 1.0 * i)
+        assert rx.result is E2EResult.OK and rx.record == record
+        frames.append(frame)
+    assert receiver.state("STATUS_RUNTIME") is E2EState.VALID
+    layout = codec.protocol.spec("STATUS_RUNTIME").layout
+    data = bytes(frames[-1].data)
+    assert data[0] == crc8(bytes((0x81, 0x01)) + data[1:])  # data ID low, high; then the payload
+    assert receiver.receive(frames[-1], 3.0).result is E2EResult.REPEATED
+    flipped = bytearray(codec.encode(records[1], counter=3).data)
+    flipped[5] ^= 0x01
+    assert receiver.receive(msg(0x181, bytes(flipped)), 3.5).result is E2EResult.ERROR
+    # the heartbeat's CRC over the same payload differs: the data ID is the identifier
+    other = type(layout)(data_id=0x701, crc_byte=0, counter_byte=1, length=8, max_delta_counter=2)
+    assert other.compute_crc(data) != data[0]
 
 
 def test_right_crc_wrong_content_is_an_error(codec: Codec):

@@ -18,6 +18,7 @@ from drivers.messages import (
     GoalState,
     NmtState,
     NodeId,
+    RuntimeFault,
     RuntimeState,
     WheelMode,
 )
@@ -28,6 +29,7 @@ EXPECTED_FRAMES = {
     "EMCY_RUNTIME": (0x081, "RUNTIME", None, True),
     "EMCY_LOCISS": (0x082, "LOCISS", None, True),
     "EMCY_BASE": (0x083, "BASE", None, True),
+    "STATUS_RUNTIME": (0x181, "RUNTIME", 1.0, True),
     "LOCISS_ReportA": (0x182, "LOCISS", 0.2, True),
     "BASE_Encoders": (0x183, "BASE", 0.05, True),
     "GOAL_Set": (0x201, "OPERATOR", None, True),
@@ -67,11 +69,14 @@ def test_frame_map(protocol: Protocol):
         ), name
         if spec.layout is not None:
             assert spec.layout.data_id == frame_id  # data ID = CAN ID (masquerade check)
+    ids = [m.frame_id for m in protocol.database.messages]
+    assert len(ids) == len(set(ids))  # one message per identifier
 
 
 def test_canopen_identifiers(protocol: Protocol):
     assert protocol.spec("SYNC").frame_id == 0x080
     assert protocol.spec("HEARTBEAT_RUNTIME").frame_id == 0x700 + NodeId.RUNTIME
+    assert protocol.spec("STATUS_RUNTIME").frame_id == 0x180 + NodeId.RUNTIME  # TPDO1
     for node in NodeId:
         assert protocol.spec(f"EMCY_{node.name}").frame_id == 0x080 + node
     # CANopen heartbeat consumers read the NMT state from byte 0
@@ -124,6 +129,38 @@ def test_watchdog_is_documented(protocol: Protocol):
 def test_named_values_match_enums(protocol: Protocol, message: str, signal: str, enum):
     choices = protocol.database.get_message_by_name(message).get_signal_by_name(signal).choices
     assert {int(k): str(v) for k, v in choices.items()} == {m.value: m.name for m in enum}
+
+
+def test_signals_fit_the_frame_without_overlap(protocol: Protocol):
+    for message in protocol.database.messages:
+        used = 0
+        for signal in message.signals:
+            assert signal.byte_order == "little_endian", (message.name, signal.name)  # Intel, as documented
+            bits = ((1 << signal.length) - 1) << signal.start
+            assert bits < 1 << 64 and not bits & used, (message.name, signal.name)
+            used |= bits
+
+
+def test_status_runtime_layout_and_fault_bits(protocol: Protocol):
+    message = protocol.database.get_message_by_name("STATUS_RUNTIME")
+    layout = {s.name: (s.start, s.length) for s in message.signals}
+    assert layout == {
+        "E2E_CRC": (0, 8),
+        "E2E_Counter": (8, 4),
+        "Faults": (12, 8),
+        "SafeStops": (20, 8),
+        "FaultEntries": (28, 8),
+        "Recoveries": (36, 8),
+        "E2EErrors": (44, 12),
+        "ValidStreak": (56, 8),
+    }
+    assert protocol.spec("STATUS_RUNTIME").layout.max_delta_counter == 2
+    # the signal's comment names every bit as RuntimeFault numbers it, and the flag fills the signal
+    comment = message.get_signal_by_name("Faults").comment
+    bits = [m for m in RuntimeFault if m]
+    for member in bits:
+        assert f"bit{member.value.bit_length() - 1} {member.name.lower().replace('lociss', 'locis')}" in comment
+    assert sum(bits) == (1 << message.get_signal_by_name("Faults").length) - 1
 
 
 def _round_trip(codec: Codec, record) -> None:
