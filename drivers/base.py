@@ -142,6 +142,9 @@ class OdometryCounters:
     integrated: int = 0
     resyncs: int = 0  # baseline dropped (gap, wrong sequence, encoder fault)
     encoder_faults: int = 0
+    #: samples whose wheels would have turned faster than the base can (a replayed or forged
+    #: frame that passed E2E): not integrated, the last good sample stays the baseline
+    implausible: int = 0
 
 
 class BaseDriver(LifecycleConsumer):
@@ -247,6 +250,12 @@ class BaseDriver(LifecycleConsumer):
             self.odometry.resyncs += 1
         self._baseline = None
 
+    def _max_turn(self, dt: float) -> float:
+        """The most a wheel can turn in ``dt`` seconds (rad): its speed limit with half again as
+        margin (a pushed robot, clock jitter) plus two ticks of quantisation."""
+        tick = 2 * math.pi / self.config.ticks_per_rev
+        return 1.5 * self.config.wheel_speed_limit * max(dt, 0.0) + 2 * tick
+
     def _on_encoder(self, sample: EncoderSample, now: float) -> None:
         n = self.config.geometry.n_wheels
         previous = self._encoder
@@ -262,13 +271,17 @@ class BaseDriver(LifecycleConsumer):
             self._baseline = ticks
             return
         deltas = [wrap_delta(new, old, ENCODER_MODULUS) for new, old in zip(ticks, self._baseline)]
-        self._baseline = ticks
         angles = ticks_to_angles(deltas, self.config.ticks_per_rev)
+        dt = now - previous.time
+        if max(abs(a) for a in angles) > self._max_turn(dt):
+            self.odometry.implausible += 1
+            self._encoder = previous  # the next sample is judged against the last good one
+            return
+        self._baseline = ticks
         dx, dy, dtheta = body_displacement(self.config.geometry, angles)
         if self.config.hold_heading:
             dtheta = 0.0
         self._pose = integrate_pose(self._pose, dx, dy, dtheta)
-        dt = now - previous.time
         if dt > 0:
             self._velocity = (dx / dt, dy / dt, dtheta / dt)
         self.odometry.integrated += 1

@@ -1140,7 +1140,12 @@ class RobotDaemon:
             "lifecycle": lifecycle,
             "watchdog": dict(sorted(self.counters.raised.items())),
             "systemd": self.notify.counters(),
-            "odometry": {"integrated": odo.integrated, "resyncs": odo.resyncs, "encoder_faults": odo.encoder_faults},
+            "odometry": {
+                "integrated": odo.integrated,
+                "resyncs": odo.resyncs,
+                "encoder_faults": odo.encoder_faults,
+                "implausible": odo.implausible,
+            },
             "locis": {
                 "own_id_mismatch": self.hw.locis.diagnostics.own_id_mismatch,
                 "duplicate_id": self.hw.locis.diagnostics.duplicate_id,

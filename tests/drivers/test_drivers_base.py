@@ -217,6 +217,27 @@ def test_wrong_sequence_and_long_gap_resync(codec, sink, clock):
     assert driver.pose.x == pytest.approx(x)
 
 
+def test_a_sample_faster_than_the_wheels_can_turn_is_not_integrated(codec, sink, clock):
+    """A replayed or forged encoder frame with a valid counter (E2E passes it) whose ticks
+    would mean a wheel turned faster than the base can: counted, not integrated, and the
+    next genuine sample is integrated against the last good one."""
+    driver, base = make(codec, sink, clock)
+    driver.configure()
+    driver.activate()
+    driver.handle(base.encoder_frame())
+    drive(driver, base, clock, 0.3, 0.0, 0.0, 1.0)
+    x = driver.pose.x
+    genuine = base.angles.copy()
+    base.angles = genuine - 3.0  # a sample from seconds ago, sent with the next counter
+    clock.advance(0.05)
+    assert driver.handle(base.encoder_frame()).result is E2EResult.OK
+    assert driver.pose.x == pytest.approx(x) and driver.odometry.implausible == 1
+    base.angles = genuine
+    drive(driver, base, clock, 0.3, 0.0, 0.0, 0.5)
+    assert driver.pose.x == pytest.approx(0.3 * 1.5, abs=5e-3)
+    assert driver.odometry.resyncs == 0
+
+
 def test_encoder_fault_is_not_integrated(codec, sink, clock):
     driver, base = make(codec, sink, clock)
     driver.configure()
