@@ -375,7 +375,7 @@ def test_base_estop_stops_the_robot(rigs):
     assert rig.fake.step().heartbeat.state is RuntimeState.ACTIVE
 
 
-def test_wheel_count_mismatch_is_a_fault_until_restart(rigs):
+def test_wheel_count_mismatch_is_a_fault(rigs):
     rig = rigs("wheels", goal=(10.0, 0.0)).start()
     rig.fake.wheel_count = 4  # the base says 4 wheels, the config has 3
     s = rig.fake.step()
