@@ -592,6 +592,9 @@ class RecordingTelemetry:
             )
         )
 
+    def log_daemon_status(self, t, robot_id, *, faults=(), speed=None, counters=None, cycle=None):
+        pass
+
     def close(self):
         self.closed = True
 

@@ -1072,30 +1072,28 @@ class RobotDaemon:
                 cycle=r.cycle,
                 neighbours=neighbours,
             )
-            status = getattr(tel, "log_daemon_status", None)  # a telemetry may take the cycle alone
-            if status is not None:
-                link, c = self.hw.supervisor, self.counters
-                counters = {
-                    # watchdog: cycles stopped by a watchdog, cycles in FAULT
-                    "safe_stop_cycles": c.safe_stop_cycles,
-                    "fault_cycles": c.state_cycles.get(RuntimeState.FAULT.name, 0),
-                    # E2E: every result but OK, and the frames lost, per stream group
-                    **{f"e2e.{g}": sum(v for k, v in d.items() if k != "ok") for g, d in totals.items()},
-                    # faults the drivers count
-                    "encoder_faults": self.hw.base.odometry.encoder_faults,
-                    "torn_windows": self.hw.locis.diagnostics.torn_windows,
-                    "sync_missed_steps": self.hw.sync.missed_steps,
-                    "link_reconnects": link.reconnects,
-                    "link_error_frames": link.error_frames + self.hw.error_frames,
-                }
-                status(
-                    t,
-                    self.config.robot_id,
-                    faults=[f.value for f in r.faults],
-                    speed=SPEED_LEVELS[r.speed],
-                    counters=counters,
-                    cycle=r.cycle,
-                )
+            link, c = self.hw.supervisor, self.counters
+            counters = {
+                # watchdog: cycles stopped by a watchdog, cycles in FAULT
+                "safe_stop_cycles": c.safe_stop_cycles,
+                "fault_cycles": c.state_cycles.get(RuntimeState.FAULT.name, 0),
+                # E2E: every result but OK, and the frames lost, per stream group
+                **{f"e2e.{g}": sum(v for k, v in d.items() if k != "ok") for g, d in totals.items()},
+                # faults the drivers count
+                "encoder_faults": self.hw.base.odometry.encoder_faults,
+                "torn_windows": self.hw.locis.diagnostics.torn_windows,
+                "sync_missed_steps": self.hw.sync.missed_steps,
+                "link_reconnects": link.reconnects,
+                "link_error_frames": link.error_frames + self.hw.error_frames,
+            }
+            tel.log_daemon_status(
+                t,
+                self.config.robot_id,
+                faults=[f.value for f in r.faults],
+                speed=SPEED_LEVELS[r.speed],
+                counters=counters,
+                cycle=r.cycle,
+            )
         except Exception as exc:  # noqa: BLE001 - telemetry never stops the robot
             self._event(logging.ERROR, "telemetry_failed", error=f"{type(exc).__name__}: {exc}")
             self._telemetry = None
