@@ -94,3 +94,11 @@ def _one_vcan_user_at_a_time(request):
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture
+def rigs():
+    """Lock-step daemon rigs (``daemon_fakes.Rig``) made by name, closed after the test."""
+    from daemon_fakes import Rig, closing_rigs
+
+    yield from closing_rigs(Rig)

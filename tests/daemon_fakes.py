@@ -42,6 +42,7 @@ from drivers.messages import (
 from drivers.node import GoalSender, SyncProducer
 from locirl_hw.observation import NOTHING, ChannelReport, Reception
 from locirl_hw.params import PhysicalParams
+from locirl_hw.runtime import RobotConfig, RobotDaemon
 from locirl_hw.runtime.hardware import shared_protocol
 
 TPR = 4096
@@ -297,3 +298,49 @@ def heartbeat_states(fake: FakeRobot) -> list[RuntimeState]:
         if not out or out[-1] != hb.state:
             out.append(RuntimeState(hb.state))
     return out
+
+
+class Rig:
+    """A daemon in lock step (own loop thread, own virtual bus) and its fake devices on one
+    channel; ``emulated_base``: the real base emulator behind the fake's base;
+    ``daemon_controller``: a controller object for the daemon (default: the config's); the rest
+    replaces config fields (``controller`` among them)."""
+
+    def __init__(self, name: str, *, emulated_base: bool = False, daemon_controller=None, **overrides) -> None:
+        self.channel = unique_channel(name)
+        kw = dict(robot_id=1, bus=f"virtual:{self.channel}", time_mode="lockstep", controller="rules", log=None)
+        kw.update(overrides)
+        self.config = RobotConfig(**kw)
+        self.fake = FakeRobot(self.channel, robot_id=self.config.robot_id, emulated_base=emulated_base)
+        self.daemon = RobotDaemon(self.config, controller=daemon_controller)
+
+    def start(self):
+        self.daemon.start()
+        return self
+
+    def wheels(self, vx: float, vy: float) -> tuple[float, ...]:
+        return body_wheels(self.fake.geometry, vx, vy) + (0.0,)
+
+    def warm_up(self, **kw):
+        """Two steps: E2E windows filled, the daemon ACTIVE (or not, if told otherwise)."""
+        self.fake.step(**kw)
+        return self.fake.step(**kw)
+
+    def close(self) -> None:
+        self.daemon.stop()
+        self.fake.drain(0.05)
+        self.fake.close()
+
+
+def closing_rigs(cls=Rig):
+    """A fixture's body: a factory of rigs of ``cls``, each closed at the end of the test."""
+    made = []
+
+    def make(name: str, **kw):
+        r = cls(name, **kw)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()

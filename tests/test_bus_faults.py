@@ -17,53 +17,13 @@ import can
 import pytest
 from daemon_fakes import (
     FakeRobot,
-    body_wheels,
     no_leaked_channels,  # noqa: F401 - fixture (pytestmark)
-    unique_channel,
 )
 
 from drivers.messages import BaseFault, BaseState, EmcyCode, RuntimeState, WheelCommand, WheelMode
-from locirl_hw.runtime import Fault, RobotConfig, RobotDaemon
+from locirl_hw.runtime import Fault
 
 pytestmark = [pytest.mark.usefixtures("no_leaked_channels"), pytest.mark.timeout(60)]
-
-
-class Rig:
-    """A daemon in lock step (own loop thread) and its fake devices on one virtual channel."""
-
-    def __init__(self, name: str, *, emulated_base: bool = False, **overrides) -> None:
-        self.channel = unique_channel(name)
-        kw = dict(robot_id=1, bus=f"virtual:{self.channel}", time_mode="lockstep", controller="rules", log=None)
-        kw.update(overrides)
-        self.config = RobotConfig(**kw)
-        self.fake = FakeRobot(self.channel, robot_id=1, emulated_base=emulated_base)
-        self.daemon = RobotDaemon(self.config)
-
-    def start(self) -> Rig:
-        self.daemon.start()
-        return self
-
-    def wheels(self, vx: float, vy: float) -> tuple[float, ...]:
-        return body_wheels(self.fake.geometry, vx, vy) + (0.0,)
-
-    def close(self) -> None:
-        self.daemon.stop()
-        self.fake.drain(0.05)
-        self.fake.close()
-
-
-@pytest.fixture
-def rigs():
-    made: list[Rig] = []
-
-    def make(name: str, **kw) -> Rig:
-        r = Rig(name, **kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
 
 
 class Forger:

@@ -14,13 +14,10 @@ import numpy as np
 import pytest
 from daemon_fakes import (
     PERIOD,
-    FakeRobot,
-    body_wheels,
     heartbeat_states,
     no_leaked_channels,  # noqa: F401 - fixture (pytestmark)
     obstacle,
     robot,
-    unique_channel,
 )
 
 from drivers.messages import (
@@ -45,49 +42,6 @@ from locirl_hw.tables.format import TableMeta, save_tables
 from locirl_hw.tables.scores import ScoreTables, goal_row
 
 pytestmark = [pytest.mark.usefixtures("no_leaked_channels"), pytest.mark.timeout(60)]
-
-
-class Rig:
-    """A daemon (own loop thread, own virtual bus) and its fake devices on one channel."""
-
-    def __init__(self, name: str, **overrides) -> None:
-        self.channel = unique_channel(name)
-        kw = dict(robot_id=1, bus=f"virtual:{self.channel}", time_mode="lockstep", controller="rules", log=None)
-        kw.update(overrides)
-        self.config = RobotConfig(**kw)
-        self.fake = FakeRobot(self.channel, robot_id=self.config.robot_id)
-        self.daemon = RobotDaemon(self.config)
-
-    def start(self):
-        self.daemon.start()
-        return self
-
-    def wheels(self, vx: float, vy: float) -> tuple[float, ...]:
-        return body_wheels(self.fake.geometry, vx, vy) + (0.0,)
-
-    def warm_up(self, **kw):
-        """Two steps: E2E windows filled, the daemon ACTIVE (or not, if told otherwise)."""
-        self.fake.step(**kw)
-        return self.fake.step(**kw)
-
-    def close(self) -> None:
-        self.daemon.stop()
-        self.fake.drain(0.05)
-        self.fake.close()
-
-
-@pytest.fixture
-def rigs():
-    made: list[Rig] = []
-
-    def make(name: str, **overrides) -> Rig:
-        r = Rig(name, **overrides)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
 
 
 def speeds(step) -> tuple[float, ...]:

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import logging
 
+import daemon_fakes
 import pytest
 from daemon_fakes import (
-    FakeRobot,
     no_leaked_channels,  # noqa: F401 - fixture (pytestmark)
-    unique_channel,
 )
 
 from drivers.messages import EmcyCode, RuntimeState, WheelMode
-from locirl_hw.runtime import Fault, RobotConfig, RobotDaemon
+from locirl_hw.runtime import Fault
 from locirl_hw.runtime.lifecycle import FaultRecovery
 
 pytestmark = [pytest.mark.usefixtures("no_leaked_channels"), pytest.mark.timeout(60)]
@@ -40,31 +39,19 @@ class Records(logging.Handler):
         return [r for r in self.records if getattr(r, "event", None) == name]
 
 
-class Rig:
-    def __init__(self, name: str, controller=None, **overrides) -> None:
-        channel = unique_channel(name)
-        kw = dict(
-            robot_id=1,
-            bus=f"virtual:{channel}",
-            time_mode="lockstep",
-            controller="rules",
-            log=None,
-            goal=(10.0, 0.0),
-            fault_recovery_cycles=N,
-        )
-        kw.update(overrides)
-        self.config = RobotConfig(**kw)
-        self.fake = FakeRobot(channel, robot_id=1)
-        self.daemon = RobotDaemon(self.config, controller=controller)
+class Rig(daemon_fakes.Rig):
+    """A started lock-step rig heading for (10, 0), recovering after ``N`` valid cycles, with
+    the daemon's log records kept."""
+
+    def __init__(self, name: str, **overrides) -> None:
+        super().__init__(name, **{"goal": (10.0, 0.0), "fault_recovery_cycles": N, **overrides})
         self.log = Records()
         self.daemon.log.addHandler(self.log)
-        self.daemon.start()
+        self.start()
 
     def close(self) -> None:
-        self.daemon.stop()
+        super().close()
         self.daemon.log.removeHandler(self.log)
-        self.fake.drain(0.05)
-        self.fake.close()
 
     def drive_until_active(self, limit: int = 5):
         """Steps with valid inputs until the heartbeat says ACTIVE; every command before is zero."""
@@ -87,16 +74,7 @@ class Rig:
 
 @pytest.fixture
 def rigs():
-    made: list[Rig] = []
-
-    def make(name: str, **kw) -> Rig:
-        r = Rig(name, **kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
+    yield from daemon_fakes.closing_rigs(Rig)
 
 
 def moving(step) -> bool:
@@ -191,7 +169,7 @@ class ExplodesOnce:
 
 def test_an_exception_in_the_cycle_is_recovered_and_the_controller_reset(rigs):
     ctl = ExplodesOnce()
-    rig = rigs("boom", controller=ctl)
+    rig = rigs("boom", daemon_controller=ctl)
     rig.fake.step()
     s = rig.fake.step()  # the first decision raises
     assert s.heartbeat.state is RuntimeState.FAULT and s.zero and rig.daemon.faults == {Fault.INTERNAL}
