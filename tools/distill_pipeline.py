@@ -22,7 +22,7 @@ import argparse
 import time
 
 import numpy as np
-from override_bound import observation_keys
+from override_bound import label_counts, observation_keys
 
 from locirl_hw.pipeline import DeploymentRules
 from locirl_hw.resources import default_tables
@@ -44,16 +44,11 @@ class Labels:
         self.choice = np.zeros(0, dtype=np.int64)
 
     def fit(self, min_count: int) -> int:
-        k = np.concatenate([p[0] for p in self.pairs])
-        b = np.concatenate([p[1] for p in self.pairs])
-        u, c = np.unique(k * 32 + b, return_counts=True)
-        uk, ub = u // 32, u % 32
-        keys, start = np.unique(uk, return_index=True)
-        total = np.add.reduceat(c, start)
-        order = np.lexsort((-c, uk))  # within a key, the most frequent label first
-        best = ub[order][np.searchsorted(uk[order], keys)]
-        keep = total >= min_count
-        self.keys, self.choice = keys[keep], best[keep]
+        keys, counts = label_counts(
+            np.concatenate([p[0] for p in self.pairs]), np.concatenate([p[1] for p in self.pairs])
+        )
+        keep = counts.sum(axis=1) >= min_count
+        self.keys, self.choice = keys[keep], counts[keep].argmax(axis=1)
         return int(keep.sum())
 
     def lookup(self, key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -98,11 +98,18 @@ def observation_keys(goal: np.ndarray, speed: np.ndarray, objs: np.ndarray) -> n
     return key
 
 
-def in_sample(keys: np.ndarray, final: np.ndarray) -> tuple[float, int]:
-    """Agreement of one majority choice per key with ``final``, fitted on the same decisions."""
+def label_counts(keys: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct keys (sorted) and, per key, how often each behaviour was its label (K, 32).
+    A key's majority is ``counts.argmax(axis=1)`` (ties: the lowest behaviour)."""
     u, inv = np.unique(keys, return_inverse=True)
     c = np.zeros((u.size, enc.N_BEHAVIOURS), dtype=np.int64)
-    np.add.at(c, (inv, final), 1)
+    np.add.at(c, (inv, labels), 1)
+    return u, c
+
+
+def in_sample(keys: np.ndarray, final: np.ndarray) -> tuple[float, int]:
+    """Agreement of one majority choice per key with ``final``, fitted on the same decisions."""
+    u, c = label_counts(keys, final)
     return float(c.max(axis=1).sum() / max(final.size, 1)), int(u.size)
 
 
@@ -111,9 +118,7 @@ def held_out(fit: tuple, test: tuple) -> tuple[float, float]:
     (keys, final); unseen keys keep the tables' choice.  Returns (agreement, share seen)."""
     k_fit, b_fit = fit
     k_test, t_test, b_test = test
-    u, inv = np.unique(k_fit, return_inverse=True)
-    c = np.zeros((u.size, enc.N_BEHAVIOURS), dtype=np.int64)
-    np.add.at(c, (inv, b_fit), 1)
+    u, c = label_counts(k_fit, b_fit)
     pos = np.minimum(np.searchsorted(u, k_test), u.size - 1)
     seen = u[pos] == k_test
     pred = np.where(seen, c.argmax(axis=1)[pos], t_test)
