@@ -11,6 +11,7 @@ so ``import drivers.e2e`` stays cheap):
 ``records``         what one LOCISS channel received (Reception, ChannelReport, NOTHING)
 ``messages``        typed records (dataclasses) and named values of every frame
 ``e2e``             CRC-8 + alive counter (AUTOSAR E2E profile 1), checker, window state machine
+``secoc``           authenticated frames (AUTOSAR SecOC style): signer, gate, freshness store
 ``codec``           records <-> ``can.Message`` on cantools; Protocol (the loaded DBC) and Codec
 ``endpoint``        FrameSender (counters + protect) and FrameReceiver (check + decode) per node
 ``consumer``        FrameConsumer: the one handle() of every consumer; LifecycleConsumer

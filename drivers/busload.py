@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .codec import FRAME_LENGTH, Protocol
+from .secoc import AUTH_PREFIX
 
 INTERFRAME_SPACE = 3
 
@@ -45,19 +46,26 @@ def robot_load(
     cycle: float = 0.2,
     events_per_cycle: dict[str, float] | None = None,
     worst_case_stuffing: bool = True,
+    secoc: bool = False,
 ) -> list[MessageLoad]:
     """Load per message for one robot: cyclic messages at their DBC period.
 
     Event-driven messages count as ``events_per_cycle[name]`` frames per
-    cycle (default 0).
+    cycle (default 0).  With ``secoc`` every secured message's authenticator
+    (``SECOC_<name>``, :mod:`drivers.secoc`) counts as many frames as it; without, none.
     """
     events_per_cycle = events_per_cycle or {}
+
+    def frames(name: str, period: float | None) -> float:
+        return cycle / period if period is not None else events_per_cycle.get(name, 0.0)
+
     loads = []
     for spec in protocol.specs:
-        if spec.period is not None:
-            per_cycle = cycle / spec.period
+        if spec.name.startswith(AUTH_PREFIX):
+            secured = protocol.spec(spec.name[len(AUTH_PREFIX) :])
+            per_cycle = frames(secured.name, secured.period) if secoc else 0.0
         else:
-            per_cycle = events_per_cycle.get(spec.name, 0.0)
+            per_cycle = frames(spec.name, spec.period)
         bits = frame_bits(FRAME_LENGTH, worst_case_stuffing=worst_case_stuffing)
         loads.append(MessageLoad(spec.name, spec.frame_id, spec.period, per_cycle, per_cycle * bits / cycle))
     return loads

@@ -43,6 +43,7 @@ from .messages import (
     MAX_ROBOT_ID,
     MAX_WHEELS,
     NO_BEHAVIOUR_RAW,
+    Authenticator,
     BaseFault,
     BaseState,
     BaseStatus,
@@ -278,6 +279,14 @@ def _goal_clear_in(d: dict[str, Any]) -> GoalClear:
     return GoalClear(d["GoalId"])
 
 
+def _auth_out(r: Authenticator) -> dict[str, Any]:
+    return {"Freshness": r.freshness, "Mac": r.mac}
+
+
+def _auth_in(d: dict[str, Any]) -> Authenticator:
+    return Authenticator(int(d["Freshness"]), int(d["Mac"]))
+
+
 def _channel_wire(report: ChannelReport) -> tuple[int, int, int, int]:
     """(Sender, Reflected, Code, Speed) of one channel report; raises EncodeError."""
     kind = report.kind
@@ -505,6 +514,8 @@ class Protocol:
             "GOAL_Set": (_goal_set_out, _goal_set_in),
             "GOAL_Clear": (_goal_clear_out, _goal_clear_in),
         }
+        # SecOC authenticators (drivers.secoc): one per secured message, all alike
+        mappings.update({m.name: (_auth_out, _auth_in) for m in self.database.messages if m.name.startswith("SECOC_")})
         names = {m.name for m in self.database.messages}
         if names != set(mappings):
             raise ConfigError(
@@ -567,6 +578,8 @@ class Protocol:
                 return f"EMCY_{NodeId(record.node).name}"
             except ValueError:
                 raise EncodeError(f"no EMCY message for node {record.node!r}") from None
+        if type(record) is Authenticator:
+            raise EncodeError("an authenticator belongs to the frame it follows: drivers.secoc builds it")
         raise EncodeError(f"{kind.__name__} is not a record of the robot bus")
 
 

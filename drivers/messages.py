@@ -353,6 +353,17 @@ class GoalClear:
     goal_id: int
 
 
+@dataclass(frozen=True, slots=True)
+class Authenticator:
+    """A SecOC authenticator frame (``SECOC_<message>``): freshness value and truncated MAC.
+
+    Built and checked by :mod:`drivers.secoc`; decoded here so that logs read as every other frame.
+    """
+
+    freshness: int
+    mac: int
+
+
 Record = (
     Sync
     | Emergency
@@ -365,4 +376,5 @@ Record = (
     | RuntimeStatus
     | GoalSet
     | GoalClear
+    | Authenticator
 )

@@ -30,7 +30,7 @@ LOCISS board (:class:`LocissEmulator`)
 
 Omnidirectional base (:class:`BaseEmulator`)
 --------------------------------------------
-* Consumes ``BASE_WheelCmd`` (E2E checked, with the watchdog's 500 ms as the reception
+* Consumes ``BASE_WheelCmd`` (E2E checked, with the watchdog's timeout as the reception
   timeout; rejected frames counted and reported modulo 256 in ``BASE_Status.RejectedCmds``;
   ``Fault_CommandE2E`` from a refused frame in an INVALID stream until an OK frame in a
   VALID one).  Every OK frame feeds the
@@ -48,7 +48,8 @@ Omnidirectional base (:class:`BaseEmulator`)
 * Encoders: cumulative wheel angles as 12-bit tick counters (wrapping modulo
   4096), sampled every ``encoder_period`` (50 ms); ``params.odom_noise`` is the
   relative standard deviation of the counted increment per sample (seeded).
-* Watchdog: when no valid command arrived for ``watchdog_timeout`` (500 ms), the
+* Watchdog: when no valid command arrived for ``watchdog_timeout`` (250 ms in real time,
+  500 ms in lock step, where the runtime commands once per 200 ms cycle), the
   base brakes with ``quick_stop_decel``, goes ``WATCHDOG_STOP`` with
   ``Fault_Watchdog`` set and sends ``EMCY_BASE`` (``RPDO_TIMEOUT``, detail =
   the command's COB-ID); the next valid ``VELOCITY`` command resumes it
@@ -71,7 +72,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import can
 import numpy as np
@@ -94,6 +95,7 @@ from drivers.messages import (
     WheelMode,
 )
 from drivers.node import EmergencyProducer
+from drivers.secoc import SecOCGate, SecOCSigner, SecuredSink
 from locirl_hw.observation import ChannelReport
 from locirl_hw.params import SPEED_LEVELS, PhysicalParams
 
@@ -121,7 +123,10 @@ class BaseModel:
     max_wheel_accel: float | None = 50.0
     #: rad/s^2 of the watchdog's quick stop (CiA 402 quick-stop deceleration)
     quick_stop_decel: float = 400.0
-    watchdog_timeout: float = 0.5
+    #: s without a valid command before the quick stop: 2.5 command periods of a runtime that
+    #: commands every 100 ms, so one lost command is ridden through and a dead runtime's robot
+    #: stands within two 200 ms cycles (:func:`lockstep_model` for one command per cycle)
+    watchdog_timeout: float = 0.25
     encoder_period: float = 0.05
     status_period: float = 0.1
     supply_voltage: float = 24.0
@@ -133,6 +138,12 @@ class BaseModel:
     #: that the world blocks stalls (its encoders count what the body really moved) instead
     #: of slipping, so that dead reckoning stays what the direct runner's true pose is
     snap_to_behaviours: bool = False
+
+    def for_command_period(self, period: float) -> BaseModel:
+        """This model with its watchdog at 2.5 command periods of ``period`` s, if that is longer
+        (lock step: the runtime commands once per cycle)."""
+        timeout = 2.5 * period
+        return self if timeout <= self.watchdog_timeout else replace(self, watchdog_timeout=timeout)
 
     def wheel_limit(self, params: PhysicalParams) -> float:
         """Largest wheel angular speed (rad/s) the base drives."""
@@ -507,7 +518,17 @@ class RobotDevices:
     """
 
     #: the runtime's frames the devices see but have no use for
-    _IGNORED_NAMES = ("HEARTBEAT_RUNTIME", "STATUS_RUNTIME", "EMCY_RUNTIME", "SYNC", "GOAL_Set", "GOAL_Clear")
+    _IGNORED_NAMES = (
+        "HEARTBEAT_RUNTIME",
+        "STATUS_RUNTIME",
+        "EMCY_RUNTIME",
+        "SYNC",
+        "GOAL_Set",
+        "GOAL_Clear",
+        "SECOC_SYNC",
+        "SECOC_GOAL_Set",
+        "SECOC_GOAL_Clear",
+    )
 
     def __init__(
         self,
@@ -519,9 +540,16 @@ class RobotDevices:
         rng: np.random.Generator | None = None,
         now: float = 0.0,
         initial_config: LocissConfig | None = None,
+        secoc_key: bytes | None = None,
     ) -> None:
         self.codec = codec or Codec()
         self.counters = DeviceCounters()
+        #: SecOC (drivers.secoc) with the robot bus's key: the devices sign what they send and take
+        #: the runtime's secured frames only once authenticated
+        self.secoc_gate: SecOCGate | None = None
+        if secoc_key is not None:
+            sink = SecuredSink(sink, SecOCSigner(self.codec.protocol, secoc_key))
+            self.secoc_gate = SecOCGate(self.codec.protocol, secoc_key)
         self.sender = _CachingSender(self.codec, sink)
         self.locis = LocissEmulator(self.sender, self.codec, self.counters, now=now, initial=initial_config)
         self.base = BaseEmulator(
@@ -538,7 +566,20 @@ class RobotDevices:
         self._known = frozenset(self.codec.protocol.spec(n).frame_id for n in self._IGNORED_NAMES)
 
     def handle(self, msg: can.Message, now: float) -> str | None:
-        """Give one frame to its device: "config"/"command" if one was applied, else None."""
+        """Give one frame to its device: "config"/"command" if one was applied, else None.
+
+        With SecOC a secured frame is held until its authenticator comes, and is handled then.
+        """
+        gate = self.secoc_gate
+        if gate is None:
+            return self._handle(msg, now)
+        what = None
+        for frame in gate.admit(msg):
+            what = self._handle(frame, now) or what
+        gate.expire()
+        return what
+
+    def _handle(self, msg: can.Message, now: float) -> str | None:
         route = (
             None
             if (msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame)

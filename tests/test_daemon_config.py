@@ -52,7 +52,8 @@ def test_the_sample_config_names_every_key():
     text = SAMPLE.read_text()
     keys = {m.group(1) for m in re.finditer(r"^#?\s*([a-z_]+)\s*=", text, re.MULTILINE)}
     tables = {m.group(1) for m in re.finditer(r"^\[([a-z_]+)\]", text, re.MULTILINE)}
-    fields = {f.name for f in dataclasses.fields(RobotConfig)} - {"source"}
+    in_tables = {"secoc_key": "key", "secoc_freshness_file": "freshness_file"}  # [secoc] key = ...
+    fields = {in_tables.get(f.name, f.name) for f in dataclasses.fields(RobotConfig)} - {"source"}
     assert fields - keys - tables == set()
     assert "fault_recovery_cycles" in keys and "watchdog" in tables
 
@@ -275,3 +276,49 @@ def test_tables_learned_behind_the_shield_are_refused_by_a_config_without_it(tmp
     on = write(tmp_path, MINIMAL + f'tables = "{t}"\n', "on.toml")
     assert build_controller(load_config(on)).name == "layered"
     assert build_controller(load_config(write(tmp_path, MINIMAL + "shield = false\n", "d.toml"))).name == "layered"
+
+
+KEY_HEX = "00112233445566778899aabbccddeeff"
+
+
+def test_the_secoc_table(tmp_path):
+    c = load_config(write(tmp_path, MINIMAL + f'[secoc]\nkey = "{KEY_HEX}"\nfreshness_file = "fv.json"\n'))
+    assert c.secoc_key == KEY_HEX and c.secoc_freshness_file == str(tmp_path / "fv.json")
+    assert c.as_dict()["secoc_key"] == "<set>" and KEY_HEX not in repr(c)
+    assert load_config(write(tmp_path, MINIMAL)).secoc_key is None
+
+
+@pytest.mark.parametrize(
+    "table, key, words",
+    [
+        ('key = "00"', "secoc.key", "32 hex digits"),
+        ('key = "' + "00" * 16 + '"', "secoc.key", "all-zero"),
+        ("key = 5", "secoc.key", "expected"),
+        ('freshness_file = "fv.json"', "secoc.key", "missing required key"),
+        (f'key = "{KEY_HEX}"\nfreshnes_file = "x"', "secoc.freshnes_file", "did you mean 'freshness_file'"),
+    ],
+)
+def test_secoc_mistakes_name_the_key_and_never_echo_it(tmp_path, table, key, words):
+    msg = error_of(tmp_path, MINIMAL + "[secoc]\n" + table + "\n")
+    assert f": {key}:" in msg and words in msg, msg
+    assert KEY_HEX not in msg
+
+
+def test_a_damaged_freshness_file_stops_the_daemon_with_one_message(tmp_path):
+    from locirl_hw.runtime.daemon import RobotDaemon
+
+    (tmp_path / "fv.json").write_text("{")
+    c = load_config(write(tmp_path, MINIMAL + f'log = ""\n[secoc]\nkey = "{KEY_HEX}"\nfreshness_file = "fv.json"\n'))
+    with pytest.raises(RobotConfigError, match="secoc: SecOC freshness file .* cannot be read"):
+        RobotDaemon(c)
+    assert (tmp_path / "fv.json").read_text() == "{"
+
+
+def test_the_hil_config_file_carries_the_secoc_key(tmp_path):
+    from sim_bus.hil import config_toml
+
+    c = RobotConfig(robot_id=3, bus="virtual:r3", secoc_key=KEY_HEX, secoc_freshness_file=str(tmp_path / "f.json"))
+    p = tmp_path / "r3.toml"
+    p.write_text(config_toml(c))
+    back = load_config(p)
+    assert back.secoc_key == KEY_HEX and back.secoc_freshness_file == c.secoc_freshness_file

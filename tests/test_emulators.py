@@ -26,6 +26,9 @@ from locirl_hw.observation import ChannelReport, Reception
 from locirl_hw.params import PhysicalParams
 from sim_bus.emulators import BaseModel, RobotDevices
 
+#: the emulated base's command watchdog (s)
+WATCHDOG = BaseModel().watchdog_timeout
+
 pytestmark = pytest.mark.timeout(30)
 _names = itertools.count()
 
@@ -160,7 +163,7 @@ def test_watchdog_stops_the_base_reports_it_and_resumes(wire):
     wire.host.send(WheelCommand((8.0, 8.0, 8.0)))
     wire.deliver(0.0)
     t = 0.0
-    while t < 0.5 - 1e-9:  # commands stop after t = 0
+    while t < WATCHDOG - 1e-9:  # commands stop after t = 0
         _tick(base, t)
         t = round(t + 0.05, 10)
     assert base.state is BaseState.ENABLED and base.speed[0] == pytest.approx(8.0)
@@ -172,7 +175,7 @@ def test_watchdog_stops_the_base_reports_it_and_resumes(wire):
             stopped_at = t
     assert base.state is BaseState.WATCHDOG_STOP
     assert base.faults & BaseFault.WATCHDOG_EXPIRED
-    assert stopped_at is not None and stopped_at <= 0.5 + 0.2 + 1e-9  # 500 ms (+ one tick to brake)
+    assert stopped_at is not None and stopped_at <= WATCHDOG + 0.1 + 1e-9  # the watchdog (+ a tick to brake)
     base.send_status()
     frames = wire.host_frames()
     emcy = [r for _, r in frames if isinstance(r, Emergency)]
@@ -203,9 +206,9 @@ def test_bad_commands_are_rejected_counted_and_do_not_feed_the_watchdog(wire):
     assert base.counters.commands_rejected == 3
     assert base.status().rejected_commands == 3
     # only the one valid frame fed the watchdog (at 0.3)
-    _tick(base, 0.75)
+    _tick(base, 0.3 + WATCHDOG - 0.05)
     assert base.state is BaseState.ENABLED
-    _tick(base, 0.85)
+    _tick(base, 0.3 + WATCHDOG + 0.05)
     assert base.state is BaseState.WATCHDOG_STOP
 
 
@@ -427,3 +430,9 @@ def test_a_blocked_ideal_base_stalls_its_encoders_count_the_real_motion():
         assert (vx, vy) == pytest.approx((0.02, 0.0), abs=1e-12)
     finally:
         bus.shutdown()
+
+
+def test_the_watchdog_follows_a_runtime_that_commands_once_per_cycle():
+    model = BaseModel()
+    assert model.for_command_period(0.1) is model  # real time: 2.5 x 100 ms is the default
+    assert model.for_command_period(0.2).watchdog_timeout == pytest.approx(0.5)  # lock step: one per cycle

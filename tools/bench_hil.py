@@ -47,7 +47,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_bus.families import circle_swap  # noqa: E402
-from sim_bus.hil import run_hil  # noqa: E402
+from sim_bus.hil import HilOptions, run_hil  # noqa: E402
 from sim_bus.scenario import load_scenario, resolve_scenario  # noqa: E402
 
 #: latency samples of each robot's first decisions are dropped (the timer is still aligning),
@@ -78,7 +78,7 @@ def _pct(a: np.ndarray, q: float) -> float | None:
     return float(np.percentile(a, q) * 1e3) if a.size else None
 
 
-def realtime(scenario, controller, tables, align=True, settle=True, wall_follow=True):
+def realtime(scenario, controller, tables, align=True, settle=True, wall_follow=True, secoc=False):
     """One real-time run; deadlines: a daemon cycle starting > 10 % of its period late, a
     simulator tick > 20 % of a tick late, or heartbeats more than 1.5 periods apart.
 
@@ -103,6 +103,7 @@ def realtime(scenario, controller, tables, align=True, settle=True, wall_follow=
         time_mode="realtime",
         config_overrides={"align_to_locis": align},
         on_started=started,
+        options=HilOptions(secoc=secoc),
     )
     daemons = held["d"]
     t = res.timing
@@ -168,12 +169,79 @@ def _f(v, fmt="{:.2f}"):
     return "-" if v is None else fmt.format(v)
 
 
+def secoc_cost(fig16, controller, tables, quick, out) -> None:
+    """SecOC off against on, side by side: bus load (the DBC, worst-case stuffing), decision
+    latency in real time (runs interleaved off, on, off, on; samples pooled per setting) and
+    lock-step speed (best of 3 each, interleaved)."""
+    from drivers.busload import robot_load, total_bits_per_second
+    from drivers.codec import Codec
+
+    protocol = Codec().protocol
+    events = {"GOAL_Set": 2, "GOAL_Clear": 2}  # one goal command (sent twice) per cycle, a burst
+    out("SecOC cost: off against on (drivers.secoc: one 8-byte authenticator after each secured frame)")
+    out(f"   {'':<22} {'frames/cycle':>12} {'kbit/s':>8} {'% of 500 kbit/s':>16}")
+    load = {}
+    for on in (False, True):
+        for name, ev in (("cyclic", None), ("with a goal burst", events)):
+            m = robot_load(protocol, cycle=0.2, secoc=on, events_per_cycle=ev)
+            bits = total_bits_per_second(m)
+            load[on, name] = bits
+            frames = sum(x.frames_per_cycle for x in m)
+            out(
+                f"   {('on' if on else 'off') + ', ' + name:<22} {frames:>12.1f} {bits / 1e3:>8.1f} {bits / 5e3:>15.2f}"
+            )
+    out(f"   ratio on/off, cyclic: {load[True, 'cyclic'] / load[False, 'cyclic']:.2f}")
+    rt_sc = dataclasses.replace(fig16, duration=4.0) if quick else fig16
+    runs: dict[bool, list] = {False: [], True: []}
+    for _ in range(1 if quick else 2):
+        for on in (False, True):
+            runs[on].append(realtime(rt_sc, controller, tables, True, secoc=on))
+    out("   real time, 4 robots (Fig. 16), in-process daemons; pooled over the runs of each setting")
+    out(
+        f"   {'SecOC':<6} {'latency p50/p99 ms':>19} {'sim-side latency p50/p99 ms':>28} "
+        f"{'cycle cost p99 ms':>18} {'missed':>7} {'success':>8}"
+    )
+    pooled = {}
+    for on, rs in runs.items():
+        lat = np.concatenate([r["_latency"] for r in rs])
+        sim_p50 = float(np.mean([r["sim_latency"]["p50_ms"] for r in rs]))
+        sim_p99 = float(np.max([r["sim_latency"]["p99_ms"] for r in rs]))
+        cost = max(r["cycle_cost_p99_ms"] for r in rs)
+        missed = sum(r["missed_daemon"] + r["missed_hb"] + r["late_ticks"] for r in rs)
+        ok = all(r["success"] and r["collisions"] == 0 for r in rs)
+        pooled[on] = (_pct(lat, 50), _pct(lat, 99), sim_p50, sim_p99)
+        out(
+            f"   {'on' if on else 'off':<6} {_f(_pct(lat, 50)):>9} / {_f(_pct(lat, 99)):<7} "
+            f"{_f(sim_p50):>14} / {_f(sim_p99):<11} {_f(cost):>18} {missed:>7} {'yes' if ok else 'NO':>8}"
+        )
+    off, on = pooled[False], pooled[True]
+    out(
+        "   ratios on/off: daemon latency p50 "
+        + " / ".join(_f(b / a if a and b else None) for a, b in zip(off, on))
+        + " (daemon p50, p99, sim-side p50, p99)"
+    )
+    ls: dict[bool, list] = {False: [], True: []}
+    for _ in range(1 if quick else 3):
+        for s_on in (False, True):
+            ls[s_on].append(lockstep(rt_sc, controller, tables, repeats=1, options=HilOptions(secoc=s_on)))
+    best = {k: max(r["speedup"] for r in v) for k, v in ls.items()}
+    out(
+        f"   lock step, 4 robots (Fig. 16), best of {len(ls[False])}: speed-up off {best[False]:.1f}x, "
+        f"on {best[True]:.1f}x, ratio on/off {best[True] / best[False]:.2f}"
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short runs (a smoke test of the tool)")
     ap.add_argument("--controller", choices=("rules", "layered"))
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "bench_hil.txt"))
+    ap.add_argument("--out", default=None, help="default: tools/results/bench_hil.txt (--secoc: bench_secoc.txt)")
+    ap.add_argument("--secoc", action="store_true", help="only the cost of SecOC: bus load, latency, lock-step speed")
     args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = str(
+            Path(__file__).resolve().parent / "results" / ("bench_secoc.txt" if args.secoc else "bench_hil.txt")
+        )
     controller, tables = _controller(args.controller)
     fig16 = load_scenario(resolve_scenario("fig16"))
     quick = args.quick
@@ -189,6 +257,11 @@ def main(argv=None) -> int:
         f"{os.cpu_count()} CPUs  load {os.getloadavg()[0]:.2f}  controller {controller}"
     )
     out()
+    if args.secoc:
+        secoc_cost(fig16, controller, tables, quick, out)
+        out(f"\nload at the end {os.getloadavg()[0]:.2f}; {time.time() - t_start:.0f} s")
+        Path(args.out).write_text("\n".join(lines) + "\n")
+        return 0
 
     # 1. real time, 4 robots
     rt_sc = dataclasses.replace(fig16, duration=4.0) if quick else fig16

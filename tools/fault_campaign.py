@@ -85,6 +85,7 @@ from drivers.messages import (
 from locirl_hw.observation import ChannelReport
 from locirl_hw.params import SPEED_LEVELS
 from sim_bus.hil import run_hil
+from sim_bus.hil.options import HilOptions
 from sim_bus.scenario import load_scenario, resolve_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -545,11 +546,11 @@ def _counters(s: dict) -> dict:
 # --- one cell -----------------------------------------------------------------------------------
 
 
-def run_cell(scenario: Any, fault: str, mode: str, seed: int) -> dict:
+def run_cell(scenario: Any, fault: str, mode: str, seed: int, secoc: bool = False) -> dict:
     kw = MODES[mode]
     attack = Attack(fault, mode, seed)
     t0 = time.perf_counter()
-    out: dict[str, Any] = {"fault": fault, "mode": mode}
+    out: dict[str, Any] = {"fault": fault, "mode": mode, "secoc": secoc}
     with tempfile.TemporaryDirectory(prefix="locirl-faults-") as tmp:
         workdir = Path(tmp)
         attack.attach_workdir(workdir)
@@ -563,6 +564,7 @@ def run_cell(scenario: Any, fault: str, mode: str, seed: int) -> dict:
                 seed=seed,
                 workdir=workdir if kw["processes"] else None,
                 on_started=attack.started,
+                options=HilOptions(secoc=secoc),
             )
         except Exception as exc:  # noqa: BLE001 - a cell that cannot be driven is reported, not dropped
             out.update(error=f"{type(exc).__name__}: {exc}".splitlines()[0][:200], wall=time.perf_counter() - t0)
@@ -618,6 +620,7 @@ def run_cell(scenario: Any, fault: str, mode: str, seed: int) -> dict:
             "watchdog_trips": dc.watchdog_trips,
             "configs_rejected": dc.configs_rejected,
             "rx_overruns": link.rx_overruns,
+            "secoc": None if link.devices.secoc_gate is None else link.devices.secoc_gate.counters.as_dict(),
         },
         runtime=attack.final_counters,
         errors=attack.errors[:3],
@@ -728,7 +731,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(REPO / "tools" / "results" / "fault_campaign.md"))
     ap.add_argument("--json", default=None, help="also write the measured cells as JSON here")
+    ap.add_argument(
+        "--secoc",
+        action="store_true",
+        help="SecOC on every robot bus (the attacker has no key); default --out: fault_campaign_secoc.md",
+    )
     args = ap.parse_args(argv)
+    if args.secoc and args.out == ap.get_default("out"):
+        args.out = str(REPO / "tools" / "results" / "fault_campaign_secoc.md")
     modes = [m for m in args.modes.split(",") if m]
     names = [f.name for f in FAULTS]
     faults = args.faults.split(",") if args.faults else (list(QUICK) if args.quick else names)
@@ -746,7 +756,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for fault in faults:
         for mode in modes:
-            r = run_cell(scenario, fault, mode, args.seed)
+            r = run_cell(scenario, fault, mode, args.seed, args.secoc)
             rows.append(r)
             print(
                 f"{fault:22s} {mode:19s} {r.get('verdict', '?'):10s} {r.get('why', r.get('error', ''))} "
@@ -759,7 +769,7 @@ def main(argv: list[str] | None = None) -> int:
     what = "\n".join(f"| {f.name} | {f.group} | {f.what} |" for f in FAULTS if f.name in faults)
     doc = "\n".join(
         [
-            "# Fault campaign: fig16 through the CAN stack",
+            "# Fault campaign: fig16 through the CAN stack" + (", SecOC on" if args.secoc else ""),
             "",
             f"Command: `{' '.join(['.venv/bin/python', 'tools/fault_campaign.py', *(argv or sys.argv[1:])])}`",
             "",

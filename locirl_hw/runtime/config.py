@@ -56,6 +56,10 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     locis_silent_cycles = 2
     encoder_stale_s = 0.3
     fault_recovery_cycles = 10      # valid cycles in FAULT before reconfigure + activate (0: never)
+
+    [secoc]                         # optional: authenticated frames (drivers.secoc); every node needs the key
+    key = "32 hex digits"           # AES-128 key of this robot's bus
+    freshness_file = "freshness.json"  # the sender's freshness values across restarts
 """
 
 from __future__ import annotations
@@ -154,6 +158,11 @@ class RobotConfig:
     log: str | None = "-"
     log_level: str = "info"
     summary_period: float = 10.0
+    #: SecOC (drivers.secoc): the robot bus's AES-128 key as 32 hex digits; None: off
+    secoc_key: str | None = field(default=None, repr=False)
+    #: where the runtime keeps its SecOC freshness values across restarts (None: in memory, so a
+    #: restarted daemon's frames are refused by receivers that saw its earlier ones)
+    secoc_freshness_file: str | None = None
     #: where the config came from (error messages, logs)
     source: str = field(default=IN_CODE, compare=False)
 
@@ -209,6 +218,8 @@ class RobotConfig:
                 }
             elif isinstance(v, tuple):
                 v = list(v)
+            elif f.name == "secoc_key" and v is not None:
+                v = "<set>"  # a key is never logged
             out[f.name] = v
         return out
 
@@ -254,14 +265,24 @@ _FIELDS = Schema(
         Field("log", Kind.STR, nullable=True),
         Field("log_level", Kind.STR, choices=LOG_LEVELS),
         Field("summary_period", Kind.NUMBER, minimum=0.1, maximum=86_400.0),
+        Field("secoc_key", Kind.STR, nullable=True, expect="32 hex digits"),
+        Field("secoc_freshness_file", Kind.STR, nullable=True, nonempty=True, expect="a path"),
     )
 )
 #: the fields a file keeps in its [watchdog] table
 _WATCHDOG = Schema(_FIELDS[name] for name in ("locis_silent_cycles", "encoder_stale_s", "fault_recovery_cycles"))
+#: a file's [secoc] table: its keys and the fields they fill
+_SECOC_KEYS = {"key": "secoc_key", "freshness_file": "secoc_freshness_file"}
+_SECOC = Schema(
+    (
+        Field("key", Kind.STR, required=True, expect="32 hex digits"),
+        Field("freshness_file", Kind.STR, nonempty=True, expect="a path"),
+    )
+)
 #: the keys of a file's top level
 _FILE = Schema(
-    [f for f in _FIELDS if f.name != "base" and f.name not in _WATCHDOG]
-    + [Field("base", Kind.TABLE), Field("watchdog", Kind.TABLE)]
+    [f for f in _FIELDS if f.name != "base" and f.name not in _WATCHDOG and f.name not in _SECOC_KEYS.values()]
+    + [Field("base", Kind.TABLE), Field("watchdog", Kind.TABLE), Field("secoc", Kind.TABLE)]
 )
 #: a file's [base] table (drivers.base.BaseConfig and its OmniGeometry check the rest)
 _BASE = Schema(
@@ -310,6 +331,18 @@ def _check_base(ck: Checker, c: RobotConfig) -> None:
         raise ck.fail("base", f"expected a drivers.base.BaseConfig, got {type(c.base).__name__}")
 
 
+def _check_secoc(ck: Checker, c: RobotConfig) -> None:
+    if c.secoc_key is not None:
+        from drivers.secoc import parse_key
+
+        try:
+            parse_key(c.secoc_key)
+        except DriverConfigError as exc:
+            raise ck.fail("secoc_key", str(exc)) from None
+    elif c.secoc_freshness_file is not None:
+        raise ck.fail("secoc_freshness_file", "set without secoc_key: SecOC is off without a key")
+
+
 def _check_telemetry(ck: Checker, c: RobotConfig) -> None:
     from locirl_hw.extras import MissingExtra, require
     from locirl_hw.telemetry import parse_spec  # no Rerun import: parsing only
@@ -328,6 +361,7 @@ _AFTER: dict[str, Callable[[Checker, RobotConfig], None]] = {
     "locis_uart": _check_locis_uart,
     "base": _check_base,
     "telemetry": _check_telemetry,
+    "secoc_freshness_file": _check_secoc,
 }
 
 
@@ -403,7 +437,7 @@ def parse_config(data: dict[str, Any], source: str = IN_CODE, base_dir: Path | N
     ck.keys(data, _FILE)
     kwargs: dict[str, Any] = {"source": source}
     for key, value in data.items():
-        if key in ("base", "watchdog"):
+        if key in ("base", "watchdog", "secoc"):
             continue
         value = ck.check(_FILE[key], value, key, bounds=False)
         if key == "tables":
@@ -422,6 +456,12 @@ def parse_config(data: dict[str, Any], source: str = IN_CODE, base_dir: Path | N
         for f in _WATCHDOG:
             if f.name in w:
                 kwargs[f.name] = ck.check(f, w[f.name], f"watchdog.{f.name}", bounds=False)
+    if "secoc" in data:
+        s = ck.keys(ck.check(_FILE["secoc"], data["secoc"], "secoc"), _SECOC, "secoc")
+        for f in _SECOC:
+            if f.name in s:
+                value = ck.check(f, s[f.name], f"secoc.{f.name}", bounds=False)
+                kwargs[_SECOC_KEYS[f.name]] = _resolve(base_dir, value, f"secoc.{f.name}") if f.name != "key" else value
     try:
         return RobotConfig(**kwargs)
     except RobotConfigError as exc:
@@ -429,6 +469,8 @@ def parse_config(data: dict[str, Any], source: str = IN_CODE, base_dir: Path | N
         text = str(exc)
         for name in _WATCHDOG.names:
             text = text.replace(f"{source}: {name}:", f"{source}: watchdog.{name}:")
+        for key, name in _SECOC_KEYS.items():
+            text = text.replace(f"{source}: {name}:", f"{source}: secoc.{key}:")
         raise RobotConfigError(text) from None
 
 

@@ -317,7 +317,13 @@ class RobotDaemon:
         self.recovery = FaultRecovery(config.fault_recovery_cycles)
         #: E2E counters of driver configurations a recovery replaced (the summary's are lifetime totals)
         self._e2e_carried: dict[str, dict[str, int]] = {}
-        self.hw = RobotHardware(config, bus, clock=lambda: self._now, on_link_change=self._on_link_change)
+        try:
+            self.hw = RobotHardware(config, bus, clock=lambda: self._now, on_link_change=self._on_link_change)
+        except DriverConfigError as exc:  # the SecOC key or freshness file
+            close_logger(self.log, self._log_handler)
+            raise RobotConfigError(f"{config.source}: secoc: {exc}") from None
+        #: SecOC refusals already reported (a rise is logged once per cycle)
+        self._secoc_reported = 0
         self._telemetry = telemetry
         self._owns_telemetry = telemetry is None
         # what the robot executes (observation inputs and LOCISS broadcast)
@@ -847,6 +853,26 @@ class RobotDaemon:
             return self.motion_dir
         return enc.sector_of_angle(body_bearing(dx, dy, pose.theta))
 
+    def _report_secoc(self) -> None:
+        """Log frames SecOC refused since the last report (forged, replayed or malformed ones):
+        they never reach a driver, so this is where someone sending without the key shows."""
+        gate = self.hw.secoc_gate
+        if gate is None:
+            return
+        c = gate.counters
+        rejected = c.rejected()
+        if rejected > self._secoc_reported:
+            self._event(
+                logging.WARNING,
+                "secoc_rejected",
+                new=rejected - self._secoc_reported,
+                mac_failures=c.mac_failures,
+                stale=c.stale,
+                malformed=c.malformed,
+                note="frames without a valid authenticator were dropped",
+            )
+            self._secoc_reported = rejected
+
     def _run_cycle(self, now: float, t_wall: float | None = None) -> CycleResult | None:
         if self.state not in (RuntimeState.ACTIVE, RuntimeState.SAFE_STOP, RuntimeState.FAULT):
             return None
@@ -863,6 +889,7 @@ class RobotDaemon:
         hs: HardwareState | None = None
         try:
             hs = self.hw.read(now)
+            self._report_secoc()
             if hs.locis_reports is None and math.isfinite(hs.locis_time):
                 self.counters.old_window_cycles += 1  # a verified window, too old to decide on
             faults = self._check(hs)
@@ -1155,6 +1182,7 @@ class RobotDaemon:
                 "jumps_refused": self.hw.sync.jumps_refused,
                 "resyncs": self.hw.sync.resyncs,
             },
+            "secoc": None if self.hw.secoc_gate is None else self.hw.secoc_gate.counters.as_dict(),
             "log_write_errors": getattr(self._log_handler, "failed_records", 0),
             "link": self.hw.link_counters(),
             "unrouted": {f"0x{k:03X}" if k >= 0 else "non_std": v for k, v in self.hw.router.unrouted.items()},

@@ -39,7 +39,7 @@ from drivers.base import BaseDriver, StatusReading
 from drivers.codec import Codec, Protocol
 from drivers.dispatch import FrameRouter
 from drivers.e2e import E2ECounters
-from drivers.endpoint import FrameSender
+from drivers.endpoint import FrameSender, FrameSink
 from drivers.errors import TransportError
 from drivers.kinematics import Pose2D
 from drivers.locis_can import LocissDriver, LocissReading
@@ -58,6 +58,7 @@ from drivers.messages import (
     WheelCommand,
 )
 from drivers.node import EmergencyProducer, GoalReceiver, HeartbeatProducer, SyncMonitor, SyncProducer
+from drivers.secoc import FreshnessStore, SecOCGate, SecOCSigner, SecuredSink, parse_key
 from drivers.transport import BusConfig, BusSupervisor, LinkState, state_from_error_frame
 from locirl_hw.observation import ChannelReport
 
@@ -155,7 +156,19 @@ class RobotHardware:
         self.owns_bus = bus is None
         opener = None if bus is None else _BusOnce(bus)
         self.supervisor = BusSupervisor(config.bus, clock=time.monotonic, opener=opener, on_state_change=on_link_change)
-        sink = self.supervisor
+        sink: FrameSink = self.supervisor
+        #: SecOC (config.secoc_key): secured frames out are followed by their authenticator, and
+        #: secured frames in are used only once authenticated (drivers.secoc); a LOCISS board on a
+        #: UART is a point-to-point link and stays outside
+        self.secoc_gate: SecOCGate | None = None
+        self.secoc_signer: SecOCSigner | None = None
+        if config.secoc_key is not None:
+            key = parse_key(config.secoc_key)
+            store = FreshnessStore(config.secoc_freshness_file)
+            self.secoc_signer = SecOCSigner(self.codec.protocol, key, store)
+            sink = SecuredSink(self.supervisor, self.secoc_signer)
+            local = ("LOCISS_ReportA", "LOCISS_ReportB", "LOCISS_Config") if config.locis_uart is not None else ()
+            self.secoc_gate = SecOCGate(self.codec.protocol, key, exclude=local)
         #: the LOCISS board on a UART (config.locis_uart): its frames come in by pumping the port
         self.locis_uart = config.locis_uart is not None
         if self.locis_uart:
@@ -247,6 +260,11 @@ class RobotHardware:
         ``recv`` on the supervised bus; its failures are left for the
         supervisor's next non-blocking receive to find (and reconnect).
         """
+        frames = self._receive(timeout)
+        gate = self.secoc_gate
+        return frames if gate is None or not frames else gate.admit_all(frames)
+
+    def _receive(self, timeout: float) -> list[can.Message]:
         frames = self.supervisor.receive()
         if frames or timeout <= 0:
             return frames

@@ -21,6 +21,7 @@ def robot_configs(
     recording_id: str | None = None,
     log: str | None = None,
     greedy: bool = True,
+    freshness_dir: str | Path | None = None,
 ) -> list:
     """One :class:`locirl_hw.runtime.RobotConfig` per robot, on the simulator's buses.
 
@@ -31,12 +32,14 @@ def robot_configs(
     goal's direction as its motion direction (as the direct runner starts), so
     the first decision sees the same goal sector.  The
     devices do not need the runtime's SYNC in real time, so ``sync_producer`` is
-    off.
+    off.  With SecOC on (``HilOptions.secoc``) each config carries its bus's key and, given
+    ``freshness_dir``, a freshness file there (processes: a restarted daemon goes on from it).
     """
     from locirl_hw.runtime import RobotConfig
 
     out = []
     for i, spec in enumerate(scenario.robots):
+        key = sim.links[i].secoc_key if sim.links else None
         out.append(
             RobotConfig(
                 robot_id=spec.id,
@@ -59,6 +62,12 @@ def robot_configs(
                 recording_id=recording_id,
                 log=log,
                 log_level="error" if log is None else "info",  # info: the final record carries the counters
+                secoc_key=None if key is None else key.hex(),
+                secoc_freshness_file=(
+                    None
+                    if key is None or freshness_dir is None
+                    else str(Path(freshness_dir).resolve() / f"freshness_r{spec.id}.json")
+                ),
             )
         )
     return out
@@ -135,4 +144,10 @@ def config_toml(config) -> str:
     lines.append(f"locis_silent_cycles = {config.locis_silent_cycles}")
     lines.append(f"encoder_stale_s = {_toml_value(config.encoder_stale_s)}")
     lines.append(f"fault_recovery_cycles = {config.fault_recovery_cycles}")
+    if config.secoc_key is not None:
+        lines.append("")
+        lines.append("[secoc]")
+        lines.append(f"key = {_toml_value(config.secoc_key)}")
+        if config.secoc_freshness_file is not None:
+            lines.append(f"freshness_file = {_toml_value(config.secoc_freshness_file)}")
     return "\n".join(lines) + "\n"

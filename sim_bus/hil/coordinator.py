@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import secrets
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -16,6 +17,7 @@ import numpy as np
 
 from drivers.codec import Codec
 from drivers.messages import RuntimeState
+from drivers.secoc import KEY_BYTES
 from locirl_hw import encoding as enc
 from locirl_hw.observation import ChannelReport, Reception
 from locirl_hw.params import SPEED_LEVELS
@@ -101,14 +103,20 @@ class HilSimulator:
         opt = self.options
         iface = "socketcan" if opt.bus == "socketcan" else "virtual"
         rngs = np.random.default_rng(opt.seed + 7919).spawn(self.n)
+        model = opt.base_model.for_command_period(self.params.cycle) if opt.time_mode == "lockstep" else opt.base_model
         try:
             for i, (spec, chan) in enumerate(zip(self.scenario.robots, self._channels)):
                 bus = open_bus(iface, chan)
                 sniffer = None
                 if opt.log_dir is not None:
                     sniffer = open_bus(iface, chan)
-                devices = RobotDevices(bus, self.params, opt.base_model, codec=Codec(self.codec.protocol), rng=rngs[i])
-                link = RobotLink(i, spec.id, chan, bus, sniffer, devices, Codec(self.codec.protocol))
+                # SecOC: one fresh key per robot bus, for its devices, its daemon and this simulator
+                # (the lock-step SYNC master and the operator that sends goals)
+                key = secrets.token_bytes(KEY_BYTES) if opt.secoc else None
+                devices = RobotDevices(
+                    bus, self.params, model, codec=Codec(self.codec.protocol), rng=rngs[i], secoc_key=key
+                )
+                link = RobotLink(i, spec.id, chan, bus, sniffer, devices, Codec(self.codec.protocol), secoc_key=key)
                 if sniffer is not None:
                     assert opt.log_dir is not None  # a sniffer is opened only with a log directory
                     Path(opt.log_dir).mkdir(parents=True, exist_ok=True)

@@ -47,6 +47,7 @@ class ProcessDaemons:
         self.paths = []
         for c in configs:
             p = self.workdir / f"{c.name}.toml"
+            p.touch(mode=0o600)  # a SecOC key is in it: readable by this user only
             p.write_text(config_toml(c))
             self.paths.append(p)
         self.procs: list = []

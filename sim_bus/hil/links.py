@@ -7,9 +7,10 @@ from collections import deque
 import can
 
 from drivers.codec import Codec
-from drivers.endpoint import FrameReceiver
+from drivers.endpoint import FrameReceiver, FrameSink
 from drivers.messages import Heartbeat, RuntimeState
 from drivers.node import GoalSender, SyncProducer
+from drivers.secoc import SecOCSigner, SecuredSink
 from locirl_hw.observation import ChannelReport
 
 from ..emulators import RobotDevices
@@ -43,6 +44,8 @@ class RobotLink:
         sniffer: can.BusABC | None,
         devices: RobotDevices,
         codec: Codec,
+        *,
+        secoc_key: bytes | None = None,
     ) -> None:
         self.index = index
         self.robot_id = robot_id
@@ -50,8 +53,11 @@ class RobotLink:
         self.bus = bus
         self.sniffer = sniffer
         self.devices = devices
-        self.sync = SyncProducer(bus, codec=codec)
-        self.goals = GoalSender(bus, codec=codec)
+        #: the robot bus's SecOC key (None: off); the daemon's config gets it too
+        self.secoc_key = secoc_key
+        sink: FrameSink = bus if secoc_key is None else SecuredSink(bus, SecOCSigner(codec.protocol, secoc_key))
+        self.sync = SyncProducer(sink, codec=codec)
+        self.goals = GoalSender(sink, codec=codec)
         self.hb_rx = FrameReceiver(codec, (_HB_NAME,))
         self.hb_id = codec.protocol.spec(_HB_NAME).frame_id
         self.heartbeat: Heartbeat | None = None

@@ -38,6 +38,9 @@ class HilOptions:
     #: real time: the LOCISS boards' clocks are not in phase: robot i's board sends its window
     #: in tick (i mod 4) of each cycle (False: every board at the cycle boundary)
     spread_locis: bool = True
+    #: SecOC on every robot bus (drivers.secoc): a fresh key per robot, given to its devices, its
+    #: daemon and the simulator's SYNC and goal senders
+    secoc: bool = False
 
     def __post_init__(self) -> None:
         if self.bus not in BUS_KINDS:

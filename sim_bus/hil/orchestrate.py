@@ -89,6 +89,7 @@ def run_hil(
                     recording_id=recording_id,
                     log=str(Path(workdir) / "daemons.log"),
                     greedy=greedy,
+                    freshness_dir=workdir,
                 )
                 configs = _override(configs, config_overrides)
                 daemons: ProcessDaemons | InProcessDaemons = ProcessDaemons(configs, workdir)
@@ -163,6 +164,7 @@ DAEMON_SUMMARY_KEYS = (
     "commands_rejected",
     "command_rejection_stops",
     "state_cycles",
+    "secoc",
 )
 
 

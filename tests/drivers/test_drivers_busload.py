@@ -47,3 +47,15 @@ def test_bench_runs_quick():
     assert out.returncode == 0, out.stderr
     assert "target <= 10 % of 500 kbit/s: met" in out.stdout
     assert "ratio ours/bare" in out.stdout
+
+
+def test_secoc_adds_one_authenticator_per_secured_frame(protocol):
+    from drivers.secoc import SECURED, auth_name
+
+    plain = {m.name: m.frames_per_cycle for m in robot_load(protocol, cycle=0.2)}
+    secured = robot_load(protocol, cycle=0.2, secoc=True)
+    per_cycle = {m.name: m.frames_per_cycle for m in secured}
+    assert all(plain[auth_name(n)] == 0.0 for n in SECURED)
+    assert all(per_cycle[auth_name(n)] == per_cycle[n] > 0 for n in SECURED if protocol.spec(n).period is not None)
+    assert sum(per_cycle.values()) > sum(plain.values())
+    assert total_bits_per_second(secured) / 500_000 <= 0.10

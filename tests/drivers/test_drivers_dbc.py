@@ -39,6 +39,16 @@ EXPECTED_FRAMES = {
     "BASE_Status": (0x283, "BASE", 0.1, True),
     "GOAL_Clear": (0x301, "OPERATOR", None, True),
     "HEARTBEAT_RUNTIME": (0x701, "RUNTIME", 0.2, True),
+    # SecOC authenticators (drivers.secoc): sent right after each frame of their message
+    "SECOC_SYNC": (0x090, "RUNTIME", None, False),
+    "SECOC_LOCISS_ReportA": (0x192, "LOCISS", None, False),
+    "SECOC_BASE_Encoders": (0x193, "BASE", None, False),
+    "SECOC_GOAL_Set": (0x211, "OPERATOR", None, False),
+    "SECOC_LOCISS_Config": (0x212, "RUNTIME", None, False),
+    "SECOC_BASE_WheelCmd": (0x213, "RUNTIME", None, False),
+    "SECOC_LOCISS_ReportB": (0x292, "LOCISS", None, False),
+    "SECOC_BASE_Status": (0x293, "BASE", None, False),
+    "SECOC_GOAL_Clear": (0x311, "OPERATOR", None, False),
 }
 
 
