@@ -93,6 +93,18 @@ def test_the_rule_switches_reach_the_daemons_of_the_can_runner(capsys):
     assert counts[()] > 0 and counts[("--no-shield",)] == 0
 
 
+def test_sim_secoc_authenticates_every_robot_bus(capsys):
+    from locirl_hw.cli import main
+
+    assert main(["sim", "fig10", "--bus", "virtual", "--secoc", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["success"]
+    assert all(d["secoc"]["verified"] > 0 and d["secoc"]["mac_failures"] == 0 for d in summary["daemons"])
+    assert main(["sim", "fig10", "--json"]) == 0  # the direct runner: no bus, no SecOC
+    assert main(["sim", "fig10", "--secoc"]) == 2
+    assert "--secoc need --bus" in capsys.readouterr().err
+
+
 def test_sim_refuses_tables_learned_for_another_robot(tmp_path, capsys):
     from locirl_hw.cli import main
 

@@ -52,6 +52,11 @@ def add_parser(sub: Any) -> None:
     s.add_argument(
         "--telemetry", default="off", metavar="SPEC", help="with --bus: off | save:PATH | connect:URL | spawn (Rerun)"
     )
+    s.add_argument(
+        "--secoc",
+        action="store_true",
+        help="with --bus: authenticated frames (SecOC) on every robot bus, a fresh key per robot",
+    )
     s.set_defaults(func=run)
 
 
@@ -67,8 +72,8 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.bus is not None:
         return run_on_bus(args, scenario)
-    if args.processes or args.time_mode or args.telemetry != "off":
-        raise UsageError("--processes, --time-mode and --telemetry need --bus (the CAN runner)")
+    if args.processes or args.time_mode or args.telemetry != "off" or args.secoc:
+        raise UsageError("--processes, --time-mode, --telemetry and --secoc need --bus (the CAN runner)")
     from sim_bus.runner import run_direct
 
     factory, name = controller_factory(
@@ -93,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 def run_on_bus(args: argparse.Namespace, scenario: Any, out: str | None = None) -> int:
     """``sim --bus ...`` and ``demo``: the scenario through emulated devices, CAN and daemons."""
-    from sim_bus.hil import HilError, run_hil, write_outputs
+    from sim_bus.hil import HilError, HilOptions, run_hil, write_outputs
 
     from ..runtime.config import RobotConfigError
     from ..telemetry import parse_spec
@@ -131,6 +136,7 @@ def run_on_bus(args: argparse.Namespace, scenario: Any, out: str | None = None) 
             log_dir=out,
             greedy=not getattr(args, "roulette", False),
             config_overrides=switches or None,
+            options=HilOptions(secoc=getattr(args, "secoc", False)),
         )
     except (HilError, RobotConfigError) as exc:  # e.g. a table file learned for other parameters
         raise UsageError(str(exc)) from None
