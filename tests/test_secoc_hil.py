@@ -19,9 +19,9 @@ def fig16():
     return load_scenario(resolve_scenario("fig16"))
 
 
-def _forging_run(scenario, secoc: bool, forge) -> dict:
+def _forging_run(scenario, secoc: bool, forge, cycles=(5,)) -> dict:
     """fig16 in lock step with a node on robot 1's bus that sends ``forge(codec, sim)`` frames
-    once, after world cycle 5; returns the summary."""
+    after each world cycle in ``cycles``; returns the summary."""
     rogue: dict = {}
     codec = Codec()
 
@@ -30,7 +30,7 @@ def _forging_run(scenario, secoc: bool, forge) -> dict:
         rogue["bus"] = bus
 
         def on_cycle(sim, res):
-            if sim.metrics.cycles == 5:
+            if sim.metrics.cycles in cycles:
                 for msg in forge(codec, sim):
                     bus.send(msg)
 
@@ -69,3 +69,17 @@ def test_forged_syncs_do_not_move_a_secured_lockstep_clock(fig16):
     assert robot1["sync"]["resyncs"] == 0 and robot1["sync"]["jumps_refused"] == 0
     assert robot1["secoc"]["unauthenticated"] >= 3
     assert math.isclose(secured["sim_time"], _forging_run(fig16, True, lambda c, s: [])["sim_time"])
+
+
+def test_without_secoc_a_forged_sync_sequence_restarts_the_time_base_and_nothing_collides(fig16):
+    """Three consecutive forged SYNCs a cycle look like a restarted producer and are followed:
+    the clock jumps 20 s ahead, and back when the real SYNCs win again.  Data timed by the old
+    clock would look fresh after the jump back: the daemon restarts its drivers instead."""
+
+    def jump(codec, sim):
+        return [codec.encode(Sync(sim.steps + 100 + j, sim.params.cycle)) for j in range(3)]
+
+    plain = _forging_run(fig16, False, jump, cycles=range(20, 35))
+    assert plain["collisions"] == 0
+    robot1 = plain["daemons"][0]
+    assert robot1["sync"]["resyncs"] >= 2 and robot1["sync"]["time_base_restarts"] == robot1["sync"]["resyncs"]

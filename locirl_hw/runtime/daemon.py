@@ -324,6 +324,8 @@ class RobotDaemon:
             raise RobotConfigError(f"{config.source}: secoc: {exc}") from None
         #: SecOC refusals already reported (a rise is logged once per cycle)
         self._secoc_reported = 0
+        #: lock step: how often the SYNC clock followed a new sequence and the drivers restarted
+        self._time_base_restarts = 0
         self._telemetry = telemetry
         self._owns_telemetry = telemetry is None
         # what the robot executes (observation inputs and LOCISS broadcast)
@@ -657,7 +659,8 @@ class RobotDaemon:
                 latest=monitor.step,
                 refused=monitor.jumps_refused,
             )
-        if monitor.resyncs != resyncs_before:
+        resynced = monitor.resyncs != resyncs_before
+        if resynced:
             self._event(logging.WARNING, "sync_resync", step=monitor.step, resyncs=monitor.resyncs)
         if rx is None or rx.record is None or not monitor.last_accepted:
             self.stats.sync_ignored += 1
@@ -675,7 +678,13 @@ class RobotDaemon:
                 note="one control cycle per SYNC regardless",
             )
         t = sync.step * period
-        t_prev = self._step_time if self._step_time is not None else t - period
+        if resynced:
+            # the clock jumped (forward, or back to a sequence it had left): what was received and
+            # timed on the old one would look fresh, or stale, by mistake; forget it
+            self._now = t
+            self._restart_time_base()
+            pending = []
+        t_prev = self._step_time if self._step_time is not None and not resynced else t - period
         t_prev = min(t_prev, t)
         for m, ti in zip(pending, spread_times(pending, t_prev, t)):
             self.hw.handle(m, ti)
@@ -775,6 +784,28 @@ class RobotDaemon:
     def _base_status_ok(hs: HardwareState) -> bool:
         """A valid base status is in (recovery asks for one: it says the wheel count is right)."""
         return hs.base_status is not None and hs.base_status.valid
+
+    def _restart_time_base(self) -> None:
+        """Lock step, the SYNC clock followed a new sequence: the drivers are configured and
+        activated again (new E2E deadlines, no LOCISS window, no encoder baseline), so that no
+        decision is taken on data timed by the old clock; the pose and the goal are kept and the
+        robot stands (SAFE_STOP) until its inputs are verified on the new clock."""
+        if not self.hw.active:
+            return
+        totals = self.hw.e2e_totals()
+        try:
+            for driver in (self.hw.locis, self.hw.base):
+                driver.error("SYNC clock restarted")
+                driver.configure()
+            self.hw.activate()
+        except DriverError as exc:
+            self._event(logging.ERROR, "time_base_restart_failed", error=str(exc))
+            self.lifecycle.transition("fault", f"time base restart failed: {exc}")
+            return
+        self._e2e_carried = _add_counts(self._e2e_carried, totals)
+        self.controller.reset()
+        self._time_base_restarts += 1
+        self._event(logging.WARNING, "time_base_restarted", now=self._now, restarts=self._time_base_restarts)
 
     def _recover(self, now: float) -> HardwareState:
         """Leave FAULT after ``fault_recovery_cycles`` cycles of valid inputs, as ros2_control's
@@ -1181,6 +1212,7 @@ class RobotDaemon:
                 "out_of_order": self.hw.sync.out_of_order,
                 "jumps_refused": self.hw.sync.jumps_refused,
                 "resyncs": self.hw.sync.resyncs,
+                "time_base_restarts": self._time_base_restarts,
             },
             "secoc": None if self.hw.secoc_gate is None else self.hw.secoc_gate.counters.as_dict(),
             "log_write_errors": getattr(self._log_handler, "failed_records", 0),
