@@ -381,6 +381,10 @@ def config_values(valid: bool) -> dict[str, st.SearchStrategy[Any]]:
             else st.lists(numbers(-720.0, 720.0), max_size=5),
             "locis_uart": strings(("/dev/ttyUSB0", "socket://h:1"), ("", "  ")),
             "recording_id": st.text(min_size=1, max_size=8) if valid else st.text(max_size=8),
+            "secoc_key": strings(
+                ("00112233445566778899aabbccddeeff", "0x" + "AB" * 16), ("", "00" * 16, "ab" * 15, "zz")
+            ),
+            "secoc_freshness_file": strings(("fv.json", "/tmp/fv.json"), ("", "~no-such-user/fv")),
         }
     )
 
@@ -394,11 +398,15 @@ GOOD_CONFIG = (Path(__file__).parents[1] / "deploy" / "robot.sample.toml").read_
 @st.composite
 def config_docs(draw: st.DrawFn) -> dict[str, Any]:
     """A robot config: the required keys and some optional ones (top level, [base],
-    [watchdog]) with values near their bounds, then mutated field by field."""
+    [watchdog], [secoc]) with values near their bounds, then mutated field by field."""
     v = CONFIG_VALID
     doc: dict[str, Any] = {"robot_id": draw(v["robot_id"]), "bus": draw(v["bus"])}
     top = [f.name for f in robot_config._FIELDS if f.name in v and f.name not in doc]
+    secoc = {field: key for key, field in robot_config._SECOC_KEYS.items()}  # [secoc] key = ...
     for name in draw(st.lists(st.sampled_from(top), max_size=8, unique=True)):
+        if name in secoc:
+            doc.setdefault("secoc", {})[secoc[name]] = draw(v[name])
+            continue
         where = doc.setdefault("watchdog", {}) if name in robot_config._WATCHDOG else doc
         where[name] = draw(v[name])
     if draw(st.booleans()):
