@@ -293,6 +293,8 @@ class SecOCGate:
         self.auth_of = {aid: fid for aid, fid in ids.auth_of.items() if fid not in skip}
         self.mac = Mac(key)
         self.counters = SecOCCounters()
+        #: the secured message (frame ID) of the latest refusal, None before any
+        self.last_refused: int | None = None
         #: per secured message, the frames waiting for their authenticator, with their arrival
         self._held: dict[int, deque[tuple[can.Message, float]]] = {fid: deque() for fid in self.names}
         self._n_held = 0
@@ -305,10 +307,11 @@ class SecOCGate:
             return 0
         now = self.clock() if now is None else now
         dropped = 0
-        for held in self._held.values():
+        for fid, held in self._held.items():
             while held and now - held[0][1] > HOLD_TIMEOUT:
                 held.popleft()
                 dropped += 1
+                self.last_refused = fid
         self._n_held -= dropped
         self.counters.unauthenticated += dropped
         return dropped
@@ -333,10 +336,12 @@ class SecOCGate:
         c = self.counters
         if len(msg.data) != 8:
             c.malformed += 1
+            self.last_refused = target
             return ()
         fv = _FV.unpack_from(msg.data)[0]
         if fv <= self._last[target]:
             c.stale += 1
+            self.last_refused = target
             return ()
         tag = bytes(msg.data[4:8])
         held = self._held[target]
@@ -352,6 +357,7 @@ class SecOCGate:
                 self._n_held -= i + 1
                 return (frame,)
         c.mac_failures += 1
+        self.last_refused = target
         return ()
 
     def admit_all(self, msgs: Iterable[can.Message]) -> list[can.Message]:

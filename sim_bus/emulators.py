@@ -66,6 +66,11 @@ Omnidirectional base (:class:`BaseEmulator`)
   again; EMCY error reset).  Without that, a forger that stays one counter ahead of the
   runtime has its frames accepted and every frame of the runtime refused as repeated.
 * ``BASE_Status`` every ``status_period`` (100 ms).
+
+SecOC (``secoc_key``, :mod:`drivers.secoc`): both devices sign what they send, and take the
+runtime's secured frames only once authenticated; frames refused so are reported at most once
+per :data:`SECOC_EMCY_INTERVAL` as ``EMCY_BASE`` ``PROTOCOL_ERROR`` (detail = the secured
+message's COB-ID), never as refused commands (which would stop the robot on a forger's say).
 """
 
 from __future__ import annotations
@@ -111,6 +116,8 @@ SEQUENCE_FAULT_LIMIT = 3
 #: accepted commands in a row that end a command fault (one producer again)
 SEQUENCE_CLEAR_RUN = 8
 _SEQUENCE_REJECTS = (E2EResult.REPEATED, E2EResult.WRONG_SEQUENCE)
+#: s between two EMCY reports of frames SecOC refused
+SECOC_EMCY_INTERVAL = 1.0
 
 
 @dataclass(frozen=True)
@@ -391,6 +398,10 @@ class BaseEmulator:
         self._send_emcy(EmcyCode.RPDO_TIMEOUT, ErrorRegister.COMMUNICATION, self._cmd_id)
         return True
 
+    def report_protocol_error(self, frame_id: int) -> None:
+        """EMCY PROTOCOL_ERROR: frames of ``frame_id`` were refused (SecOC: not authenticated)."""
+        self._send_emcy(EmcyCode.PROTOCOL_ERROR, ErrorRegister.COMMUNICATION, frame_id)
+
     def _send_emcy(self, code: int, register: int, detail: int = 0) -> None:
         self._emcy.send(code, register, detail)
         self.counters.emcy_sent += 1
@@ -547,6 +558,8 @@ class RobotDevices:
         #: SecOC (drivers.secoc) with the robot bus's key: the devices sign what they send and take
         #: the runtime's secured frames only once authenticated
         self.secoc_gate: SecOCGate | None = None
+        self._secoc_reported = 0
+        self._secoc_emcy_time = -math.inf
         if secoc_key is not None:
             sink = SecuredSink(sink, SecOCSigner(self.codec.protocol, secoc_key))
             self.secoc_gate = SecOCGate(self.codec.protocol, secoc_key)
@@ -577,6 +590,11 @@ class RobotDevices:
         for frame in gate.admit(msg):
             what = self._handle(frame, now) or what
         gate.expire()
+        rejected = gate.counters.rejected()
+        if rejected > self._secoc_reported and now - self._secoc_emcy_time >= SECOC_EMCY_INTERVAL:
+            # frames sent without the key: say so on the bus (the runtime logs device EMCYs)
+            self.base.report_protocol_error(gate.last_refused or 0)
+            self._secoc_emcy_time, self._secoc_reported = now, rejected
         return what
 
     def _handle(self, msg: can.Message, now: float) -> str | None:

@@ -436,3 +436,45 @@ def test_the_watchdog_follows_a_runtime_that_commands_once_per_cycle():
     model = BaseModel()
     assert model.for_command_period(0.1) is model  # real time: 2.5 x 100 ms is the default
     assert model.for_command_period(0.2).watchdog_timeout == pytest.approx(0.5)  # lock step: one per cycle
+
+
+def test_secured_devices_obey_only_authenticated_commands_and_report_the_rest():
+    from drivers.secoc import HOLD_TIMEOUT, SecOCSigner, SecuredSink
+
+    key = bytes(range(16))
+    chan = f"emu-test-{next(_names)}"
+    dev_bus, host_bus = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
+    codec = Codec()
+    try:
+        devices = RobotDevices(dev_bus, PhysicalParams(), BaseModel(), rng=np.random.default_rng(1), secoc_key=key)
+        clock = [0.0]
+        devices.secoc_gate.clock = lambda: clock[0]
+        runtime = FrameSender(codec, SecuredSink(host_bus, SecOCSigner(codec.protocol, key)))
+        forger = FrameSender(Codec(codec.protocol), host_bus)  # CRC and counters right, no key
+
+        def deliver(now):
+            out = []
+            while (msg := dev_bus.recv(timeout=0)) is not None:
+                out.append(devices.handle(msg, now))
+            return out
+
+        runtime.send(WheelCommand((2.0, 2.0, 2.0)))
+        assert deliver(0.0) == [None, "command"]  # applied once its authenticator came
+        forger.send(WheelCommand((9.0, 9.0, 9.0)))
+        forger.send(WheelCommand((9.0, 9.0, 9.0)))
+        assert deliver(0.05) == [None, None]
+        assert devices.base.target[0] == pytest.approx(2.0)
+        clock[0] = 2 * HOLD_TIMEOUT  # the forged frames' authenticators never come
+        runtime.send(WheelCommand((3.0, 3.0, 3.0)))
+        assert deliver(0.1) == [None, "command"]
+        assert devices.secoc_gate.counters.unauthenticated == 2 and devices.base.target[0] == pytest.approx(3.0)
+        assert devices.counters.commands_rejected == 0  # the forger cannot make the base refuse the runtime
+        emcy = []
+        while (msg := host_bus.recv(timeout=0)) is not None:
+            r = codec.decode(msg)
+            if isinstance(r, Emergency):
+                emcy.append(r)
+        assert [(e.error_code, e.detail) for e in emcy] == [(EmcyCode.PROTOCOL_ERROR, 0x203)]
+    finally:
+        dev_bus.shutdown()
+        host_bus.shutdown()
