@@ -785,6 +785,22 @@ class RobotDaemon:
         """A valid base status is in (recovery asks for one: it says the wheel count is right)."""
         return hs.base_status is not None and hs.base_status.valid
 
+    def _restart_drivers(self, reason: str) -> None:
+        """The drivers made safe, configured (new E2E checkers) and activated again, their E2E
+        counts carried into the lifetime totals, the controller reset; the pose and the goal are
+        kept.  LOCISS first: its configure may fail (a UART that cannot be reopened), and the
+        base then stays active, braking.
+
+        :raises DriverError: a driver cannot be configured or activated.
+        """
+        totals = self.hw.e2e_totals()
+        for driver in (self.hw.locis, self.hw.base):
+            driver.error(reason)
+            driver.configure()
+        self.hw.activate()
+        self._e2e_carried = _add_counts(self._e2e_carried, totals)
+        self.controller.reset()
+
     def _restart_time_base(self) -> None:
         """Lock step, the SYNC clock followed a new sequence: the drivers are configured and
         activated again (new E2E deadlines, no LOCISS window, no encoder baseline), so that no
@@ -792,18 +808,12 @@ class RobotDaemon:
         robot stands (SAFE_STOP) until its inputs are verified on the new clock."""
         if not self.hw.active:
             return
-        totals = self.hw.e2e_totals()
         try:
-            for driver in (self.hw.locis, self.hw.base):
-                driver.error("SYNC clock restarted")
-                driver.configure()
-            self.hw.activate()
+            self._restart_drivers("SYNC clock restarted")
         except DriverError as exc:
             self._event(logging.ERROR, "time_base_restart_failed", error=str(exc))
             self.lifecycle.transition("fault", f"time base restart failed: {exc}")
             return
-        self._e2e_carried = _add_counts(self._e2e_carried, totals)
-        self.controller.reset()
         self._time_base_restarts += 1
         self._event(logging.WARNING, "time_base_restarted", now=self._now, restarts=self._time_base_restarts)
 
@@ -815,14 +825,8 @@ class RobotDaemon:
         until they are) before the robot moves.  Returns the hardware's state afterwards."""
         latched = sorted(f.value for f in self.faults)
         self.lifecycle.transition("reconfigure", f"inputs valid for {self.recovery.streak} cycles")
-        totals = self.hw.e2e_totals()
         try:
-            # LOCISS first: its configure may fail (a UART that cannot be reopened), and the base
-            # then stays active, braking, as in FAULT
-            for driver in (self.hw.locis, self.hw.base):
-                driver.error("reconfigure after FAULT")
-                driver.configure()
-            self.hw.activate()
+            self._restart_drivers("reconfigure after FAULT")
         except DriverError as exc:  # e.g. a UART that cannot be reopened: FAULT again
             self.recovery.failed()
             self._event(logging.ERROR, "recovery_failed", error=str(exc), failures=self.recovery.failures)
@@ -830,8 +834,6 @@ class RobotDaemon:
             if self.hw.base.is_active:
                 self.hw.base.stop(now=now)  # this cycle's zero command; the drivers wait for a restart
             return self.hw.read(now)
-        self._e2e_carried = _add_counts(self._e2e_carried, totals)
-        self.controller.reset()
         self.lifecycle.transition("activate", "recovered")
         self.recovery.recovered()
         self._event(logging.WARNING, "recovered", faults=latched, recoveries=self.recovery.recoveries)
