@@ -58,13 +58,15 @@ Omnidirectional base (:class:`BaseEmulator`)
 * Second producer: a command whose CRC is right but whose alive counter repeats the
   previous one with other content (two senders used one counter), or
   :data:`SEQUENCE_FAULT_LIMIT` counter rejections (repeated or out of sequence) among the
-  last :data:`SEQUENCE_WINDOW` commands with a right CRC (two interleaved counter streams,
-  or a sender whose every frame is refused), is a command fault: the base brakes with
+  last :data:`SEQUENCE_WINDOW` commands with a right CRC or within :data:`SEQUENCE_QUIET`
+  (two interleaved counter streams, a replay, or a sender whose every frame is refused), is a
+  command fault: the base brakes with
   ``quick_stop_decel``, goes ``FAULT`` with ``Fault_CommandE2E`` set, sends ``EMCY_BASE``
   (``E2E_ERROR``, detail = the command's COB-ID) and ignores every command, ``FAULT_RESET``
-  included, until :data:`SEQUENCE_CLEAR_RUN` commands in a row were accepted (one stream
-  again; EMCY error reset).  Without that, a forger that stays one counter ahead of the
-  runtime has its frames accepted and every frame of the runtime refused as repeated.
+  included, until :data:`SEQUENCE_CLEAR_RUN` commands in a row were accepted and none was
+  refused for :data:`SEQUENCE_QUIET` (one stream again; EMCY error reset).  Without that, a
+  forger that stays one counter ahead of the runtime has its frames accepted and every frame
+  of the runtime refused as repeated.
 * ``BASE_Status`` every ``status_period`` (100 ms).
 
 SecOC (``secoc_key``, :mod:`drivers.secoc`): both devices sign what they send, and take the
@@ -110,11 +112,15 @@ TWO_PI = 2.0 * math.pi
 
 #: commands with a right CRC whose counter verdicts the base keeps (two E2E windows)
 SEQUENCE_WINDOW = 8
-#: counter rejections (repeated or out of sequence) among them that make a command fault: a
-#: restarted sender costs one, a duplicated frame one; two interleaved streams cost one in two
+#: counter rejections (repeated or out of sequence) among them, or within SEQUENCE_QUIET, that
+#: make a command fault: a restarted sender costs one, a duplicated frame one; two interleaved
+#: streams cost one in two, a replay of recorded commands one per frame of the runtime
 SEQUENCE_FAULT_LIMIT = 3
-#: accepted commands in a row that end a command fault (one producer again)
+#: accepted commands in a row that end a command fault (one producer again) ...
 SEQUENCE_CLEAR_RUN = 8
+#: ... with no counter refused for this long (s): a replay of recorded commands has runs of
+#: consecutive counters too, and would otherwise clear the fault between two refusals
+SEQUENCE_QUIET = 1.0
 _SEQUENCE_REJECTS = (E2EResult.REPEATED, E2EResult.WRONG_SEQUENCE)
 #: s between two EMCY reports of frames SecOC refused
 SECOC_EMCY_INTERVAL = 1.0
@@ -274,6 +280,9 @@ class BaseEmulator:
         #: counter verdicts of the last commands with a right CRC, and the accepted run length
         self._sequence: deque[bool] = deque(maxlen=SEQUENCE_WINDOW)
         self._accepted_run = 0
+        self._last_refusal = -math.inf
+        #: times of the counter refusals in the last SEQUENCE_QUIET seconds
+        self._refusals: deque[float] = deque()
         self._last_data: bytes | None = None
         #: (time, event) of state changes, for tests and the report
         self.events: list[tuple[float, str]] = []
@@ -294,8 +303,13 @@ class BaseEmulator:
             # right CRC, refused counter: a repeat with other content is a second sender
             self._sequence.append(True)
             self._accepted_run = 0
+            self._last_refusal = now
+            refusals = self._refusals
+            refusals.append(now)
+            while now - refusals[0] > SEQUENCE_QUIET:
+                refusals.popleft()
             forged = rx.result is E2EResult.REPEATED and self._last_data is not None and data != self._last_data
-            if forged or sum(self._sequence) >= SEQUENCE_FAULT_LIMIT:
+            if forged or sum(self._sequence) >= SEQUENCE_FAULT_LIMIT or len(refusals) >= SEQUENCE_FAULT_LIMIT:
                 self._enter_command_fault(now)
         elif rx.result is E2EResult.OK:
             self._sequence.append(False)
@@ -307,7 +321,7 @@ class BaseEmulator:
                 self.faults |= BaseFault.COMMAND_E2E
             return False
         if self.command_fault:
-            if self._accepted_run < SEQUENCE_CLEAR_RUN:
+            if self._accepted_run < SEQUENCE_CLEAR_RUN or now - self._last_refusal < SEQUENCE_QUIET:
                 self.counters.commands_ignored += 1
                 return False
             self._leave_command_fault(now)

@@ -220,7 +220,7 @@ def test_a_second_producer_one_counter_ahead_is_a_command_fault_until_one_stream
     """A forger reads each runtime command and sends its own with the next alive counter: the
     runtime's next frame repeats that counter with other content.  The base brakes, reports it
     and ignores every command (FAULT_RESET included) until one stream is left."""
-    from sim_bus.emulators import SEQUENCE_CLEAR_RUN
+    from sim_bus.emulators import SEQUENCE_CLEAR_RUN, SEQUENCE_QUIET
 
     base = wire.devices.base
     layout = wire.codec.protocol.spec("BASE_WheelCmd").layout
@@ -255,13 +255,17 @@ def test_a_second_producer_one_counter_ahead_is_a_command_fault_until_one_stream
         assert wire.deliver(t) == [None, None]
         t += 0.1
     assert base.command_fault and not base.target.any() and base.counters.command_faults == 1
-    # the forger stops: the runtime's frames alone, SEQUENCE_CLEAR_RUN in a row end the fault
-    results = []
-    for _ in range(SEQUENCE_CLEAR_RUN):
+    # the forger stops: the runtime's frames alone, SEQUENCE_CLEAR_RUN in a row and none refused
+    # for SEQUENCE_QUIET end the fault
+    results: list = []
+    while not results or results[-1] is None:
         runtime.send(WheelCommand((4.0, 4.0, 4.0)))
         results += wire.deliver(t)
         t += 0.1
-    assert results == [None] * (SEQUENCE_CLEAR_RUN - 1) + ["command"]
+    n = len(results)
+    assert results == [None] * (n - 1) + ["command"]
+    assert n >= SEQUENCE_CLEAR_RUN and n * 0.1 >= SEQUENCE_QUIET - 1e-9
+    assert n <= max(SEQUENCE_CLEAR_RUN, SEQUENCE_QUIET / 0.1) + 1
     assert not base.command_fault and base.state is BaseState.ENABLED
     assert not base.faults & BaseFault.COMMAND_E2E and base.target[0] == pytest.approx(4.0)
     assert _emcys(wire) == [EmcyCode.ERROR_RESET]
@@ -478,3 +482,26 @@ def test_secured_devices_obey_only_authenticated_commands_and_report_the_rest():
     finally:
         dev_bus.shutdown()
         host_bus.shutdown()
+
+
+def test_a_replay_of_recorded_commands_keeps_the_command_fault(wire):
+    """A replay has runs of consecutive counters: more than SEQUENCE_CLEAR_RUN of them between
+    two of the runtime's frames.  The fault stays while the runtime's frames are refused."""
+    base = wire.devices.base
+    old = FrameSender(Codec(wire.codec.protocol), wire.host_bus)  # the runtime before a restart
+    recorded = [old.frame(WheelCommand((9.0, 9.0, 9.0))) for _ in range(12)]  # its frames, recorded
+    t = 0.0
+    for _ in range(6):
+        wire.host.send(WheelCommand((4.0, 4.0, 4.0)))
+        wire.deliver(t)
+        t += 0.1
+    for k in range(20):  # two seconds of replay, the runtime's frame after each run
+        for msg in recorded:
+            wire.host_bus.send(msg)
+        wire.host.send(WheelCommand((0.0, 0.0, 0.0), WheelMode.BRAKE))
+        wire.deliver(t)
+        t += 0.1
+        # the first run passes (one refusal in it, one for the runtime's frame after it); the
+        # third refusal within a second is a command fault, which holds while the replay goes on
+        assert k < 1 or (base.command_fault and not base.target.any()), k
+    assert base.counters.command_faults == 1
