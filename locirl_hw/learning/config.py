@@ -70,6 +70,11 @@ class TrainConfig:
     #: deadlock costs nothing otherwise; unlike a cost per cycle it does not cancel out against
     #: the reinforcement comparison's mean (0: off)
     stop_cost: float = 0.0
+    #: with ``shield``: the training shield judges standing robots by their ranged places, as
+    #: deployed (the ranging of :mod:`locirl_hw.controllers.ranging`, fed each cycle; a lossy
+    #: ring's held receptions too); False: by their sectors alone, so every brisk move into a
+    #: standing robot's sector is replaced however far that robot is
+    shield_ranging: bool = False
     #: the deployed shield's sidestep, in ``shield`` training and in every validation (as deployed)
     sidestep: bool = True
     #: wall following (:mod:`locirl_hw.controllers.wall_follow`) in every validation (as deployed)
@@ -84,8 +89,13 @@ class TrainConfig:
     compiled: bool = True
 
     def training_rules(self) -> DeploymentRules:
-        """The rules the explored layer learns behind: the shield alone with ``shield``, else none."""
-        return DeploymentRules.tables_only().replace(shield=self.shield, sidestep=self.shield and self.sidestep)
+        """The rules the explored layer learns behind: the shield alone with ``shield`` (ranging
+        with ``shield_ranging``), else none."""
+        return DeploymentRules.tables_only().replace(
+            shield=self.shield,
+            sidestep=self.shield and self.sidestep,
+            ranging=self.shield and self.shield_ranging,
+        )
 
     def validation_rules(self) -> DeploymentRules:
         """The rules of every validation: as deployed, with this config's sidestep and wall following."""

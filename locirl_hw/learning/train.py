@@ -26,7 +26,8 @@ never go below 0.  That is the paper's rule; on top of it, each a
   ``candidates`` (several runs per layer, the best on held-out episodes of the layer's
   curriculum kept), ``polish`` (a greedy last phase), ``checkpoints`` (keep the best
   validated snapshot within a run), ``stall_cycles`` (standing too long disables like a
-  collision), ``shield`` (train behind the deployed shield);
+  collision), ``shield`` (train behind the deployed shield; ``shield_ranging``: the
+  shield with the deployed ranging of standing robots, else by sectors alone);
 * optional, off by default (added to make the tables avoid on their own, without the
   deployment rules): ``override_penalty`` (with ``shield``: a choice the shield replaced
   loses score; with ``shield_critic`` the shield only judges and the tables' choice is
@@ -52,9 +53,12 @@ from typing import Protocol
 
 import numpy as np
 
-from sim_bus.rollout import decision_inputs, greedy_rollout
+from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, ring_view
 
 from .. import encoding as enc
+from ..controllers.ranging import RangingState
+from ..controllers.shield import held_receptions
+from ..observation import Reception, sensor_objects_batch
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
 from ..tables import policy_kernels
@@ -508,13 +512,28 @@ def train_layer(
     avg_from = int(steps * (1.0 - cfg.average)) if cfg.average > 0 else steps + 1
     avg_sum = None
     avg_n = 0
+    # the shield's ranging, as deployed (sim_bus.rollout.greedy_rollout): the tracks of every
+    # robot and last cycle's receptions (held on a ring that loses frames)
+    ranging = RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if policy.rules.ranging else None
+    prev: tuple[np.ndarray, ...] | None = None
 
     def general(tick: int) -> tuple[int, int, int]:
         """The cycle from sensing to the recorded slot, every option (numpy or compiled)."""
+        nonlocal prev
         sensing = world.sense()
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
-        fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=compiled), rng)
+        if ranging is None:
+            fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=compiled), rng)
+        else:  # the shield judges as deployed: ranged standing robots, held receptions
+            now = (sensing.kind, sensing.sender, sensing.code, sensing.speed)
+            held = now if prev is None or phys.ir_loss <= 0 else held_receptions(*now, *prev)
+            prev = now
+            polar = goal_polar(world, idx)
+            view = ring_view(world, sensing, idx, ranging, deciding, held, polar)
+            shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
+            inputs = decision_inputs(world, sensing, idx, polar, compiled)
+            fwd = policy.forward(*inputs, rng, None, view, shield_objs)
         executed = fwd.behaviour
         if cfg.shield_critic and fwd.tables is not None:
             executed = fwd.tables  # the shield judged, the tables' choice is made
@@ -660,6 +679,10 @@ def train_layer(
                 write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
             world.note_written(np.flatnonzero(done))
             world.reset_contacts(done)
+            if ranging is not None:  # a new episode: the robots' tracks and held receptions go
+                ranging.reset(np.repeat(done, cur.n_robots))
+                if prev is not None:
+                    prev[0][done] = Reception.NONE
             cycles[done] = 0
             still[done] = 0
             p_rows[:, done] = -1
