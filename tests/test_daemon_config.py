@@ -276,6 +276,26 @@ def test_tables_learned_behind_the_shield_are_refused_by_a_config_without_it(tmp
     on = write(tmp_path, MINIMAL + f'tables = "{t}"\n', "on.toml")
     assert build_controller(load_config(on)).name == "layered"
     assert build_controller(load_config(write(tmp_path, MINIMAL + "shield = false\n", "d.toml"))).name == "layered"
+    # learned behind a shield that ranged: a config without the ranging is refused too
+    ranged = save_tables(
+        tmp_path / "ranged.lcrt",
+        ScoreTables.fresh(),
+        TableMeta(
+            physical=PhysicalParams().to_dict(),
+            learning={},
+            seed=0,
+            steps_per_layer=[1, 1, 1, 1],
+            trainer={"config": {"shield": True, "shield_ranging": True}},
+        ),
+    )
+    no_ranging = write(tmp_path, MINIMAL + f'tables = "{ranged}"\nranging = false\n', "nr.toml")
+    with pytest.raises(
+        RobotConfigError, match=r"learned behind the ranging \(trainer option shield_ranging\).*set ranging = true"
+    ):
+        build_controller(load_config(no_ranging))
+    assert (
+        build_controller(load_config(write(tmp_path, MINIMAL + f'tables = "{ranged}"\n', "r.toml"))).name == "layered"
+    )
 
 
 KEY_HEX = "00112233445566778899aabbccddeeff"

@@ -131,6 +131,11 @@ def add_parser(sub: Any) -> None:
         help="with --shield: the shield only judges (for --override-penalty); the tables' own choice is executed",
     )
     t.add_argument(
+        "--shield-ranging",
+        action="store_true",
+        help="with --shield: the training shield ranges standing robots as deployed (else by sectors alone)",
+    )
+    t.add_argument(
         "--clearance",
         type=float,
         default=d.clearance,
@@ -183,8 +188,10 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if not 0.0 <= value < float("inf"):
             raise UsageError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}")
-    if (args.override_penalty > 0 or args.shield_critic) and not args.shield:
-        raise UsageError("--override-penalty and --shield-critic train behind the shield: add --shield")
+    if (args.override_penalty > 0 or args.shield_critic or args.shield_ranging) and not args.shield:
+        raise UsageError(
+            "--override-penalty, --shield-critic and --shield-ranging train behind the shield: add --shield"
+        )
     for name in ("baseline_rate", "epsilon", "polish", "average"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
@@ -208,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
         shield=args.shield,
         override_penalty=args.override_penalty,
         shield_critic=args.shield_critic,
+        shield_ranging=args.shield_ranging,
         clearance=args.clearance,
         clearance_penalty=args.clearance_penalty,
         stop_cost=args.stop_cost,

@@ -192,7 +192,8 @@ def build_controller(config: RobotConfig) -> Controller:
     missing = sorted(r for r in learned_behind(read_header(path)[0]) if not getattr(rules, r))
     if missing:
         raise RobotConfigError(
-            f"{config.source}: tables: {path}: learned behind the {missing[0]} (trainer option {missing[0]}), "
+            f"{config.source}: tables: {path}: learned behind the {missing[0]} "
+            f"(trainer option {_TRAINER_OPTION.get(missing[0], missing[0])}), "
             f"which this config turns off; set {missing[0]} = true or use tables learned without it"
         )
     return LayeredController(
@@ -1221,6 +1222,10 @@ class RobotDaemon:
             "link": self.hw.link_counters(),
             "unrouted": {f"0x{k:03X}" if k >= 0 else "non_std": v for k, v in self.hw.router.unrouted.items()},
         }
+
+
+#: the trainer option that put a deployment rule into the tables' training
+_TRAINER_OPTION = {"ranging": "shield_ranging"}
 
 
 #: the E2E results that are not OK (``lost`` counts frames missing between two OK results)

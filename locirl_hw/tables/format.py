@@ -220,12 +220,14 @@ def load_tables(
 
 def learned_behind(header: dict[str, Any]) -> frozenset[str]:
     """The deployment rules a table file's tables were learned behind (its trainer options):
-    tables that learned with the shield deciding what is executed rely on it being there."""
+    tables that learned with the shield deciding what is executed rely on it being there, and
+    on its ranging if it ranged in training."""
     trainer = header.get("trainer")
     config = trainer.get("config") if isinstance(trainer, dict) else None
-    if isinstance(config, dict) and config.get("shield") is True:
-        return frozenset({"shield"})
-    return frozenset()
+    if not isinstance(config, dict) or config.get("shield") is not True:
+        return frozenset()
+    # a shield that ranged standing robots in training must range them deployed too
+    return frozenset({"shield", "ranging"} if config.get("shield_ranging") is True else {"shield"})
 
 
 def table_info(path: str | Path) -> dict[str, Any]:
