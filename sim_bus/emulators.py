@@ -35,9 +35,10 @@ Omnidirectional base (:class:`BaseEmulator`)
   ``Fault_CommandE2E`` from a refused frame in an INVALID stream until an OK frame in a
   VALID one).  Every OK frame feeds the
   watchdog.  ``VELOCITY`` sets the wheel targets (clipped to the wheel speed
-  limit ``params.max_wheel_speed / wheel_radius``), ``BRAKE`` and
-  ``FAULT_RESET`` hold zero (the latter clears latched faults), ``DISABLE``
-  lets the wheels run down.
+  limit ``params.max_wheel_speed / wheel_radius``), ``BRAKE`` stops at the
+  quick-stop deceleration and holds zero (the runtime brakes only when it must not drive:
+  unverified or stale data, a fault, deactivation; its ordinary stop is ``VELOCITY`` 0),
+  ``FAULT_RESET`` holds zero and clears latched faults, ``DISABLE`` lets the wheels run down.
 * Wheel speeds follow their targets (all wheels together, so the body twist ramps
   along a straight line) with the acceleration limit
   :attr:`BaseModel.max_wheel_accel` (``None``: they follow at once, an ideal
@@ -377,6 +378,8 @@ class BaseEmulator:
         else:  # BRAKE, FAULT_RESET: hold zero
             if mode == WheelMode.FAULT_RESET:
                 self.faults = BaseFault.NONE
+            else:
+                self.quick_stop = True  # cleared by the next VELOCITY command
             if self.state != BaseState.WATCHDOG_STOP:
                 self.state = BaseState.ENABLED
             self.target = np.zeros(self.n_wheels)

@@ -505,3 +505,19 @@ def test_a_replay_of_recorded_commands_keeps_the_command_fault(wire):
         # third refusal within a second is a command fault, which holds while the replay goes on
         assert k < 1 or (base.command_fault and not base.target.any()), k
     assert base.counters.command_faults == 1
+
+
+@pytest.mark.parametrize("mode", [WheelMode.VELOCITY, WheelMode.BRAKE])
+def test_brake_stops_at_the_quick_stop_deceleration_and_velocity_zero_ramps(wire, mode):
+    base, model = wire.devices.base, BaseModel()
+    t = 0.0
+    while base.speed[0] < 10.0 - 1e-9:  # up to 10 rad/s at the acceleration limit
+        wire.host.send(WheelCommand((10.0, 10.0, 10.0)))
+        wire.deliver(t)
+        _tick(base, t)
+        t = round(t + 0.05, 10)
+    wire.host.send(WheelCommand((0.0, 0.0, 0.0), mode))
+    wire.deliver(t)
+    _tick(base, t)
+    decel = model.quick_stop_decel if mode is WheelMode.BRAKE else model.max_wheel_accel
+    assert base.speed[0] == pytest.approx(max(0.0, 10.0 - decel * 0.05))
