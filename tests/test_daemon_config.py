@@ -259,17 +259,11 @@ def test_tables_learned_behind_the_shield_are_refused_by_a_config_without_it(tmp
     from locirl_hw.tables.format import TableMeta, save_tables
     from locirl_hw.tables.scores import ScoreTables
 
-    t = save_tables(
-        tmp_path / "behind.lcrt",
-        ScoreTables.fresh(),
-        TableMeta(
-            physical=PhysicalParams().to_dict(),
-            learning={},
-            seed=0,
-            steps_per_layer=[1, 1, 1, 1],
-            trainer={"config": {"shield": True}},
-        ),
-    )
+    def learned(name: str, config: dict) -> Path:
+        meta = TableMeta(PhysicalParams().to_dict(), {}, 0, [1, 1, 1, 1], trainer={"config": config})
+        return save_tables(tmp_path / name, ScoreTables.fresh(), meta)
+
+    t = learned("behind.lcrt", {"shield": True})
     off = write(tmp_path, MINIMAL + f'tables = "{t}"\nshield = false\n', "off.toml")
     with pytest.raises(RobotConfigError, match=r"tables: .*learned behind the shield.*set shield = true"):
         build_controller(load_config(off))
@@ -277,17 +271,7 @@ def test_tables_learned_behind_the_shield_are_refused_by_a_config_without_it(tmp
     assert build_controller(load_config(on)).name == "layered"
     assert build_controller(load_config(write(tmp_path, MINIMAL + "shield = false\n", "d.toml"))).name == "layered"
     # learned behind a shield that ranged: a config without the ranging is refused too
-    ranged = save_tables(
-        tmp_path / "ranged.lcrt",
-        ScoreTables.fresh(),
-        TableMeta(
-            physical=PhysicalParams().to_dict(),
-            learning={},
-            seed=0,
-            steps_per_layer=[1, 1, 1, 1],
-            trainer={"config": {"shield": True, "shield_ranging": True}},
-        ),
-    )
+    ranged = learned("ranged.lcrt", {"shield": True, "shield_ranging": True})
     no_ranging = write(tmp_path, MINIMAL + f'tables = "{ranged}"\nranging = false\n', "nr.toml")
     with pytest.raises(
         RobotConfigError, match=r"learned behind the ranging \(trainer option shield_ranging\).*set ranging = true"
