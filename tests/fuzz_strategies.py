@@ -164,7 +164,9 @@ def typo(word: str) -> st.SearchStrategy[str]:
 
     def spoil(args: tuple[int, int, str]) -> str:
         how, i, c = args
-        i %= max(len(word), 1)
+        if not word:  # an empty key (an earlier mutation's): a letter is all there is to add
+            return c
+        i %= len(word)
         if how == 0:
             return word[:i] + word[i + 1 :]
         if how == 1:

@@ -34,6 +34,7 @@ from fuzz_strategies import (
     numbers,
     table_files,
     toml_document,
+    typo,
     wrong_values,
 )
 from hypothesis import HealthCheck, event, example, given, settings
@@ -464,3 +465,11 @@ def test_robot_configs_campaign(data: bytes) -> None:
 def test_the_sample_config_is_accepted() -> None:
     """The config campaign starts from a file the loader accepts."""
     assert load_config(fed(GOOD_CONFIG, "good.toml")).robot_id == 1
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.sampled_from(("", "x", "key", "freshness_file")).flatmap(lambda w: st.tuples(st.just(w), typo(w))))
+def test_a_typo_of_any_key_is_a_string(pair: tuple[str, str]) -> None:
+    """The mutator misspells every key it meets, an empty one (an earlier mutation's) too."""
+    word, spelt = pair
+    assert isinstance(spelt, str) and (spelt or word)
