@@ -146,6 +146,14 @@ def add_parser(sub: Any) -> None:
         "--stop-cost", type=float, default=d.stop_cost, help="E of a stop made short of the goal loses this (0: off)"
     )
     t.add_argument(
+        "--parked",
+        type=float,
+        default=d.parked,
+        metavar="SHARE",
+        help="share of layer 3-4 episodes in which some robots stand at their goals, "
+        "already arrived, in the others' way (0: the curriculum as shipped)",
+    )
+    t.add_argument(
         "--robot-credit",
         choices=("own", "total"),
         default=d.robot_credit,
@@ -192,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             "--override-penalty, --shield-critic and --shield-ranging train behind the shield: add --shield"
         )
-    for name in ("baseline_rate", "epsilon", "polish", "average"):
+    for name in ("baseline_rate", "epsilon", "polish", "average", "parked"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
     physical = physical_overrides(args.param)
@@ -219,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         clearance=args.clearance,
         clearance_penalty=args.clearance_penalty,
         stop_cost=args.stop_cost,
+        parked=args.parked,
         restarts=args.restarts,
         sidestep=not args.no_sidestep,
         wall_follow=not args.no_wall_follow,

@@ -3,10 +3,11 @@ paper's learning rule back (see :mod:`locirl_hw.learning.train`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
 from ..params import LearningParams, PhysicalParams
 from ..pipeline.config import DeploymentRules
+from .curriculum import CURRICULA, LayerCurriculum
 
 #: default learning steps per layer (the paper used 1000 each)
 DEFAULT_STEPS = (200_000, 3_000_000, 6_000_000, 6_000_000)
@@ -75,6 +76,10 @@ class TrainConfig:
     #: ring's held receptions too); False: by their sectors alone, so every brisk move into a
     #: standing robot's sector is replaced however far that robot is
     shield_ranging: bool = False
+    #: layers 3-4: share of episodes in which 1 to about n/3 of the robots stand at their goals
+    #: from the start, already arrived, those goals in the others' way
+    #: (:attr:`~locirl_hw.learning.curriculum.LayerCurriculum.parked`; 0: the curriculum as shipped)
+    parked: float = 0.0
     #: the deployed shield's sidestep, in ``shield`` training and in every validation (as deployed)
     sidestep: bool = True
     #: wall following (:mod:`locirl_hw.controllers.wall_follow`) in every validation (as deployed)
@@ -100,6 +105,13 @@ class TrainConfig:
     def validation_rules(self) -> DeploymentRules:
         """The rules of every validation: as deployed, with this config's sidestep and wall following."""
         return DeploymentRules(sidestep=self.sidestep, wall_follow=self.wall_follow)
+
+    def curriculum(self, layer: int) -> LayerCurriculum:
+        """Layer ``layer``'s curriculum with this config's options (:data:`CURRICULA` when neutral)."""
+        cur = CURRICULA[layer]
+        if self.parked > 0 and cur.layer >= 2:
+            cur = replace(cur, parked=self.parked)
+        return cur
 
     def options(self) -> dict:
         """The trainer's own options (everything but the physical and learning parameters, and

@@ -5,7 +5,9 @@ robot on a conflicting course or one obstacle (disc or wall) near the path.
 Layer 3: several objects per sensor group (3-4 robots converging on one area,
 sometimes an obstacle).  Layer 4: several objects all around (4-8 robots crossing,
 with walls and obstacles).  ``LayerCurriculum.scatter`` (off by default; tried, not
-better) scatters the robots of layers 3-4 over a square instead.
+better) scatters the robots of layers 3-4 over a square instead.  ``LayerCurriculum.parked``
+(off by default) has some robots of layers 3-4 stand at their goals from the start, as
+arrived robots do, in the others' way.
 
 Each sampler writes one fresh episode into world ``w`` of a batch; nothing is
 taken from the shipped scenario files, so the tables generalise instead of
@@ -36,6 +38,10 @@ class LayerCurriculum:
     scatter: float = 0.0
     #: side range (m) of that square; None: 2.5-4 m for layer 3, 3-6 m for layer 4
     scatter_side: tuple[float, float] | None = None
+    #: layers 3-4: share of episodes in which 1 to about n/3 of the robots have already arrived
+    #: (standing at their goals, marked reached), those goals in the others' way: on another
+    #: robot's path or 0.5-1.2 m from its goal (:func:`_park_robots`)
+    parked: float = 0.0
 
 
 CURRICULA = (
@@ -188,8 +194,67 @@ def _scatter_robots(
     return [np.array(p) for p in starts], [np.array(p) for p in goals]
 
 
+def _park_robots(
+    rng: np.random.Generator,
+    starts: list,
+    goals: list,
+    walls: list,
+    obstacles: list,
+    radius: float,
+    tries: int = 40,
+) -> tuple[list, list, dict[int, float]]:
+    """Turn the last 1 to about n/3 of the placed robots into robots that have already arrived.
+
+    Each one's start and goal become one point in another robot's way: on its straight path
+    (25-90 % along it, up to 0.35 m to the side) or 0.5-1.2 m from its goal, at least
+    ``2 radius + 0.1`` from every other start and goal and clear of walls and discs. A robot
+    that finds no such point in ``tries`` is left out. Returns the starts, the goals and, per
+    arrived robot (by index), the world-frame bearing of its last move, which its LOCISS code
+    reports as an arrived robot's does (its motion direction is kept when it stops)."""
+    n = len(starts)
+    if n < 2:
+        return starts, goals, {}
+    k = int(rng.integers(1, max(1, round(n / 3)) + 1))
+    m = n - k
+    moving_s = [(float(p[0]), float(p[1])) for p in starts[:m]]
+    moving_g = [(float(p[0]), float(p[1])) for p in goals[:m]]
+    taken = moving_s + moving_g
+    apart = 2 * radius + 0.1
+    margin = radius + 0.15
+    walls_f, obstacles_f = _static_floats(walls, obstacles)
+    points: list[tuple[float, float]] = []
+    bearings: list[float] = []
+    for _ in range(k):
+        for _ in range(tries):
+            j = int(rng.integers(0, m))
+            (sx, sy), (gx, gy) = moving_s[j], moving_g[j]
+            if rng.random() < 0.5:  # on the path
+                f = float(rng.uniform(0.25, 0.9))
+                side = float(rng.uniform(-0.35, 0.35))
+                a = math.atan2(gy - sy, gx - sx) + math.pi / 2
+                p = (sx + f * (gx - sx) + side * math.cos(a), sy + f * (gy - sy) + side * math.sin(a))
+            else:  # beside the goal
+                d = float(rng.uniform(0.5, 1.2))
+                a = float(rng.uniform(0, 2 * math.pi))
+                p = (gx + d * math.cos(a), gy + d * math.sin(a))
+            if any(_shorter(p[0] - o[0], p[1] - o[1], apart) for o in taken):
+                continue
+            if not _clear_of_static(p, walls_f, obstacles_f, margin):
+                continue
+            taken.append(p)
+            points.append(p)
+            bearings.append(float(rng.uniform(-math.pi, math.pi)))
+            break
+    starts = list(starts[:m]) + [np.array(p) for p in points]
+    goals = list(goals[:m]) + [np.array(p) for p in points]
+    return starts, goals, {m + q: b for q, b in enumerate(bearings)}
+
+
 def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float):
-    """(starts, goals, headings, walls, obstacles) of one random episode of layer ``cur``."""
+    """(starts, goals, headings, walls, obstacles, parked) of one random episode of layer ``cur``.
+
+    ``parked`` maps the robots that have already arrived (``cur.parked``; start = goal) to the
+    world-frame bearing of their last move; empty otherwise."""
     walls: list[tuple[np.ndarray, np.ndarray]] = []
     obstacles: list[tuple[np.ndarray, float]] = []
     centre = rng.uniform(-2.0, 2.0, 2)
@@ -199,6 +264,7 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
     c: Any
     starts: list[Any]
     goals: list[Any]
+    parked: dict[int, float] = {}
     if cur.layer == 0:
         s = centre
         g = s + rng.uniform(0.5, 4.0) * _unit(rng.uniform(0, 2 * math.pi))
@@ -281,13 +347,19 @@ def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float
         else:
             spread = (0.8, 2.0) if cur.layer == 2 else (1.0, 2.6)
             starts, goals = _place_robots(rng, n, centre, walls, obstacles, radius, spread)
+        if cur.parked > 0 and rng.random() < cur.parked:  # no draw when off: streams stay as shipped
+            starts, goals, parked = _park_robots(rng, starts, goals, walls, obstacles, radius)
     headings = [0.0 if rng.random() < 0.5 else float(rng.uniform(-math.pi, math.pi)) for _ in starts]
-    return starts, goals, headings, walls, obstacles
+    return starts, goals, headings, walls, obstacles, parked
 
 
 def write_episode(world, w: int, episode, rng: np.random.Generator, random_motion: bool) -> None:
-    """Write one sampled episode into world ``w`` (padding robots, walls, obstacles off)."""
-    starts, goals, headings, walls, obstacles = episode
+    """Write one sampled episode into world ``w`` (padding robots, walls, obstacles off).
+
+    A parked robot (:func:`sample_episode`) is written as an arrived robot is left by the world
+    model: reached, speed 0, its motion direction that of its last move, still active (sensed,
+    sensing, transmitting, an obstacle to the others)."""
+    starts, goals, headings, walls, obstacles, parked = episode
     n = len(starts)
     R = world.n_robots
     world.active[w] = False
@@ -314,6 +386,10 @@ def write_episode(world, w: int, episode, rng: np.random.Generator, random_motio
             enc.sector_of_angle(math.atan2(goal[i, 1] - pos[i, 1], goal[i, 0] - pos[i, 0]) - headings[i])
             for i in range(n)
         ]
+    for i, bearing in parked.items():
+        world.reached[w, i] = True
+        world.speed[w, i] = 0
+        world.motion_dir[w, i] = enc.sector_of_angle(bearing - headings[i])
     world.wall_mask[w] = False
     for k, (a, b) in enumerate(walls):
         world.walls[w, k, 0] = a

@@ -32,7 +32,9 @@ never go below 0.  That is the paper's rule; on top of it, each a
   deployment rules): ``override_penalty`` (with ``shield``: a choice the shield replaced
   loses score; with ``shield_critic`` the shield only judges and the tables' choice is
   made), ``clearance`` / ``clearance_penalty`` (E loses score for coming nearer than
-  a clearance to another robot), ``stop_cost`` (a stop short of the goal costs E);
+  a clearance to another robot), ``stop_cost`` (a stop short of the goal costs E),
+  ``parked`` (some episodes of layers 3-4 start with robots already arrived, standing in
+  the others' way);
 * ``restarts``: whole runs with other seeds, the best on held-out scattered crowds kept
   (the seed matters more than any option above).
 
@@ -742,7 +744,7 @@ def train(
     visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
     rng = np.random.default_rng(cfg.seed)  # one stream through all layers when there is one run each
     for layer in cfg.layers:
-        cur = CURRICULA[layer]
+        cur = cfg.curriculum(layer)
         n_cand = max(1, cfg.candidates) if layer > 0 else 1
         if n_cand == 1:
             all_stats.append(train_layer(tables, cur, cfg.steps_per_layer[layer], cfg, rng, progress, baseline, visits))
