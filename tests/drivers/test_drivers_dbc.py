@@ -121,8 +121,10 @@ def test_physical_signals_have_units(protocol: Protocol):
 
 
 def test_watchdog_is_documented(protocol: Protocol):
+    from sim_bus.emulators import BaseModel  # the emulated base keeps what the DBC says
+
     comment = protocol.spec("BASE_WheelCmd").comment
-    assert "500 ms" in comment and "watchdog" in comment
+    assert f"{round(BaseModel().watchdog_timeout * 1000)} ms" in comment and "watchdog" in comment
 
 
 @pytest.mark.parametrize(
