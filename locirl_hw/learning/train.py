@@ -64,7 +64,7 @@ from ..observation import Reception, sensor_objects_batch
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
 from ..tables import policy_kernels
-from ..tables.policy import BatchPolicy
+from ..tables.policy import BatchPolicy, explore_draws
 from ..tables.scores import FINAL_OFFSET, GROUP_OFFSET, LAYERS, SINGLE_OFFSET, ScoreTables
 from .config import TrainConfig
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
@@ -174,31 +174,6 @@ def explore_sizes(layer: int, counts: np.ndarray) -> list[int]:
         return [int(c) for c in counts[2:5] if c]
     c = int(counts[1 if layer == 1 else 5])
     return [c] if c else []
-
-
-def explore_draws(
-    rng: np.random.Generator, sizes: list[int], greedy: bool, epsilon: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The explored layer's draws, as ``BatchPolicy._compose_compiled`` makes them (per selection
-    call: roulette uniforms, then epsilon uniforms, then the wild behaviours): u, wild_u, wild_b, starts."""
-    starts = np.zeros((4, 2), dtype=np.int64)
-    us, wus, wbs = [], [], []
-    n_u = n_wild = 0
-    for c, m in enumerate(sizes):
-        starts[c] = n_u, n_wild
-        if not greedy:
-            us.append(rng.random(m))
-        if epsilon > 0:
-            wu = rng.random(m)
-            wb = rng.integers(0, enc.N_BEHAVIOURS, int((wu < epsilon).sum()))
-            wus.append(wu)
-            wbs.append(wb)
-            n_wild += wb.size
-        n_u += m
-    u = np.concatenate(us) if us else np.zeros(0)
-    wild_u = np.concatenate(wus) if wus else np.zeros(0)
-    wild_b = np.concatenate(wbs).astype(np.int64) if wbs else np.zeros(0, dtype=np.int64)
-    return u, wild_u, wild_b, starts
 
 
 class _FastCycle:

@@ -75,6 +75,32 @@ def merge_slowest(inputs: np.ndarray, active: np.ndarray) -> np.ndarray:
     return inputs[np.arange(inputs.shape[0]), key.argmin(axis=1)]
 
 
+def explore_draws(
+    rng: np.random.Generator, sizes: list[int], greedy: bool, epsilon: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The explored layer's draws for selection calls of ``sizes`` robots, in the numpy pass's order
+    (per selection call: roulette uniforms unless greedy, then epsilon uniforms, then the wild
+    behaviours): u, wild_u, wild_b, starts (each call's first index into u and wild_b)."""
+    starts = np.zeros((4, 2), dtype=np.int64)
+    us, wus, wbs = [], [], []
+    n_u = n_wild = 0
+    for c, m in enumerate(sizes):
+        starts[c] = n_u, n_wild
+        if not greedy:
+            us.append(rng.random(m))
+        if epsilon > 0:
+            wu = rng.random(m)
+            wb = rng.integers(0, enc.N_BEHAVIOURS, int((wu < epsilon).sum()))
+            wus.append(wu)
+            wbs.append(wb)
+            n_wild += wb.size
+        n_u += m
+    u = np.concatenate(us) if us else np.zeros(0)
+    wild_u = np.concatenate(wus) if wus else np.zeros(0)
+    wild_b = np.concatenate(wbs).astype(np.int64) if wbs else np.zeros(0, dtype=np.int64)
+    return u, wild_u, wild_b, starts
+
+
 class BatchPolicy:
     """Layered decisions for many robots at once.
 
@@ -225,23 +251,9 @@ class BatchPolicy:
         explore = (
             self.explore_layer if self.explore_layer is not None and self.explore_layer < self.usable_layers else None
         )
-        starts = np.zeros((4, 2), dtype=np.int64)
-        us, wus, wbs = [], [], []
-        n_u = n_wild = 0
-        for c, m in enumerate(policy_kernels.explore_counts(objs, explore)):
-            starts[c] = n_u, n_wild
-            if not self.explore_greedy:
-                us.append(rng.random(m))
-            if self.epsilon > 0:
-                wu = rng.random(m)
-                wb = rng.integers(0, enc.N_BEHAVIOURS, int((wu < self.epsilon).sum()))
-                wus.append(wu)
-                wbs.append(wb)
-                n_wild += wb.size
-            n_u += m
-        u = np.concatenate(us) if us else np.zeros(0)
-        wild_u = np.concatenate(wus) if wus else np.zeros(0)
-        wild_b = np.concatenate(wbs).astype(np.int64) if wbs else np.zeros(0, dtype=np.int64)
+        u, wild_u, wild_b, starts = explore_draws(
+            rng, list(policy_kernels.explore_counts(objs, explore)), self.explore_greedy, float(self.epsilon)
+        )
         n = goal_sector.shape[0]
         fwd = Forward(
             np.empty(n, np.int64),
