@@ -281,7 +281,6 @@ class BaseEmulator:
         #: counter verdicts of the last commands with a right CRC, and the accepted run length
         self._sequence: deque[bool] = deque(maxlen=SEQUENCE_WINDOW)
         self._accepted_run = 0
-        self._last_refusal = -math.inf
         #: times of the counter refusals in the last SEQUENCE_QUIET seconds
         self._refusals: deque[float] = deque()
         self._last_data: bytes | None = None
@@ -304,7 +303,6 @@ class BaseEmulator:
             # right CRC, refused counter: a repeat with other content is a second sender
             self._sequence.append(True)
             self._accepted_run = 0
-            self._last_refusal = now
             refusals = self._refusals
             refusals.append(now)
             while now - refusals[0] > SEQUENCE_QUIET:
@@ -322,7 +320,8 @@ class BaseEmulator:
                 self.faults |= BaseFault.COMMAND_E2E
             return False
         if self.command_fault:
-            if self._accepted_run < SEQUENCE_CLEAR_RUN or now - self._last_refusal < SEQUENCE_QUIET:
+            quiet = not self._refusals or now - self._refusals[-1] >= SEQUENCE_QUIET  # the latest refusal's age
+            if self._accepted_run < SEQUENCE_CLEAR_RUN or not quiet:
                 self.counters.commands_ignored += 1
                 return False
             self._leave_command_fault(now)
