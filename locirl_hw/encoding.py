@@ -211,6 +211,28 @@ def triple_situation(b1: IntOrArray, b2: IntOrArray, b3: IntOrArray) -> IntOrArr
     return (b1 * N_BEHAVIOURS + b2) * N_BEHAVIOURS + b3
 
 
+# --- layouts -----------------------------------------------------------------------
+
+#: Table 1 as the paper has it: a standing robot's object code is its relative direction
+#: (its last motion direction, which says nothing of where it will go) at speed level 0
+TABLE1 = "table1"
+#: the same shapes, but a standing robot's object code carries its coarse range from the
+#: ranging (:func:`locirl_hw.controllers.ranging.standing_ranges`) where Table 1 has its
+#: relative direction: a near standing robot and a far one are different situations
+STANDING_RANGE = "standing-range"
+LAYOUTS = (TABLE1, STANDING_RANGE)
+#: coarse ranges of a standing robot (layout ``standing-range``): 0 = not ranged, 1..4 nearest
+#: to farthest
+N_STANDING_RANGES = 5
+
+
+def standing_object(range_bin: IntLike) -> IntLike:
+    """Layer-2 object code of a standing robot at coarse range ``range_bin`` (layout
+    ``standing-range``): the code Table 1 gives a standing robot of relative direction
+    ``range_bin``."""
+    return robot_object(range_bin, 0)
+
+
 group_situation = triple_situation
 final_situation = triple_situation
 

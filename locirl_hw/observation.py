@@ -25,6 +25,7 @@ __all__ = [
     "object_code",
     "sensor_objects",
     "sensor_objects_batch",
+    "with_standing_ranges",
 ]
 
 
@@ -88,3 +89,13 @@ def goal_sectors_batch(goal_bearing: np.ndarray, motion_dir: np.ndarray) -> np.n
 def body_bearing(dx: float, dy: float, heading: float) -> float:
     """Body-frame bearing of a world-frame vector for a robot with body ``heading``."""
     return math.atan2(dy, dx) - heading
+
+
+def with_standing_ranges(objs: np.ndarray, ranges: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
+    """Object codes (N, 8) by sensor number in layout ``standing-range``: each standing robot's
+    code carries its coarse range (``ranges`` (N, 8) by physical channel,
+    :func:`locirl_hw.controllers.ranging.standing_ranges`; -1 where no standing robot is
+    received) instead of its relative direction."""
+    k = enc.channel_of_sensor(np.arange(enc.N_DIRECTIONS), motion_dir[:, None])
+    r = np.take_along_axis(ranges, k, axis=1)
+    return np.where(r >= 0, enc.standing_object(r), objs)

@@ -11,12 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from locirl_hw import encoding as enc
-from locirl_hw.controllers.ranging import RangingState, RingView, own_position, sender_motion
+from locirl_hw.controllers.ranging import RangingState, RingView, own_position, sender_motion, standing_ranges
 from locirl_hw.controllers.ranging import update as update_ranging
 from locirl_hw.controllers.shield import held_receptions
 from locirl_hw.controllers.unstick import stalled_batch
 from locirl_hw.controllers.wall_follow import Following, parked_sensors, standing_counts
-from locirl_hw.observation import Reception, goal_sectors_batch, sensor_objects_batch
+from locirl_hw.observation import Reception, goal_sectors_batch, sensor_objects_batch, with_standing_ranges
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.policy_kernels import sensor_objects_rows
 
@@ -29,16 +29,24 @@ def goal_polar(world, idx) -> tuple[np.ndarray, np.ndarray]:
 
 
 def decision_inputs(
-    world, sensing, idx, polar: tuple[np.ndarray, np.ndarray] | None = None, compiled: bool = True
+    world,
+    sensing,
+    idx,
+    polar: tuple[np.ndarray, np.ndarray] | None = None,
+    compiled: bool = True,
+    ranges: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R));
     ``polar``: their :func:`goal_polar`, if already computed; ``compiled``: the object codes
-    through :func:`policy_kernels.sensor_objects_rows` (the same values)."""
+    through :func:`policy_kernels.sensor_objects_rows` (the same values); ``ranges``: the
+    standing robots' coarse ranges (:func:`layout_ranges`) for layout ``standing-range``."""
     if compiled:
         objs = np.empty((idx[0].size, enc.N_DIRECTIONS), dtype=np.int64)
         sensor_objects_rows(sensing.kind, sensing.code, sensing.speed, world.motion_dir, idx[0], idx[1], objs)
     else:
         objs = sensor_objects_batch(sensing.kind, sensing.code, sensing.speed, world.motion_dir)[idx]
+    if ranges is not None:
+        objs = with_standing_ranges(objs, ranges, world.motion_dir[idx])
     bearing = (polar if polar is not None else goal_polar(world, idx))[0]
     return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
 
@@ -80,6 +88,15 @@ def ring_view(
     return RingView(state, rows, pos[rows], sender[rows], speed[rows], world.motion_dir[idx], world.params)
 
 
+def layout_ranges(sensing, idx, view: RingView) -> np.ndarray:
+    """(N, 8) per physical channel: the coarse ranges of the standing robots the robots ``idx``
+    receive this cycle (:func:`locirl_hw.controllers.ranging.standing_ranges`), from ``view``
+    (their ranging, updated this cycle)."""
+    robot = sensing.kind[idx] == Reception.ROBOT
+    sender = np.where(robot, sensing.sender[idx], -1)
+    return standing_ranges(view.state, view.rows, view.pos, sender, np.where(robot, sensing.speed[idx], 0))
+
+
 def greedy_rollout(
     world,
     policy: BatchPolicy,
@@ -105,7 +122,9 @@ def greedy_rollout(
     collisions = np.zeros(n, dtype=np.int64)
     gap = np.full(n, np.inf)
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
-    state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging else None
+    ranged_layout = policy.layout == enc.STANDING_RANGE
+    # the ranging serves the shield (``rules.ranging``) and a layout that ranges standing robots
+    state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging or ranged_layout else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
     follow = Following.none(n * world.n_robots) if wall_follow else None
     # cycles each robot has received each sender standing without a break (parked robots)
@@ -128,6 +147,9 @@ def greedy_rollout(
         prev = now
         polar = goal_polar(world, idx)  # one goal bearing and distance for the tables and the ranging
         view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
+        ranges = layout_ranges(sensing, idx, view) if ranged_layout and view is not None else None
+        if not ranging:
+            view = None  # the shield without ranging, as the rules say
         shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
         behaviour[:] = enc.STOP
         parked = None
@@ -139,7 +161,7 @@ def greedy_rollout(
             assert standing is not None  # kept, like ``follow``, whenever wall following is on
             standing = standing_counts(standing, sender, held[3].reshape(-1, enc.N_DIRECTIONS))
             parked = parked_sensors(standing[rows], sender[rows], world.motion_dir[idx], rules.parked_cycles)
-        inputs = decision_inputs(world, sensing, idx, polar, policy.compiled)
+        inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges)
         fwd = policy.forward(
             *inputs,
             rng,

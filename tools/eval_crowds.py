@@ -53,6 +53,7 @@ def main() -> None:
             rules=DeploymentRules(
                 shield=not args.no_shield, sidestep=not args.no_sidestep, ranging=not args.no_ranging, wall_follow=False
             ),
+            layout=t.layout,
         )
         static = np.zeros(n, dtype=np.int64)
         per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, static=static)

@@ -154,6 +154,18 @@ def add_parser(sub: Any) -> None:
         "already arrived, in the others' way (0: the curriculum as shipped)",
     )
     t.add_argument(
+        "--layout",
+        choices=("table1", "standing-range"),
+        default=d.layout,
+        help="table1: the paper's Table 1; standing-range: the same sizes, a standing robot's "
+        "object code carries its coarse range from the ranging instead of its relative direction",
+    )
+    t.add_argument(
+        "--validate-alone",
+        action="store_true",
+        help="checkpoints, candidates and restarts are judged on the tables alone (else behind the rules)",
+    )
+    t.add_argument(
         "--robot-credit",
         choices=("own", "total"),
         default=d.robot_credit,
@@ -228,6 +240,8 @@ def run(args: argparse.Namespace) -> int:
         clearance_penalty=args.clearance_penalty,
         stop_cost=args.stop_cost,
         parked=args.parked,
+        layout=args.layout,
+        validate_alone=args.validate_alone,
         restarts=args.restarts,
         sidestep=not args.no_sidestep,
         wall_follow=not args.no_wall_follow,

@@ -45,7 +45,7 @@ from ..pipeline.steps import OneRobotStep
 from ..pipeline.trace import Trace
 from ..tables.scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
 from .base import Decision, goal_behaviour
-from .ranging import NEVER, RangingState, RingView, own_position
+from .ranging import NEVER, RangingState, RingView, own_position, standing_ranges
 from .ranging import estimates as ranging_estimates
 from .ranging import sender_motion as sender_motion_of
 from .ranging import update as update_ranging
@@ -91,6 +91,8 @@ class LayeredController:
         physical: PhysicalParams | None = None,
     ) -> None:
         self.greedy = greedy
+        #: how the tables encode the objects: ``standing-range`` needs the ranging every cycle
+        self.layout = tables.layout
         #: which deployment rules act behind the tables, and the stages they turn on, in order
         self.rules = rules if rules is not None else DeploymentRules()
         self._stages = active_stages(self.rules)
@@ -309,10 +311,17 @@ class LayeredController:
         self.settle()  # the last cycle's update, if nobody ran it after that cycle's command
         held = self._held(obs.channels)
         guard = objs if held is obs.channels else sensor_objects(dataclasses.replace(obs, channels=held))
-        # the ranging serves the shield and the stalled robots' restarts only
-        view = self._ring_view(obs, held) if rules.ranging and (rules.shield or rules.unstick_after > 0) else None
+        # the ranging serves the shield and the stalled robots' restarts, and the tables of a
+        # layout that ranges standing robots
+        ranged_rules = rules.ranging and (rules.shield or rules.unstick_after > 0)
+        ranged_layout = self.layout == enc.STANDING_RANGE
+        view = self._ring_view(obs, held) if ranged_rules or ranged_layout else None
+        if not ranged_rules:
+            view = None
         if not self.put_off_ranging:
             self.settle()
+        if ranged_layout:
+            objs = self._with_ranges(obs, objs)
         final, layers = self._compose(obs, objs, st)
         if not self._stages:  # the tables alone
             return Decision(
@@ -365,6 +374,26 @@ class LayeredController:
                 changed_by(history, self._sidestep_span),
             ),
         )
+
+    def _with_ranges(self, obs: Observation, objs: list[int]) -> list[int]:
+        """Layout ``standing-range``: the object codes with each standing robot's coarse range
+        (:func:`locirl_hw.controllers.ranging.standing_ranges`) in place of its relative
+        direction; the ranging is brought up to date first when a standing robot is received."""
+        standing = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT and r.speed == 0]
+        if not standing:
+            return objs
+        self.settle()
+        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
+        for k, r in standing:
+            sender[0, k] = self._slots[r.sender_id]
+        pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+        ranges = standing_ranges(self._ranging, np.zeros(1, dtype=np.int64), pos, sender, np.zeros_like(sender))[
+            0
+        ].tolist()
+        out = list(objs)
+        for k, _ in standing:
+            out[enc.sensor_number(k, obs.motion_dir)] = enc.standing_object(ranges[k])
+        return out
 
     def _redraw(self) -> tuple[int, dict[str, Any]]:
         """A stalled robot's further pass through the tables (the unstick stage's redraw)."""

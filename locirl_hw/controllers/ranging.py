@@ -76,6 +76,10 @@ LOOKAHEAD = 2.0
 MARGIN = GRID_SLACK
 #: a track whose candidates span at most this range (m) counts as ranged
 RANGED_SPREAD = 0.3
+#: centre distances (m) between the coarse ranges 1..4 of a standing robot (layout
+#: ``standing-range``; touching is 2 radii, 0.4 m at the defaults), judged by its nearest
+#: candidate: the closest it can be
+RANGE_EDGES = (0.5, 0.65, 0.85)
 #: speed level (20 cm/s) from which a move into an unranged standing robot's sector is blocked
 FAST = 2
 
@@ -319,6 +323,32 @@ class RingView:
             self.motion_dir[idx],
             self.phys,
         )
+
+
+def standing_ranges(
+    state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, speed: np.ndarray
+) -> np.ndarray:
+    """(N, 8) per physical channel: the coarse range of the standing robot received there
+    (-1: none), for N robots at ``rows`` of ``state`` and own positions ``pos`` (N, 2); ``sender``
+    (N, 8) slot per channel (-1: no robot) and its ``speed`` level.
+
+    0 when its track is not ranged (as :func:`standing_hazard` judges: more than
+    ``RANGED_SPREAD`` of range), else 1 + the number of ``RANGE_EDGES`` its nearest candidate
+    is beyond.
+    """
+    out = np.full(sender.shape, -1, dtype=np.int64)
+    r_i, k_i = np.nonzero((sender >= 0) & (speed == 0))
+    if r_i.size == 0:
+        return out
+    b, j = rows[r_i], sender[r_i, k_i]
+    cand, valid = state.cand[b, j], state.valid[b, j]
+    rel = cand - pos[r_i][:, None, :]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    spread = range_spread(cand, valid, pos[r_i], dist)
+    ranged = state.tracked[b, j] & valid.any(axis=1) & (spread <= RANGED_SPREAD)
+    nearest = np.where(valid, dist, np.inf).min(axis=1)
+    out[r_i, k_i] = np.where(ranged, 1 + np.searchsorted(np.asarray(RANGE_EDGES), nearest, side="right"), 0)
+    return out
 
 
 def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, strict: bool) -> np.ndarray:

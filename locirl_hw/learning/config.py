@@ -80,6 +80,13 @@ class TrainConfig:
     #: from the start, already arrived, those goals in the others' way
     #: (:attr:`~locirl_hw.learning.curriculum.LayerCurriculum.parked`; 0: the curriculum as shipped)
     parked: float = 0.0
+    #: the tables' layout (:data:`locirl_hw.encoding.LAYOUTS`): ``"standing-range"`` gives a
+    #: standing robot's object code its coarse range from the ranging (run in training for it),
+    #: where Table 1 (``"table1"``) has its relative direction
+    layout: str = "table1"
+    #: every validation (checkpoints, candidates, restarts) judges the tables alone, without the
+    #: deployment rules (False: behind the rules, as deployed)
+    validate_alone: bool = False
     #: the deployed shield's sidestep, in ``shield`` training and in every validation (as deployed)
     sidestep: bool = True
     #: wall following (:mod:`locirl_hw.controllers.wall_follow`) in every validation (as deployed)
@@ -103,7 +110,10 @@ class TrainConfig:
         )
 
     def validation_rules(self) -> DeploymentRules:
-        """The rules of every validation: as deployed, with this config's sidestep and wall following."""
+        """The rules of every validation: as deployed, with this config's sidestep and wall
+        following (none with ``validate_alone``)."""
+        if self.validate_alone:
+            return DeploymentRules.tables_only()
         return DeploymentRules(sidestep=self.sidestep, wall_follow=self.wall_follow)
 
     def curriculum(self, layer: int) -> LayerCurriculum:

@@ -55,7 +55,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, ring_view
+from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, layout_ranges, ring_view
 
 from .. import encoding as enc
 from ..controllers.ranging import RangingState
@@ -354,10 +354,12 @@ def validate(
     seed: int = 0,
     rules: DeploymentRules | None = None,
     compiled: bool = True,
+    layout: str = enc.TABLE1,
 ) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
-    As deployed: behind the deployment rules ``rules`` (default: all on).
+    As deployed: behind the deployment rules ``rules`` (default: all on), the objects encoded
+    as ``layout`` says.
 
     The score is the share of episodes in which every robot arrived without any
     collision (what the evaluation calls success), with the share of robots that
@@ -367,7 +369,12 @@ def validate(
     rng = np.random.default_rng(seed)
     world = episode_world(episodes, cur, phys, rng, seed, compiled)
     policy = BatchPolicy(
-        scores, visited, usable_layers=cur.layer + 1, rules=rules or DeploymentRules(), compiled=compiled
+        scores,
+        visited,
+        usable_layers=cur.layer + 1,
+        rules=rules or DeploymentRules(),
+        compiled=compiled,
+        layout=layout,
     )
     robots = int(world.active.sum())
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng)
@@ -414,6 +421,7 @@ def train_layer(
         and cur.n_robots <= 128
         and cfg.n_worlds > 1
         and tables.scores.dtype == np.float32
+        and cfg.layout == enc.TABLE1
     )
     world = World(
         phys,
@@ -434,6 +442,7 @@ def train_layer(
         epsilon=cfg.epsilon,
         rules=cfg.training_rules(),
         compiled=compiled,
+        layout=cfg.layout,
     )
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
@@ -481,7 +490,17 @@ def train_layer(
         if avg_sum is not None:
             candidate = scores.copy()
             candidate[layer_rows] = 1000.0 * avg_sum / avg_n
-        v = validate(candidate, vis, cur, val_eps, phys, seed=cfg.seed, rules=cfg.validation_rules(), compiled=compiled)
+        v = validate(
+            candidate,
+            vis,
+            cur,
+            val_eps,
+            phys,
+            seed=cfg.seed,
+            rules=cfg.validation_rules(),
+            compiled=compiled,
+            layout=cfg.layout,
+        )
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
             best = (v["score"], candidate[layer_rows].copy(), visits[layer_rows].copy())
@@ -491,7 +510,11 @@ def train_layer(
     avg_n = 0
     # the shield's ranging, as deployed (sim_bus.rollout.greedy_rollout): the tracks of every
     # robot and last cycle's receptions (held on a ring that loses frames)
-    ranging = RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if policy.rules.ranging else None
+    # robot and last cycle's receptions (held on a ring that loses frames); the ranging also
+    # gives a standing robot's object code its range in layout ``standing-range``
+    ranged_layout = cfg.layout == enc.STANDING_RANGE and cur.layer > 0
+    shield_ranging = policy.rules.ranging
+    ranging = RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if shield_ranging or ranged_layout else None
     prev: tuple[np.ndarray, ...] | None = None
 
     def general(tick: int) -> tuple[int, int, int]:
@@ -508,9 +531,11 @@ def train_layer(
             prev = now
             polar = goal_polar(world, idx)
             view = ring_view(world, sensing, idx, ranging, deciding, held, polar)
+            # the shield judges Table 1's codes (this cycle's and held ones), whatever the layout
             shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
-            inputs = decision_inputs(world, sensing, idx, polar, compiled)
-            fwd = policy.forward(*inputs, rng, None, view, shield_objs)
+            ranges = layout_ranges(sensing, idx, view) if ranged_layout else None
+            inputs = decision_inputs(world, sensing, idx, polar, compiled, ranges)
+            fwd = policy.forward(*inputs, rng, None, view if shield_ranging else None, shield_objs)
         executed = fwd.behaviour
         if cfg.shield_critic and fwd.tables is not None:
             executed = fwd.tables  # the shield judged, the tables' choice is made
@@ -713,7 +738,9 @@ def train(
     """
     if cfg.restarts > 1:
         return _train_restarts(cfg, progress, tables)
-    tables = tables or ScoreTables.fresh()
+    tables = tables or ScoreTables.fresh(cfg.layout)
+    if tables.layout != cfg.layout:
+        raise ValueError(f"tables of layout {tables.layout!r} cannot go on learning as {cfg.layout!r}")
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
     visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
@@ -731,7 +758,7 @@ def train(
         best = None
         judged = []
         for k in range(n_cand):
-            cand = ScoreTables(tables.scores.copy(), tables.visited.copy())
+            cand = ScoreTables(tables.scores.copy(), tables.visited.copy(), tables.layout)
             c_base, c_vis = baseline.copy(), visits.copy()
             st = train_layer(
                 cand,
@@ -752,6 +779,7 @@ def train(
                 seed=cfg.seed,
                 rules=cfg.validation_rules(),
                 compiled=compiled_here(cfg),
+                layout=cfg.layout,
             )
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
@@ -777,7 +805,7 @@ def _train_restarts(
     judged = []
     for k in range(cfg.restarts):
         run_cfg = dataclasses.replace(cfg, restarts=1, seed=restart_seed(cfg.seed, k))
-        start = None if tables is None else ScoreTables(tables.scores.copy(), tables.visited.copy())
+        start = None if tables is None else ScoreTables(tables.scores.copy(), tables.visited.copy(), tables.layout)
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
         v = validate(
@@ -789,6 +817,7 @@ def _train_restarts(
             seed=cfg.seed,
             rules=cfg.validation_rules(),
             compiled=compiled_here(cfg),
+            layout=cfg.layout,
         )
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:

@@ -20,6 +20,7 @@ File layout (all keys but ``robot_id`` and ``bus`` are optional; see
     time_mode = "realtime"          # realtime | lockstep
     controller = "layered"          # layered | rules
     tables = "tables/default.lcrt"  # relative paths are relative to this file
+    layout = "table1"               # the table file's layout: table1 | standing-range
     greedy = true
     unstick_after = 10              # cycles standing short of the goal before drawing a move (0: never)
     shield = true                   # no move towards a moving robot, none that could touch a standing one
@@ -76,6 +77,7 @@ from drivers.kinematics import OmniGeometry
 from drivers.messages import MAX_ROBOT_ID, NodeId
 from drivers.transport import parse_bus_config
 
+from ..encoding import LAYOUTS
 from ..pipeline.config import UNSTICK_AFTER, DeploymentRules
 from ..resources import default_tables
 from ..toml_schema import POSITIVE, Checker, Field, Kind, Schema, read_toml
@@ -120,6 +122,9 @@ class RobotConfig:
     time_mode: str = "realtime"
     controller: str = "layered"
     tables: str | None = None  # None: default_tables()
+    #: the layout the table file must have (locirl_hw.encoding.LAYOUTS): a file of another
+    #: layout is refused
+    layout: str = "table1"
     greedy: bool = True
     #: consecutive standing cycles after which a stalled robot draws among its best moves (0: never)
     unstick_after: int = UNSTICK_AFTER
@@ -238,6 +243,7 @@ _FIELDS = Schema(
         Field("time_mode", Kind.STR, choices=TIME_MODES),
         Field("controller", Kind.STR, choices=CONTROLLERS),
         Field("tables", Kind.STR, nullable=True, nonempty=True, expect="a path"),
+        Field("layout", Kind.STR, choices=LAYOUTS),
         Field("greedy", Kind.BOOL),
         Field("unstick_after", Kind.INT, minimum=0, maximum=10_000),
         Field("shield", Kind.BOOL),

@@ -188,6 +188,11 @@ def build_controller(config: RobotConfig) -> Controller:
         ) from None
     except TableFileError as exc:
         raise RobotConfigError(f"{config.source}: tables: {exc}") from None
+    if tables.layout != config.layout:
+        raise RobotConfigError(
+            f"{config.source}: tables: {path}: table layout {tables.layout!r}, this config expects "
+            f"layout = {config.layout!r}; set layout = {tables.layout!r} or use tables of layout {config.layout!r}"
+        )
     rules = config.rules
     missing = sorted(r for r in learned_behind(read_header(path)[0]) if not getattr(rules, r))
     if missing:

@@ -10,7 +10,8 @@ Layout (all integers little-endian)::
     ...     N/8   visited flags, numpy.packbits (big bit order), ceil(N/8) bytes
 
 Header keys: ``format_version`` (1), ``encoding`` (behaviour = 4*offset + speed,
-the row order of :mod:`locirl_hw.tables.scores`), ``situations``,
+the row order of :mod:`locirl_hw.tables.scores`), ``layout`` (how the objects are encoded,
+:data:`locirl_hw.encoding.LAYOUTS`; a file without it is ``table1``), ``situations``,
 ``behaviours``, ``physical`` and ``learning`` parameters, ``seed``,
 ``steps_per_layer``, ``created`` (ISO 8601 UTC), ``trainer`` (free-form
 statistics), ``sha256`` of everything after the header and ``header_sha256`` of the
@@ -86,6 +87,7 @@ def save_tables(path: str | Path, tables: ScoreTables, meta: TableMeta) -> Path:
     header = {
         "format_version": meta.format_version,
         "encoding": ENCODING,
+        "layout": tables.layout,
         "situations": N_SITUATIONS,
         "behaviours": enc.N_BEHAVIOURS,
         "speed_levels": list(SPEED_LEVELS),
@@ -197,6 +199,9 @@ def load_tables(
         raise TableFileError(
             f"{p}: incompatible table shape or encoding ({header.get('situations')} x {header.get('behaviours')})"
         )
+    layout = header.get("layout", enc.TABLE1)  # files from before layouts are Table 1's
+    if layout not in enc.LAYOUTS:
+        raise TableFileError(f"{p}: table layout {layout!r}, this runtime reads {', '.join(map(repr, enc.LAYOUTS))}")
     if header.get("speed_levels") != list(SPEED_LEVELS):
         raise TableFileError(
             f"{p}: learned for speed levels {header.get('speed_levels')}, runtime has {list(SPEED_LEVELS)}"
@@ -215,7 +220,7 @@ def load_tables(
         raise TableParamsError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
     scores = np.frombuffer(payload, dtype=np.uint8, count=n_scores).reshape(N_SITUATIONS, enc.N_BEHAVIOURS)
     visited = np.unpackbits(np.frombuffer(payload, dtype=np.uint8, offset=n_scores), count=N_SITUATIONS).astype(bool)
-    return ScoreTables(scores.copy(), visited)
+    return ScoreTables(scores.copy(), visited, layout)
 
 
 def learned_behind(header: dict[str, Any]) -> frozenset[str]:
@@ -228,6 +233,13 @@ def learned_behind(header: dict[str, Any]) -> frozenset[str]:
         return frozenset()
     # a shield that ranged standing robots in training must range them deployed too
     return frozenset({"shield", "ranging"} if config.get("shield_ranging") is True else {"shield"})
+
+
+def table_layout(path: str | Path) -> str:
+    """The layout a table file's header names (``table1`` for a file from before layouts, and
+    for an unknown one, which :func:`load_tables` refuses)."""
+    layout = read_header(path)[0].get("layout", enc.TABLE1)
+    return layout if layout in enc.LAYOUTS else enc.TABLE1
 
 
 def table_info(path: str | Path) -> dict[str, Any]:

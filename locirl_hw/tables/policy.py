@@ -108,7 +108,8 @@ class BatchPolicy:
     through); ``explore_layer``: that layer selects by roulette over the live
     float scores (and ignores the visited flags, since it is being learned), and
     with probability ``epsilon`` picks a behaviour uniformly instead.  ``rules``: the
-    deployment rules behind the tables (default: none, the trainer's pass).
+    deployment rules behind the tables (default: none, the trainer's pass).  ``layout``: the
+    tables' layout, which says how the callers encode the objects.
     """
 
     def __init__(
@@ -120,7 +121,13 @@ class BatchPolicy:
         epsilon: float = 0.0,
         rules: DeploymentRules | None = None,
         compiled: bool = True,
+        layout: str = enc.TABLE1,
     ) -> None:
+        if layout not in enc.LAYOUTS:
+            raise ValueError(f"unknown table layout {layout!r} (known: {', '.join(enc.LAYOUTS)})")
+        #: how the objects are encoded (:data:`locirl_hw.encoding.LAYOUTS`): the callers feed
+        #: ``forward`` object codes of this layout
+        self.layout = layout
         #: robots that have not stalled go through the compiled pass
         #: (:mod:`locirl_hw.tables.policy_kernels`; the same results, tested); False: numpy only
         self.compiled = compiled

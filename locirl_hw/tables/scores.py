@@ -78,12 +78,14 @@ class ScoreTables:
 
     scores: np.ndarray  # (N_SITUATIONS, 32)
     visited: np.ndarray  # (N_SITUATIONS,) bool
+    #: how the situations encode the objects (:data:`locirl_hw.encoding.LAYOUTS`)
+    layout: str = enc.TABLE1
 
     @classmethod
-    def fresh(cls) -> ScoreTables:
+    def fresh(cls, layout: str = enc.TABLE1) -> ScoreTables:
         scores = np.empty((N_SITUATIONS, enc.N_BEHAVIOURS), dtype=np.float32)
         scores[:] = initial_scores()
-        return cls(scores, np.zeros(N_SITUATIONS, dtype=bool))
+        return cls(scores, np.zeros(N_SITUATIONS, dtype=bool), layout)
 
     def layer(self, name: str) -> np.ndarray:
         """The rows of one layer (a view)."""
@@ -98,7 +100,7 @@ class ScoreTables:
         visited = self.visited.copy()
         if n < len(LAYERS):
             visited[LAYERS[n][1] :] = False
-        return ScoreTables(self.scores, visited)
+        return ScoreTables(self.scores, visited, self.layout)
 
     def quantised(self) -> ScoreTables:
         """One unsigned byte per score, scaled per situation so that ratios survive.
@@ -114,7 +116,7 @@ class ScoreTables:
         scale = np.divide(255.0, top, out=np.zeros_like(top), where=top > 0)
         q = np.rint(s * scale)
         q = np.where((s > 0) & (q < 1), 1, q)
-        return ScoreTables(q.astype(np.uint8), self.visited.copy())
+        return ScoreTables(q.astype(np.uint8), self.visited.copy(), self.layout)
 
     def greedy_choices(self) -> np.ndarray:
         """Argmax behaviour of every row (ties: the lowest index; all-zero rows: STOP)."""

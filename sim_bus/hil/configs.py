@@ -36,7 +36,10 @@ def robot_configs(
     ``freshness_dir``, a freshness file there (processes: a restarted daemon goes on from it).
     """
     from locirl_hw.runtime import RobotConfig
+    from locirl_hw.tables.format import table_layout
 
+    # the simulator's operator chose the table file: each daemon expects its layout
+    layout = "table1" if tables is None or controller != "layered" else table_layout(tables)
     out = []
     for i, spec in enumerate(scenario.robots):
         key = sim.links[i].secoc_key if sim.links else None
@@ -47,6 +50,7 @@ def robot_configs(
                 time_mode=sim.options.time_mode,
                 controller=controller,
                 tables=None if tables is None else str(Path(tables).resolve()),
+                layout=layout,
                 greedy=greedy,
                 seed=seed,
                 start=(float(spec.start[0]), float(spec.start[1])),
