@@ -217,20 +217,23 @@ def triple_situation(b1: IntOrArray, b2: IntOrArray, b3: IntOrArray) -> IntOrArr
 #: (its last motion direction, which says nothing of where it will go) at speed level 0
 TABLE1 = "table1"
 #: the same shapes, but a standing robot's object code carries its coarse range from the
-#: ranging (:func:`locirl_hw.controllers.ranging.standing_ranges`) where Table 1 has its
-#: relative direction: a near standing robot and a far one are different situations
+#: ranging and whether the straight way to the goal passes it
+#: (:func:`locirl_hw.controllers.ranging.standing_ranges`) where Table 1 has its relative
+#: direction: a near standing robot and a far one, one in the way and one beside it, are
+#: different situations
 STANDING_RANGE = "standing-range"
 LAYOUTS = (TABLE1, STANDING_RANGE)
-#: coarse ranges of a standing robot (layout ``standing-range``): 0 = not ranged, 1..4 nearest
-#: to farthest
-N_STANDING_RANGES = 5
+#: codes of a standing robot in layout ``standing-range`` (its coarse range and whether the
+#: way to the goal passes it: :func:`locirl_hw.controllers.ranging.standing_ranges`), as many
+#: as Table 1 has relative directions
+N_STANDING_CODES = N_DIRECTIONS
 
 
-def standing_object(range_bin: IntLike) -> IntLike:
-    """Layer-2 object code of a standing robot at coarse range ``range_bin`` (layout
-    ``standing-range``): the code Table 1 gives a standing robot of relative direction
-    ``range_bin``."""
-    return robot_object(range_bin, 0)
+def standing_object(code: IntLike) -> IntLike:
+    """Layer-2 object code of a standing robot of code ``code`` (0..7, layout
+    ``standing-range``): the object code Table 1 gives a standing robot of relative direction
+    ``code``, so that the table keeps Table 1's shape."""
+    return robot_object(code, 0)
 
 
 group_situation = triple_situation

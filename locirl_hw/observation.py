@@ -93,9 +93,9 @@ def body_bearing(dx: float, dy: float, heading: float) -> float:
 
 def with_standing_ranges(objs: np.ndarray, ranges: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
     """Object codes (N, 8) by sensor number in layout ``standing-range``: each standing robot's
-    code carries its coarse range (``ranges`` (N, 8) by physical channel,
-    :func:`locirl_hw.controllers.ranging.standing_ranges`; -1 where no standing robot is
-    received) instead of its relative direction."""
+    object code carries its code (``ranges`` (N, 8) by physical channel: coarse range and way
+    to the goal, :func:`locirl_hw.controllers.ranging.standing_ranges`; -1 where no standing
+    robot is received) instead of its relative direction."""
     k = enc.channel_of_sensor(np.arange(enc.N_DIRECTIONS), motion_dir[:, None])
     r = np.take_along_axis(ranges, k, axis=1)
     return np.where(r >= 0, enc.standing_object(r), objs)

@@ -39,7 +39,7 @@ def decision_inputs(
     """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R));
     ``polar``: their :func:`goal_polar`, if already computed; ``compiled``: the object codes
     through :func:`policy_kernels.sensor_objects_rows` (the same values); ``ranges``: the
-    standing robots' coarse ranges (:func:`layout_ranges`) for layout ``standing-range``."""
+    standing robots' codes (:func:`layout_ranges`) for layout ``standing-range``."""
     if compiled:
         objs = np.empty((idx[0].size, enc.N_DIRECTIONS), dtype=np.int64)
         sensor_objects_rows(sensing.kind, sensing.code, sensing.speed, world.motion_dir, idx[0], idx[1], objs)
@@ -89,12 +89,13 @@ def ring_view(
 
 
 def layout_ranges(sensing, idx, view: RingView) -> np.ndarray:
-    """(N, 8) per physical channel: the coarse ranges of the standing robots the robots ``idx``
-    receive this cycle (:func:`locirl_hw.controllers.ranging.standing_ranges`), from ``view``
-    (their ranging, updated this cycle)."""
+    """(N, 8) per physical channel: the codes (coarse range, way to the goal) of the standing
+    robots the robots ``idx`` receive this cycle
+    (:func:`locirl_hw.controllers.ranging.standing_ranges`), from ``view`` (their ranging,
+    updated this cycle)."""
     robot = sensing.kind[idx] == Reception.ROBOT
     sender = np.where(robot, sensing.sender[idx], -1)
-    return standing_ranges(view.state, view.rows, view.pos, sender, np.where(robot, sensing.speed[idx], 0))
+    return standing_ranges(view.state, view.rows, view.pos, sender, np.where(robot, sensing.speed[idx], 0), view.phys)
 
 
 def greedy_rollout(

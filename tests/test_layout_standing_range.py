@@ -30,11 +30,12 @@ def _ranged(tables: ScoreTables) -> ScoreTables:
     return ScoreTables(tables.scores, tables.visited, enc.STANDING_RANGE)
 
 
-def test_a_standing_robots_range_falls_bin_by_bin_as_a_robot_drives_up_to_it():
-    """Robot 0 drives along +x towards robot 1 standing 1.5 m ahead, slightly to the side."""
+def _drive_past(goal_x: float) -> list[tuple[float, int]]:
+    """Robot 0 drives along +x towards its goal (goal_x, 0), robot 1 standing at (1.5, 0.45):
+    (distance, standing-robot code) of every cycle robot 1 is received."""
     world = World(PHYS, 1, 2, seed=0)
     world.pos[0, 0] = (0.0, 0.0)
-    world.goal[0, 0] = (5.0, 0.0)
+    world.goal[0, 0] = (goal_x, 0.0)
     world.pos[0, 1] = (1.5, 0.45)
     world.goal[0, 1] = (9.0, 9.0)
     world.reset_contacts(np.ones(1, bool))
@@ -48,22 +49,33 @@ def test_a_standing_robots_range_falls_bin_by_bin_as_a_robot_drives_up_to_it():
         ranges = layout_ranges(sensing, idx, view)[0]
         k = np.flatnonzero(ranges >= 0)
         if k.size:
-            dist = float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0])))
-            seen.append((dist, int(ranges[k[0]])))
+            seen.append((float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0]))), int(ranges[k[0]])))
         world.step(np.array([[FULL_AHEAD, enc.STOP]]))
-    bins = [b for _, b in seen]
-    assert bins[0] == 4 and min(bins) == 1  # ranged from the moment it came within reach, then nearer
-    assert bins == sorted(bins, reverse=True)
-    for dist, b in seen:  # never farther than the truth: the bin is judged by the nearest candidate
-        assert b == 0 or dist >= ((2 * PHYS.robot_radius,) + rg.RANGE_EDGES)[b - 1] - 1e-9
+    return seen
+
+
+def test_a_standing_robots_range_falls_bin_by_bin_as_a_robot_drives_up_to_it():
+    seen = _drive_past(5.0)  # robot 1 stands 0.45 m beside the way: not clear of it
+    codes = [c for _, c in seen]
+    assert all(c < rg.CLEAR for c in codes)
+    assert codes[0] == 3 and min(codes) == 1  # ranged from the moment it came within reach, then nearer
+    assert codes == sorted(codes, reverse=True)
+    for dist, c in seen:  # never farther than the truth: the range is judged by the nearest candidate
+        assert c == 0 or dist >= ((2 * PHYS.robot_radius,) + rg.RANGE_EDGES)[c - 1] - 1e-9
+
+
+def test_a_standing_robot_beyond_the_goal_is_clear_of_the_way():
+    near_goal = [c for _, c in _drive_past(0.9)]  # the goal 0.9 m ahead, robot 1 beyond it
+    assert near_goal and all(c >= rg.CLEAR for c in near_goal)
+    assert near_goal[0] == rg.CLEAR + 3
 
 
 def test_an_unranged_standing_robot_has_range_zero_and_moving_robots_keep_their_codes():
     state = rg.RangingState.empty(1, 2)
     sender = np.array([[0, -1, 1, -1, -1, -1, -1, -1]])
     speed = np.array([[0, 0, 2, 0, 0, 0, 0, 0]])
-    ranges = rg.standing_ranges(state, np.zeros(1, np.int64), np.zeros((1, 2)), sender, speed)
-    assert ranges.tolist() == [[0, -1, -1, -1, -1, -1, -1, -1]]  # never tracked: not ranged
+    ranges = rg.standing_ranges(state, np.zeros(1, np.int64), np.zeros((1, 2)), sender, speed, PHYS)
+    assert ranges.tolist() == [[0, -1, -1, -1, -1, -1, -1, -1]]  # never tracked: not ranged, not clear
     objs = np.array([[enc.robot_object(5, 0), -1, enc.robot_object(3, 2), enc.OBSTACLE_OBJECT, -1, -1, -1, -1]])
     for m in (0, 3):
         ranges_m = np.roll(ranges, m, axis=1)  # the same robots on the channels of motion direction m

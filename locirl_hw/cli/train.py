@@ -158,7 +158,8 @@ def add_parser(sub: Any) -> None:
         choices=("table1", "standing-range"),
         default=d.layout,
         help="table1: the paper's Table 1; standing-range: the same sizes, a standing robot's "
-        "object code carries its coarse range from the ranging instead of its relative direction",
+        "object code carries its coarse range from the ranging, and whether the way to the goal "
+        "passes it, instead of its relative direction",
     )
     t.add_argument(
         "--validate-alone",

@@ -376,8 +376,9 @@ class LayeredController:
         )
 
     def _with_ranges(self, obs: Observation, objs: list[int]) -> list[int]:
-        """Layout ``standing-range``: the object codes with each standing robot's coarse range
-        (:func:`locirl_hw.controllers.ranging.standing_ranges`) in place of its relative
+        """Layout ``standing-range``: the object codes with each standing robot's code (its coarse
+        range, and whether the way to the goal passes it:
+        :func:`locirl_hw.controllers.ranging.standing_ranges`) in place of its relative
         direction; the ranging is brought up to date first when a standing robot is received."""
         standing = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT and r.speed == 0]
         if not standing:
@@ -387,9 +388,8 @@ class LayeredController:
         for k, r in standing:
             sender[0, k] = self._slots[r.sender_id]
         pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
-        ranges = standing_ranges(self._ranging, np.zeros(1, dtype=np.int64), pos, sender, np.zeros_like(sender))[
-            0
-        ].tolist()
+        rows = np.zeros(1, dtype=np.int64)
+        ranges = standing_ranges(self._ranging, rows, pos, sender, np.zeros_like(sender), self.physical)[0].tolist()
         out = list(objs)
         for k, _ in standing:
             out[enc.sensor_number(k, obs.motion_dir)] = enc.standing_object(ranges[k])

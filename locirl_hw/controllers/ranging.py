@@ -76,10 +76,13 @@ LOOKAHEAD = 2.0
 MARGIN = GRID_SLACK
 #: a track whose candidates span at most this range (m) counts as ranged
 RANGED_SPREAD = 0.3
-#: centre distances (m) between the coarse ranges 1..4 of a standing robot (layout
+#: centre distances (m) between the coarse ranges 1..3 of a standing robot (layout
 #: ``standing-range``; touching is 2 radii, 0.4 m at the defaults), judged by its nearest
 #: candidate: the closest it can be
-RANGE_EDGES = (0.5, 0.65, 0.85)
+RANGE_EDGES = (0.5, 0.7)
+#: codes of a standing robot (layout ``standing-range``): its range (0: not ranged, 1..3 nearest
+#: to farthest) plus ``CLEAR`` when the straight way to the goal passes it
+CLEAR = 2 + len(RANGE_EDGES)  # after the ranges 0..3
 #: speed level (20 cm/s) from which a move into an unranged standing robot's sector is blocked
 FAST = 2
 
@@ -326,15 +329,17 @@ class RingView:
 
 
 def standing_ranges(
-    state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, speed: np.ndarray
+    state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, speed: np.ndarray, phys: PhysicalParams
 ) -> np.ndarray:
-    """(N, 8) per physical channel: the coarse range of the standing robot received there
-    (-1: none), for N robots at ``rows`` of ``state`` and own positions ``pos`` (N, 2); ``sender``
-    (N, 8) slot per channel (-1: no robot) and its ``speed`` level.
+    """(N, 8) per physical channel: the code of the standing robot received there (-1: none),
+    for N robots at ``rows`` of ``state`` with own positions ``pos`` (N, 2) in the goal frame;
+    ``sender`` (N, 8) slot per channel (-1: no robot) and its ``speed`` level.
 
-    0 when its track is not ranged (as :func:`standing_hazard` judges: more than
-    ``RANGED_SPREAD`` of range), else 1 + the number of ``RANGE_EDGES`` its nearest candidate
-    is beyond.
+    The range is 0 when the track is not ranged (as :func:`standing_hazard` judges: more than
+    ``RANGED_SPREAD`` of range), else 1 + the number of ``RANGE_EDGES`` its nearest candidate is
+    beyond; ``CLEAR`` is added when the track has candidates and none of them lies within touching distance (plus
+    ``MARGIN``) of the straight way to the goal: a robot parked beside the way, or beyond the
+    goal, is another situation than one parked on it.
     """
     out = np.full(sender.shape, -1, dtype=np.int64)
     r_i, k_i = np.nonzero((sender >= 0) & (speed == 0))
@@ -342,12 +347,18 @@ def standing_ranges(
         return out
     b, j = rows[r_i], sender[r_i, k_i]
     cand, valid = state.cand[b, j], state.valid[b, j]
-    rel = cand - pos[r_i][:, None, :]
+    here = pos[r_i]
+    rel = cand - here[:, None, :]
     dist = np.hypot(rel[..., 0], rel[..., 1])
-    spread = range_spread(cand, valid, pos[r_i], dist)
-    ranged = state.tracked[b, j] & valid.any(axis=1) & (spread <= RANGED_SPREAD)
+    spread = range_spread(cand, valid, here, dist)
+    known = state.tracked[b, j] & valid.any(axis=1)
+    ranged = known & (spread <= RANGED_SPREAD)
     nearest = np.where(valid, dist, np.inf).min(axis=1)
-    out[r_i, k_i] = np.where(ranged, 1 + np.searchsorted(np.asarray(RANGE_EDGES), nearest, side="right"), 0)
+    rng_code = np.where(ranged, 1 + np.searchsorted(np.asarray(RANGE_EDGES), nearest, side="right"), 0)
+    # the goal is the frame's origin: the way there is the segment from here by -here
+    way = segment_distance(cand, here, -here)
+    clear = known & ~(valid & (way < 2 * phys.robot_radius + MARGIN)).any(axis=1)
+    out[r_i, k_i] = rng_code + CLEAR * clear
     return out
 
 

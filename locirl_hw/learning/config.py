@@ -81,8 +81,9 @@ class TrainConfig:
     #: (:attr:`~locirl_hw.learning.curriculum.LayerCurriculum.parked`; 0: the curriculum as shipped)
     parked: float = 0.0
     #: the tables' layout (:data:`locirl_hw.encoding.LAYOUTS`): ``"standing-range"`` gives a
-    #: standing robot's object code its coarse range from the ranging (run in training for it),
-    #: where Table 1 (``"table1"``) has its relative direction
+    #: standing robot's object code its coarse range from the ranging (run in training for it)
+    #: and whether the way to the goal passes it, where Table 1 (``"table1"``) has its relative
+    #: direction
     layout: str = "table1"
     #: every validation (checkpoints, candidates, restarts) judges the tables alone, without the
     #: deployment rules (False: behind the rules, as deployed)
