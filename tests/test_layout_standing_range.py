@@ -177,3 +177,9 @@ def test_training_in_the_ranged_layout_feeds_range_codes_and_records_the_layout(
     np.testing.assert_array_equal(t.scores[:32], base.scores[:32])  # layer 1 sees no robot
     with pytest.raises(ValueError, match="layout"):
         train(cfg, tables=ScoreTables.fresh())
+
+
+def test_validate_alone_judges_every_validation_on_the_tables_alone():
+    assert TrainConfig(validate_alone=True).validation_rules() == DeploymentRules.tables_only()
+    assert TrainConfig().validation_rules() == DeploymentRules()
+    assert TrainConfig(validate_alone=True).options()["validate_alone"] is True  # recorded in the table file
