@@ -173,6 +173,26 @@ def test_the_summary_reports_how_much_the_rules_steer(capsys):
     assert main(["sim", "fig16", "--tables-only", "--no-shield"]) == 2  # one or the other
 
 
+def test_tables_only_and_a_standing_range_table_run_through_the_can_stack(capsys, tmp_path):
+    from locirl_hw import encoding as enc
+    from locirl_hw.cli import main
+    from locirl_hw.resources import default_tables
+    from locirl_hw.tables.format import TableMeta, load_tables, read_header, save_tables
+    from locirl_hw.tables.scores import ScoreTables
+
+    shipped = load_tables(default_tables())
+    header = read_header(default_tables())[0]
+    meta = TableMeta(header["physical"], header["learning"], 0, [1, 1, 1, 1])
+    ranged = save_tables(tmp_path / "r.lcrt", ScoreTables(shipped.scores, shipped.visited, enc.STANDING_RANGE), meta)
+    runs = {}
+    for tables in (None, ranged):
+        extra = [] if tables is None else ["--tables", str(tables)]
+        assert main(["sim", "fig16", "--bus", "virtual", "--tables-only", "--json", *extra]) == 0
+        runs[tables] = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    for summary in runs.values():  # the daemons took the file's layout and ran without any rule
+        assert summary["overrides"] == 0.0 and summary["received_decisions"] > 0
+
+
 def test_eval_ablation_prints_the_three_variants(capsys):
     from locirl_hw.cli import main
 

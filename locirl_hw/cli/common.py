@@ -118,7 +118,8 @@ def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
             getattr(args, f"no_{r}", False) for r in ("shield", "ranging", "sidestep", "wall_follow")
         ):
             raise UsageError("--tables-only turns every deployment rule off: give no other rule switch")
-        return DeploymentRules.tables_only().as_dict()
+        off = DeploymentRules.tables_only()  # by the robot config's names (it has no parked_cycles)
+        return {r: getattr(off, r) for r in ("unstick_after", "shield", "ranging", "sidestep", "wall_follow")}
     switches: dict[str, Any] = {}
     if getattr(args, "unstick_after", None) is not None:
         if args.unstick_after < 0:
