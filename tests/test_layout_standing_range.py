@@ -183,3 +183,23 @@ def test_validate_alone_judges_every_validation_on_the_tables_alone():
     assert TrainConfig(validate_alone=True).validation_rules() == DeploymentRules.tables_only()
     assert TrainConfig().validation_rules() == DeploymentRules()
     assert TrainConfig(validate_alone=True).options()["validate_alone"] is True  # recorded in the table file
+
+
+def test_the_shipped_standing_range_tables_are_of_that_layout_and_were_learned_so():
+    from locirl_hw.tables.format import read_header
+
+    path = Path(__file__).resolve().parent.parent / "tables" / "standing_range.lcrt"
+    tables = load_tables(path)
+    assert tables.layout == enc.STANDING_RANGE
+    config = read_header(path)[0]["trainer"]["config"]
+    assert config["layout"] == enc.STANDING_RANGE and config["shield"] and config["shield_ranging"]
+    # the standing robots' codes are in use: rows of several of them were visited
+    from locirl_hw.tables.scores import single_row
+
+    used = {
+        c
+        for c in range(enc.N_STANDING_CODES)
+        for b in range(32)
+        if tables.visited[single_row(0, enc.standing_object(c), b)]
+    }
+    assert len(used) >= 4
