@@ -211,11 +211,13 @@ def test_the_hil_config_file_carries_every_rule_switch(tmp_path):
         ir_loss=0.05,
         goal=(1.0, 2.0),
         fault_recovery_cycles=3,
+        layout="standing-range",
     )
     p = tmp_path / "r3.toml"
     p.write_text(config_toml(c))
     back = load_config(p)
     for key in (
+        "layout",
         "unstick_after",
         "shield",
         "ranging",

@@ -98,6 +98,7 @@ def config_toml(config) -> str:
         "time_mode",
         "controller",
         "tables",
+        "layout",
         "greedy",
         "unstick_after",
         "shield",
