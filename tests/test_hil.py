@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import signal
+import time
 from pathlib import Path
 
 import can
@@ -335,7 +336,7 @@ def test_realtime_in_process_short_run(fig16):
 
 
 def test_realtime_flood_on_one_robots_bus_leaves_the_others_deciding_on_fresh_windows(fig16):
-    """A node floods robot 1's bus as fast as a thread can send, from before the run starts.
+    """A node floods robot 1's bus at twice what a real bus could carry, from the run's start.
     The other robots, their daemons in the same process, keep deciding on windows younger than
     one cycle and their bases keep being commanded: the flood costs them their share of the
     interpreter, not the coordinator's attention.  Without the flood such a run has no old
@@ -353,11 +354,19 @@ def test_realtime_flood_on_one_robots_bus_leaves_the_others_deciding_on_fresh_wi
     box: dict = {}
 
     def flood(channel: str) -> None:
+        # 8000 frames/s, about twice what a 500 kbit/s bus can carry (a babbling node cannot send
+        # faster on a real bus); an unpaced thread on the virtual bus sends many times that and,
+        # on a loaded 2-core machine, starves the others of the interpreter, not of the bus
         bus = can.Bus(interface="virtual", channel=channel)
         junk = can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)
+        burst, period = 40, 0.005
         try:
+            next_t = time.monotonic()
             while not stop.is_set():
-                bus.send(junk)
+                for _ in range(burst):
+                    bus.send(junk)
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
         finally:
             bus.shutdown()
 
@@ -376,8 +385,10 @@ def test_realtime_flood_on_one_robots_bus_leaves_the_others_deciding_on_fresh_wi
     seen = [(s["old_window_cycles"], s["decisions"], s["timing"]["latency_ms"]["max"]) for s in others]
     assert all(s["decisions"] >= 10 for s in others), seen
     assert all(s["old_window_cycles"] <= s["decisions"] // 4 for s in others), seen
-    assert all(dev["watchdog_trips"] == 0 and dev["rx_overruns"] == 0 for dev in res.devices[1:])
-    assert box["daemons"].daemons[0].summary()["unrouted"].get("0x555", 0) > 0  # the flood was there
+    devices = [(dev["watchdog_trips"], dev["rx_overruns"]) for dev in res.devices[1:]]
+    assert all(trips == 0 and overruns == 0 for trips, overruns in devices), devices
+    flooded = box["daemons"].daemons[0].summary()["unrouted"].get("0x555", 0)
+    assert flooded > 5000, flooded  # the flood was there, many times robot 1's own traffic
     start = np.array([r.start for r in fig16.robots[1:]])
     moved = np.linalg.norm(np.array(res.recording.positions[-1])[1:] - start, axis=1)
     assert (moved > 0.4).all()
