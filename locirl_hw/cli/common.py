@@ -118,8 +118,7 @@ def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
             getattr(args, f"no_{r}", False) for r in ("shield", "ranging", "sidestep", "wall_follow")
         ):
             raise UsageError("--tables-only turns every deployment rule off: give no other rule switch")
-        off = DeploymentRules.tables_only()  # by the robot config's names (it has no parked_cycles)
-        return {r: getattr(off, r) for r in ("unstick_after", "shield", "ranging", "sidestep", "wall_follow")}
+        return DeploymentRules.tables_only().switches()  # by the robot config's names
     switches: dict[str, Any] = {}
     if getattr(args, "unstick_after", None) is not None:
         if args.unstick_after < 0:

@@ -17,6 +17,11 @@ UNSTICK_AFTER = 10
 PARKED_CYCLES = 50
 
 
+#: the rules' switches, as a robot config and the command line name them (``parked_cycles`` is
+#: wall following's tuning, not a switch)
+SWITCHES = ("unstick_after", "wall_follow", "shield", "sidestep", "ranging")
+
+
 @dataclass(frozen=True)
 class DeploymentRules:
     """Which deployment rules act behind the tables (all on by default, as deployed).
@@ -70,6 +75,10 @@ class DeploymentRules:
 
     def as_dict(self) -> dict[str, int | bool]:
         return dataclasses.asdict(self)
+
+    def switches(self) -> dict[str, int | bool]:
+        """The :data:`SWITCHES` of these rules, by name."""
+        return {name: getattr(self, name) for name in SWITCHES}
 
     @property
     def any(self) -> bool:

@@ -78,7 +78,7 @@ from drivers.messages import MAX_ROBOT_ID, NodeId
 from drivers.transport import parse_bus_config
 
 from ..encoding import LAYOUTS
-from ..pipeline.config import UNSTICK_AFTER, DeploymentRules
+from ..pipeline.config import SWITCHES, UNSTICK_AFTER, DeploymentRules
 from ..resources import default_tables
 from ..toml_schema import POSITIVE, Checker, Field, Kind, Schema, read_toml
 
@@ -186,13 +186,7 @@ class RobotConfig:
     @property
     def rules(self) -> DeploymentRules:
         """The deployment rules this config switches on."""
-        return DeploymentRules(
-            unstick_after=self.unstick_after,
-            wall_follow=self.wall_follow,
-            shield=self.shield,
-            sidestep=self.sidestep,
-            ranging=self.ranging,
-        )
+        return DeploymentRules.from_mapping({name: getattr(self, name) for name in SWITCHES})
 
     @property
     def tables_path(self) -> Path:
