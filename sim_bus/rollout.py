@@ -98,6 +98,28 @@ def layout_ranges(sensing, idx, view: RingView) -> np.ndarray:
     return standing_ranges(view.state, view.rows, view.pos, sender, np.where(robot, sensing.speed[idx], 0), view.phys)
 
 
+def ranged_inputs(
+    world,
+    sensing,
+    idx,
+    deciding: np.ndarray,
+    held,
+    polar: tuple[np.ndarray, np.ndarray],
+    state: RangingState | None,
+    policy: BatchPolicy,
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], RingView | None, np.ndarray]:
+    """One cycle's decision inputs (:func:`decision_inputs`) of the robots ``idx`` of ``deciding``,
+    the ranging kept in ``state`` (None: none) updated first; with the view the shield judges
+    (None unless ``policy.rules.ranging``) and the object codes the rules judge (``held``
+    receptions, Table 1's codes whatever the layout).  ``policy.layout`` says whether the
+    tables' object codes carry the standing robots' ranges."""
+    view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
+    ranges = layout_ranges(sensing, idx, view) if view is not None and policy.layout == enc.STANDING_RANGE else None
+    shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
+    inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges)
+    return inputs, view if policy.rules.ranging else None, shield_objs
+
+
 def greedy_rollout(
     world,
     policy: BatchPolicy,
@@ -147,11 +169,7 @@ def greedy_rollout(
         held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
         prev = now
         polar = goal_polar(world, idx)  # one goal bearing and distance for the tables and the ranging
-        view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
-        ranges = layout_ranges(sensing, idx, view) if ranged_layout and view is not None else None
-        if not ranging:
-            view = None  # the shield without ranging, as the rules say
-        shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
+        inputs, view, shield_objs = ranged_inputs(world, sensing, idx, deciding, held, polar, state, policy)
         behaviour[:] = enc.STOP
         parked = None
         if follow is not None:  # robots standing for long: wall following goes round them
@@ -162,7 +180,6 @@ def greedy_rollout(
             assert standing is not None  # kept, like ``follow``, whenever wall following is on
             standing = standing_counts(standing, sender, held[3].reshape(-1, enc.N_DIRECTIONS))
             parked = parked_sensors(standing[rows], sender[rows], world.motion_dir[idx], rules.parked_cycles)
-        inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges)
         fwd = policy.forward(
             *inputs,
             rng,

@@ -9,6 +9,7 @@ from locirl_hw.learning.config import TrainConfig
 from locirl_hw.learning.curriculum import CURRICULA
 from locirl_hw.learning.train import train, train_layer
 from locirl_hw.tables.scores import ScoreTables
+from sim_bus import rollout
 
 SMALL = (300, 600, 600, 600)
 
@@ -41,7 +42,7 @@ def _overrides_and_views(monkeypatch, shield_ranging: bool, layer: int = 2, step
     states: list[RangingState] = []
     views: list[int] = []
     penalise = train_mod.penalise_overrides
-    view_of = train_mod.ring_view
+    view_of = rollout.ring_view  # the trainer's cycle ranges through sim_bus.rollout.ranged_inputs
 
     def counting_penalise(scores, rows, chosen, executed, penalty):
         counted["overrides"] += int((chosen != executed).sum())
@@ -56,7 +57,7 @@ def _overrides_and_views(monkeypatch, shield_ranging: bool, layer: int = 2, step
         return view
 
     monkeypatch.setattr(train_mod, "penalise_overrides", counting_penalise)
-    monkeypatch.setattr(train_mod, "ring_view", recording_view)
+    monkeypatch.setattr(rollout, "ring_view", recording_view)
     tables = ScoreTables.fresh()
     cfg = TrainConfig(n_worlds=32, shield=True, override_penalty=30.0, shield_ranging=shield_ranging)
     train_layer(tables, CURRICULA[layer], steps, cfg, np.random.default_rng(4))

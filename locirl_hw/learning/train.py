@@ -55,12 +55,12 @@ from typing import Protocol
 
 import numpy as np
 
-from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, layout_ranges, ring_view
+from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, ranged_inputs
 
 from .. import encoding as enc
 from ..controllers.ranging import RangingState
 from ..controllers.shield import held_receptions
-from ..observation import Reception, sensor_objects_batch
+from ..observation import Reception
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
 from ..tables import policy_kernels
@@ -509,12 +509,12 @@ def train_layer(
     avg_sum = None
     avg_n = 0
     # the shield's ranging, as deployed (sim_bus.rollout.greedy_rollout): the tracks of every
-    # robot and last cycle's receptions (held on a ring that loses frames)
     # robot and last cycle's receptions (held on a ring that loses frames); the ranging also
     # gives a standing robot's object code its range in layout ``standing-range``
     ranged_layout = cfg.layout == enc.STANDING_RANGE and cur.layer > 0
-    shield_ranging = policy.rules.ranging
-    ranging = RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if shield_ranging or ranged_layout else None
+    ranging = (
+        RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if policy.rules.ranging or ranged_layout else None
+    )
     prev: tuple[np.ndarray, ...] | None = None
 
     def general(tick: int) -> tuple[int, int, int]:
@@ -530,12 +530,8 @@ def train_layer(
             held = now if prev is None or phys.ir_loss <= 0 else held_receptions(*now, *prev)
             prev = now
             polar = goal_polar(world, idx)
-            view = ring_view(world, sensing, idx, ranging, deciding, held, polar)
-            # the shield judges Table 1's codes (this cycle's and held ones), whatever the layout
-            shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
-            ranges = layout_ranges(sensing, idx, view) if ranged_layout else None
-            inputs = decision_inputs(world, sensing, idx, polar, compiled, ranges)
-            fwd = policy.forward(*inputs, rng, None, view if shield_ranging else None, shield_objs)
+            inputs, view, shield_objs = ranged_inputs(world, sensing, idx, deciding, held, polar, ranging, policy)
+            fwd = policy.forward(*inputs, rng, None, view, shield_objs)
         executed = fwd.behaviour
         if cfg.shield_critic and fwd.tables is not None:
             executed = fwd.tables  # the shield judged, the tables' choice is made
