@@ -31,6 +31,8 @@ def run(args: argparse.Namespace) -> int:
 
 def format_table1(info: dict[str, Any]) -> str:
     """The paper's Table 1 computed from the encoding, with a table file's metadata."""
+    from ..tables.format import header_layout
+
     rows = []
     total_sit = 0
     for name, ctrls, per in enc.layer_sizes():
@@ -48,7 +50,7 @@ def format_table1(info: dict[str, Any]) -> str:
         f"{'flat (1 table)':<15} {1:>11} {flat:>16.3e} {flat:>12.3e} {flat * 32:>12.3e} {flat * 32:>12.3e}",
         f"layered / flat: {total_sit * 32 / (flat * 32):.2e} of the memory",
         "",
-        f"format version {h.get('format_version')}, layout {h.get('layout', 'table1')}, created {h.get('created')}, "
+        f"format version {h.get('format_version')}, layout {header_layout(h)}, created {h.get('created')}, "
         f"seed {h.get('seed')}, steps per layer {h.get('steps_per_layer')}",
         f"visited situations: {info['visited']:,} of {total_sit:,}; deployed in memory: "
         f"{info['bytes_in_memory']:,} bytes (a byte per score, a bit per situation)",

@@ -180,6 +180,11 @@ def param_mismatches(
     return _mismatches(read_header(Path(path))[0].get("physical", {}), params, keys)
 
 
+def header_layout(header: dict[str, Any]) -> Any:
+    """The layout a header names; files from before layouts are Table 1's."""
+    return header.get("layout", enc.TABLE1)
+
+
 def load_tables(
     path: str | Path, runtime_params: PhysicalParams | None = None, check: tuple[str, ...] = COMPATIBILITY_KEYS
 ) -> ScoreTables:
@@ -199,7 +204,7 @@ def load_tables(
         raise TableFileError(
             f"{p}: incompatible table shape or encoding ({header.get('situations')} x {header.get('behaviours')})"
         )
-    layout = header.get("layout", enc.TABLE1)  # files from before layouts are Table 1's
+    layout = header_layout(header)
     if layout not in enc.LAYOUTS:
         raise TableFileError(f"{p}: table layout {layout!r}, this runtime reads {', '.join(map(repr, enc.LAYOUTS))}")
     if header.get("speed_levels") != list(SPEED_LEVELS):
@@ -238,7 +243,7 @@ def learned_behind(header: dict[str, Any]) -> frozenset[str]:
 def table_layout(path: str | Path) -> str:
     """The layout a table file's header names (``table1`` for a file from before layouts, and
     for an unknown one, which :func:`load_tables` refuses)."""
-    layout = read_header(path)[0].get("layout", enc.TABLE1)
+    layout = header_layout(read_header(path)[0])
     return layout if layout in enc.LAYOUTS else enc.TABLE1
 
 

@@ -35,11 +35,12 @@ def robot_configs(
     off.  With SecOC on (``HilOptions.secoc``) each config carries its bus's key and, given
     ``freshness_dir``, a freshness file there (processes: a restarted daemon goes on from it).
     """
+    from locirl_hw import encoding as enc
     from locirl_hw.runtime import RobotConfig
     from locirl_hw.tables.format import table_layout
 
     # the simulator's operator chose the table file: each daemon expects its layout
-    layout = "table1" if tables is None or controller != "layered" else table_layout(tables)
+    layout = enc.TABLE1 if tables is None or controller != "layered" else table_layout(tables)
     out = []
     for i, spec in enumerate(scenario.robots):
         key = sim.links[i].secoc_key if sim.links else None
