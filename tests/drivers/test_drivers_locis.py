@@ -4,6 +4,7 @@ UART (loop:// and a pty), with garbage, loss, torn windows and ID mismatches."""
 from __future__ import annotations
 
 import os
+import random
 import time
 
 import can
@@ -151,8 +152,11 @@ def test_garbage_frames_on_the_bus_do_not_disturb(codec, sink, clock):
     device = FrameSender(codec, sink)
     for cycle in range(4):
         clock.advance(0.2)
+        # fixed garbage on report A's ID: fresh random bytes pass the 8-bit CRC one time in 256
+        # and are then taken (a wrong sequence) for the device's frame, failing the run by chance
+        garbage = random.Random(cycle).randbytes(8)
         junk = [
-            can.Message(arbitration_id=0x182, data=os.urandom(8), is_extended_id=False),
+            can.Message(arbitration_id=0x182, data=garbage, is_extended_id=False),
             can.Message(arbitration_id=0x282, data=b"\x01", is_extended_id=False),
             can.Message(arbitration_id=0x182, data=bytes(8), is_extended_id=True),
         ]
