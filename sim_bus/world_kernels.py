@@ -10,9 +10,12 @@ last-bit difference in a distance changes a contact some thousands of cycles
 later, and then the whole training stream.  So:
 
 * every transcendental function (``arctan2`` for sectors, ``exp`` for edge rays
-  and displacements) stays in numpy, computed by the caller exactly as the numpy
-  code computes it: numpy evaluates them with its own SIMD routines, and a
-  compiled ``atan2`` gives a different last bit for ~7 % of the arguments here;
+  and displacements) is numpy's, computed by the caller exactly as the numpy
+  code computes it: numpy may evaluate them with SIMD routines of its own (with
+  AVX-512 a compiled ``atan2`` gives a different last bit for ~7 % of the
+  arguments).  Where a compiled ``atan2`` is numpy's bit for bit (both call the C
+  library's, checked once: :func:`atan2_matches_numpy`), the sensing kernels take
+  the bearings themselves, and only those they read;
 * a complex product is written out as numpy's SIMD loop computes it, with a
   fused multiply-add (:func:`_fma`): ``re = fma(ar, br, -(ai*bi))``,
   ``im = fma(ar, bi, ai*br)``;
@@ -34,6 +37,7 @@ differ only where a robot's distance to a wall line is within rounding of
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 from collections.abc import Iterator
@@ -197,6 +201,7 @@ def _sense_world(
     wall_add,
     wall_mask,
     edges,
+    own_atan,
     kind,
     sender,
     sender_id,
@@ -213,7 +218,9 @@ def _sense_world(
     o_dist,
     o_sec,
 ):
-    """World ``w`` of :func:`sense`, with scratch arrays of the caller (written before read)."""
+    """World ``w`` of :func:`sense`, with scratch arrays of the caller (written before read).
+    ``own_atan``: the bearings are computed here, of the pairs and discs that need them (``bearing``
+    and ``obst_bearing`` unread)."""
     R = z.shape[0]
     NO = obst_z.shape[0]
     NW = wall_a.shape[0]
@@ -242,7 +249,10 @@ def _sense_world(
                     continue
                 # only a sender nearer than the channel's nearest so far can win it: the lines of
                 # sight of the others need no test (the same winners, fewer tests)
-                k = _sector(bearing[i, j, w] - heading[i, w])
+                if own_atan:
+                    k = _sector(math.atan2(dzi, dzr) - heading[i, w])
+                else:
+                    k = _sector(bearing[i, j, w] - heading[i, w])
                 if not dist < best_d[k]:
                     continue
                 d2 = dist * dist
@@ -283,7 +293,11 @@ def _sense_world(
                 kind[w, i, k] = 2
                 sender[w, i, k] = j
                 sender_id[w, i, k] = robot_id[j, w]
-                code[w, i, k] = (_sector(bearing[j, i, w] - heading[j, w]) - motion_dir[j, w]) % 8
+                if own_atan:  # the bearing j -> i, as numpy takes it: z_i - z_j
+                    back = math.atan2(z[i, w].imag - z[j, w].imag, z[i, w].real - z[j, w].real)
+                else:
+                    back = bearing[j, i, w]
+                code[w, i, k] = (_sector(back - heading[j, w]) - motion_dir[j, w]) % 8
                 speed_out[w, i, k] = speed[j, w]
                 distance[w, i, k] = best_d[k]
             else:
@@ -325,7 +339,10 @@ def _sense_world(
             o_dist[o] = cabs(cr, ci)
             disc_cand[o] = obst_mask[o, w] and o_dist[o] - obst_radius[o, w] <= obstacle_range * (1.0 + 1e-9) + 1e-12
             n_cand += disc_cand[o]
-            o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
+            if own_atan:  # only a candidate's sector is read
+                o_sec[o] = _sector(math.atan2(ci, cr) - heading[i, w]) if disc_cand[o] else 0
+            else:
+                o_sec[o] = _sector(obst_bearing[i, o, w] - heading[i, w])
         if n_cand == 0:
             continue
         for k in range(8):
@@ -413,6 +430,7 @@ def sense(
     wall_add,
     wall_mask,
     edges,
+    own_atan,
     kind,
     sender,
     sender_id,
@@ -424,7 +442,8 @@ def sense(
     """Receptions and reflections of every channel of every robot (``NumpySensing.sense`` without loss).
 
     Inputs in the world's storage layout (world index last): ``z`` (R, W) positions,
-    ``bearing`` (R, R, W) the world-frame ``arctan2`` of p_j - p_i, ``heading`` (R, W),
+    ``bearing`` (R, R, W) the world-frame ``arctan2`` of p_j - p_i (unread, and may be empty, with
+    ``own_atan``: the kernel then takes them itself, see :func:`atan2_matches_numpy`), ``heading`` (R, W),
     ``rad2`` (R + NO, W) squared radii of the bodies that block a line of sight,
     ``obst_bearing`` (R, NO, W) that of each disc centre, ``edges`` (R, 9, W) conjugated
     edge rays, walls as start, vector, 1/length^2, 0/inf mask (NW, W).  Outputs
@@ -470,6 +489,7 @@ def sense(
                 wall_add,
                 wall_mask,
                 edges,
+                own_atan,
                 kind,
                 sender,
                 sender_id,
@@ -489,6 +509,68 @@ def sense(
 
 
 # --- motion ----------------------------------------------------------------------
+
+
+@njit(cache=True)
+def behaviour_moves(b, active, reached, motion_dir, speed, heading, speed_mps, scale, disp, live):
+    """The start of a cycle of :meth:`sim_bus.world.motion.NumpyMotion.step` (all (R, W)): ``live``
+    robots take behaviour ``b`` (``motion_dir``, ``speed`` updated in place; arrived robots' speed
+    0) and their move per substep ``disp``, numpy's ``exp(1j * angle) * (speed_mps[speed] * scale)
+    * live`` (the products as numpy's complex loop makes them, the exponential as
+    :func:`exp_matches_numpy` checked)."""
+    R, W = b.shape
+    for i in range(R):
+        for w in range(W):
+            lv = active[i, w] and not reached[i, w]
+            live[i, w] = lv
+            if lv:
+                motion_dir[i, w] = (motion_dir[i, w] + b[i, w] // 4) % 8
+                speed[i, w] = b[i, w] % 4
+            if reached[i, w]:
+                speed[i, w] = 0
+            a = heading[i, w] + motion_dir[i, w] * _SECTOR
+            # 1j * a as numpy's complex product: (fma(0, a, -0), fma(0, 0, a))
+            er, ei = _cexpi(_fma(0.0, a, -0.0), _fma(0.0, 0.0, a))
+            f = speed_mps[speed[i, w]] * scale
+            dr, di = cmul_re(er, ei, f, 0.0), cmul_im(er, ei, f, 0.0)
+            m = 1.0 if lv else 0.0
+            disp[i, w] = complex(cmul_re(dr, di, m, 0.0), cmul_im(dr, di, m, 0.0))
+
+
+@njit(cache=True, inline="always")
+def _cexpi(re, im):
+    """``exp(re + i im)`` for ``re`` = +-0: (cos im, sin im), as the C library's ``cexp`` gives it."""
+    e = math.exp(re)
+    return e * math.cos(im), e * math.sin(im)
+
+
+@njit(cache=True)
+def _exps(x, out):
+    for k in range(x.shape[0]):
+        er, ei = _cexpi(_fma(0.0, x[k], -0.0), _fma(0.0, 0.0, x[k]))
+        out[k] = complex(er, ei)
+
+
+@functools.cache
+def exp_matches_numpy(n: int = 1 << 16, seed: int = 0) -> bool:
+    """Does :func:`behaviour_moves`' exponential give numpy's ``exp(1j * x)`` bit for bit here?
+
+    Where numpy's complex ``exp`` is the C library's ``cexp`` (its cosine and sine), yes, and the
+    moves of a cycle are computed in one kernel; otherwise numpy computes them.  Checked on the
+    angles the motion takes (headings plus multiples of 45 degrees) and random ones, signed zeros
+    among them, once per process."""
+    rng = np.random.default_rng(seed)
+    x = np.concatenate(
+        [
+            rng.uniform(-math.pi, math.pi, n) + rng.integers(0, 8, n) * _SECTOR,
+            rng.normal(size=n) * 10.0 ** rng.integers(-10, 3, n),
+            np.arange(8) * _SECTOR,
+            [0.0, -0.0, math.pi, -math.pi],
+        ]
+    )
+    out = np.empty(x.size, np.complex128)
+    _exps(x, out)
+    return bool(np.array_equal(out.view(np.int64), np.exp(1j * x).view(np.int64)))
 
 
 @njit(cache=True, inline="always")
@@ -1109,6 +1191,7 @@ def sense_and_distances(
     wall_add,
     wall_mask,
     edges,
+    own_atan,
     kind,
     sender,
     sender_id,
@@ -1171,6 +1254,7 @@ def sense_and_distances(
                 wall_add,
                 wall_mask,
                 edges,
+                own_atan,
                 kind,
                 sender,
                 sender_id,
@@ -1231,6 +1315,32 @@ def _abs(a, out):
 def _sums(v, n, out):
     for k in range(v.shape[0]):
         out[k] = _pairwise8(v[k], n)
+
+
+@njit(cache=True)
+def _atan2s(y, x, out):
+    for k in range(y.shape[0]):
+        out[k] = math.atan2(y[k], x[k])
+
+
+@functools.cache
+def atan2_matches_numpy(n: int = 1 << 16, seed: int = 0) -> bool:
+    """Does a compiled ``math.atan2`` give numpy's ``arctan2`` bit for bit on this machine?
+
+    Where numpy's loop calls the C library's ``atan2`` (as numba's does), yes, and the sensing
+    kernels take the bearings themselves, only those of the pairs in range and the discs near
+    enough (``own_atan``); where numpy has a SIMD loop of its own (AVX-512), no, and numpy computes
+    every bearing for them, as the module doc says.  Checked on random values over many scales,
+    with signed zeros, infinities and NaN among them, once per process."""
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** rng.integers(-12, 12, (2, n))
+    y, x = rng.normal(size=(2, n)) * scale
+    special = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan, 5e-324, 1e308])
+    y = np.concatenate([y, np.repeat(special, special.size)])
+    x = np.concatenate([x, np.tile(special, special.size)])
+    out = np.empty(y.size)
+    _atan2s(y, x, out)
+    return bool(np.array_equal(out.view(np.int64), np.arctan2(y, x).view(np.int64)))
 
 
 def matches_numpy(n: int = 4096, seed: int = 0) -> bool:

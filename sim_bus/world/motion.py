@@ -78,15 +78,7 @@ class NumpyMotion(WorldState):
         """
         p = self.params
         S = p.substeps
-        W, R = self.n_worlds, self.n_robots
-        b = np.asarray(behaviour)
-        if b.shape != (W, R) or b.dtype.kind not in "iu":
-            raise ValueError(f"behaviour must be integers of shape {(W, R)}, got {b.dtype} {b.shape}")
-        if b.dtype != np.int64:
-            b = b.astype(np.int64)
-        if (b.view(np.uint64) >= enc.N_BEHAVIOURS).any():  # negative values wrap to huge ones
-            raise ValueError("behaviour must hold integers 0..31")
-        b = b.T
+        b = self._behaviours(behaviour).T
         live = self._active & ~self._reached
         np.copyto(self._motion_dir, enc.new_motion_direction(self._motion_dir, b), where=live)
         np.copyto(self._speed, enc.behaviour_speed(b), where=live)
@@ -95,6 +87,18 @@ class NumpyMotion(WorldState):
         disp *= self._speed_mps[self._speed] * (p.cycle / S)
         disp *= live
         return self._integrate(disp, None, live)
+
+    def _behaviours(self, behaviour: np.ndarray) -> np.ndarray:
+        """``behaviour`` checked: int64 (W, R), values 0..31."""
+        W, R = self.n_worlds, self.n_robots
+        b = np.asarray(behaviour)
+        if b.shape != (W, R) or b.dtype.kind not in "iu":
+            raise ValueError(f"behaviour must be integers of shape {(W, R)}, got {b.dtype} {b.shape}")
+        if b.dtype != np.int64:
+            b = b.astype(np.int64)
+        if (b.view(np.uint64) >= enc.N_BEHAVIOURS).any():  # negative values wrap to huge ones
+            raise ValueError("behaviour must hold integers 0..31")
+        return b
 
     def step_velocity(self, velocity: np.ndarray) -> StepResult:
         """Move every robot with given world-frame velocities (m/s) for one control cycle.
@@ -364,6 +368,29 @@ class NumpyMotion(WorldState):
 
 class CompiledMotion(NumpyMotion, KeptState):
     """Motion through :func:`sim_bus.world_kernels.integrate` (one displacement per substep)."""
+
+    def step(self, behaviour: np.ndarray) -> StepResult:
+        """As :meth:`NumpyMotion.step`; the new directions, speeds and moves in one kernel where its
+        exponential is numpy's (:func:`sim_bus.world_kernels.exp_matches_numpy`)."""
+        if not kernels.exp_matches_numpy():
+            return super().step(behaviour)
+        p = self.params
+        b = self._behaviours(behaviour).T
+        disp = np.empty(b.shape, np.complex128)
+        live = np.empty(b.shape, bool)
+        kernels.behaviour_moves(
+            b,
+            self._active,
+            self._reached,
+            self._motion_dir,
+            self._speed,
+            self._heading,
+            self._speed_mps,
+            p.cycle / p.substeps,
+            disp,
+            live,
+        )
+        return self._integrate(disp, None, live)
 
     def _integrate(self, disp, path, live) -> StepResult:
         if path is not None:  # per-substep velocities (the HIL simulator): the numpy code

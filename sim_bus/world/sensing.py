@@ -51,6 +51,7 @@ from .state import WorldState
 __all__ = ["NumpySensing", "CompiledSensing"]
 
 _INF = np.inf
+_NO_BEARINGS = np.zeros((0, 0, 0))  # the bearings the kernels take themselves (own_atan)
 
 
 class NumpySensing(WorldState):
@@ -352,15 +353,19 @@ class CompiledSensing(KeptState):
         W, R, NO = self.n_worlds, self.n_robots, self.n_obstacles
         z = self._z
         d, walls, discs = self._statics_args()
-        # bearings need arctan2: computed by numpy as NumpySensing.sense computes them (module doc of
-        # world_kernels), for every pair and every disc centre; the kernel takes their sectors
-        dz = z[None, :, :] - z[:, None, :]
-        bearing = np.arctan2(dz.imag, dz.real)
-        if NO:
-            rc = self._obstacle_z[None, :, :] - z[:, None, :]
-            obst_bearing = np.arctan2(rc.imag, rc.real)
+        own_atan = kernels.atan2_matches_numpy()
+        if own_atan:  # the kernel takes the bearings it reads, numpy's bit for bit
+            bearing = obst_bearing = _NO_BEARINGS
         else:
-            obst_bearing = np.zeros((R, 0, W))
+            # bearings need arctan2: computed by numpy as NumpySensing.sense computes them (module doc
+            # of world_kernels), for every pair and every disc centre; the kernel takes their sectors
+            dz = z[None, :, :] - z[:, None, :]
+            bearing = np.arctan2(dz.imag, dz.real)
+            if NO:
+                rc = self._obstacle_z[None, :, :] - z[:, None, :]
+                obst_bearing = np.arctan2(rc.imag, rc.real)
+            else:
+                obst_bearing = np.zeros((R, 0, W))
         edges = self._edges()[:, :, 0, :] if (self.n_walls or NO) else np.zeros((R, 9, W), np.complex128)
         shape = (W, R, N_CHANNELS)
         out = [
@@ -388,6 +393,7 @@ class CompiledSensing(KeptState):
             obst_bearing,
             *walls,
             edges,
+            own_atan,
         ]
         return args, out
 
