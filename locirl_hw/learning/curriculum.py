@@ -20,9 +20,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
+from numba import njit
 
 from .. import encoding as enc
+
+_SECTOR = enc.SECTOR
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,25 @@ def _shorter(dx: float, dy: float, limit: float) -> bool:
     n = math.sqrt(dx * dx + dy * dy)
     if abs(n - limit) > 1e-9:
         return n < limit
+    return _norm_below(dx, dy, limit)
+
+
+def _norm_below(dx: float, dy: float, limit: float) -> bool:
+    """numpy's ``np.linalg.norm((dx, dy)) < limit`` (where :func:`_shorter` cannot decide)."""
     return bool(np.linalg.norm(np.array([dx, dy])) < limit)
+
+
+def _wall_within(ax: float, ay: float, dx: float, dy: float, px: float, py: float, margin: float) -> bool:
+    """numpy's test of point p against the wall from a along d: nearer than ``margin``?"""
+    a, d, q = np.array([ax, ay]), np.array([dx, dy]), np.array([px, py])
+    t = min(1.0, max(0.0, float(np.dot(q - a, d) / np.dot(d, d))))
+    return bool(np.linalg.norm(q - a - t * d) < margin)
+
+
+def _dot2(dx: float, dy: float) -> float:
+    """numpy's ``np.dot(d, d)`` of a wall's vector d (a BLAS dot: its last bit is the library's)."""
+    d = np.array([dx, dy])
+    return float(np.dot(d, d))
 
 
 def _clear_of_static(p: tuple[float, float], walls: list, obstacles: list, margin: float) -> bool:
@@ -85,9 +107,7 @@ def _clear_of_static(p: tuple[float, float], walls: list, obstacles: list, margi
         ex, ey = rx - t * dx, ry - t * dy
         n = math.sqrt(ex * ex + ey * ey)
         if abs(n - margin) <= 1e-9:  # within rounding of the margin: numpy's own expression decides
-            a, d, q = np.array([ax, ay]), np.array([dx, dy]), np.array([px, py])
-            t = min(1.0, max(0.0, float(np.dot(q - a, d) / np.dot(d, d))))
-            if np.linalg.norm(q - a - t * d) < margin:
+            if _wall_within(ax, ay, dx, dy, px, py, margin):
                 return False
         elif n < margin:
             return False
@@ -102,7 +122,7 @@ def _static_floats(walls: list, obstacles: list) -> tuple[list, list]:
     w = []
     for a, b in walls:
         d = b - a
-        w.append((float(a[0]), float(a[1]), float(d[0]), float(d[1]), float(np.dot(d, d))))
+        w.append((float(a[0]), float(a[1]), float(d[0]), float(d[1]), _dot2(float(d[0]), float(d[1]))))
     return w, [(float(c[0]), float(c[1]), float(r)) for c, r in obstacles]
 
 
@@ -250,11 +270,186 @@ def _park_robots(
     return starts, goals, {m + q: b for q, b in enumerate(bearings)}
 
 
+# --- the sampler compiled -----------------------------------------------------------
+# The same episodes from the same draws as the Python sampler above (the reference; it also
+# samples the options this one does not take, ``scatter`` and ``parked``): numba's Generator
+# draws from the caller's bit generator as numpy's methods do, and every float operation is the
+# Python code's, in its order.  numpy's own decisions near a limit (a BLAS dot, numpy's norm)
+# are taken in object mode, as rarely as in the Python code.
+
+
+@njit(cache=True)
+def _shorter_nb(dx, dy, limit):
+    """:func:`_shorter`."""
+    n = math.sqrt(dx * dx + dy * dy)
+    if abs(n - limit) > 1e-9:
+        return n < limit
+    with numba.objmode(r="boolean"):
+        r = _norm_below(dx, dy, limit)
+    return r
+
+
+@njit(cache=True)
+def _clear_nb(px, py, walls_f, n_walls, obst_f, n_obst, margin):
+    """:func:`_clear_of_static` of walls ``walls_f[:n_walls]`` (ax, ay, dx, dy, |d|^2) and discs
+    ``obst_f[:n_obst]`` (cx, cy, r)."""
+    for k in range(n_walls):
+        ax, ay, dx, dy, dd = walls_f[k, 0], walls_f[k, 1], walls_f[k, 2], walls_f[k, 3], walls_f[k, 4]
+        rx, ry = px - ax, py - ay
+        t = 0.0
+        if dd != 0.0:  # Python's min(1.0, max(0.0, v))
+            v = (rx * dx + ry * dy) / dd
+            t = v if v > 0.0 else 0.0
+            t = t if t < 1.0 else 1.0
+        ex, ey = rx - t * dx, ry - t * dy
+        n = math.sqrt(ex * ex + ey * ey)
+        if abs(n - margin) <= 1e-9:
+            with numba.objmode(r="boolean"):
+                r = _wall_within(ax, ay, dx, dy, px, py, margin)
+            if r:
+                return False
+        elif n < margin:
+            return False
+    for k in range(n_obst):
+        if _shorter_nb(px - obst_f[k, 0], py - obst_f[k, 1], obst_f[k, 2] + margin):
+            return False
+    return True
+
+
+@njit(cache=True)
+def _statics_nb(walls, n_walls, obst, radii, n_obst, walls_f, obst_f):
+    """:func:`_static_floats` into ``walls_f`` and ``obst_f``."""
+    for k in range(n_walls):
+        dx = walls[k, 1, 0] - walls[k, 0, 0]
+        dy = walls[k, 1, 1] - walls[k, 0, 1]
+        with numba.objmode(dd="float64"):
+            dd = _dot2(dx, dy)
+        walls_f[k, 0], walls_f[k, 1], walls_f[k, 2], walls_f[k, 3], walls_f[k, 4] = (
+            walls[k, 0, 0],
+            walls[k, 0, 1],
+            dx,
+            dy,
+            dd,
+        )
+    for k in range(n_obst):
+        obst_f[k, 0], obst_f[k, 1], obst_f[k, 2] = obst[k, 0], obst[k, 1], radii[k]
+
+
+@njit(cache=True)
+def _place_nb(rng, n, cx, cy, walls_f, n_walls, obst_f, n_obst, radius, lo, hi, starts, goals, tries=60):
+    """:func:`_place_robots` into ``starts``/``goals``; returns how many were placed."""
+    margin = radius + 0.15
+    apart = 2 * radius + 0.25
+    span = hi - lo
+    m = 0
+    for _ in range(n):
+        for _ in range(tries):
+            u0, u1, u2 = rng.random(), rng.random(), rng.random()
+            z0, z1, z2, z3, z4 = (
+                rng.standard_normal(),
+                rng.standard_normal(),
+                rng.standard_normal(),
+                rng.standard_normal(),
+                rng.standard_normal(),
+            )
+            a = 0.0 + (2 * math.pi - 0.0) * u0
+            r_s = lo + span * u1
+            r_g = lo + span * u2
+            sx, sy = cx + r_s * math.cos(a) + (0.0 + 0.3 * z0), cy + r_s * math.sin(a) + (0.0 + 0.3 * z1)
+            b = a + (0.0 + 0.5 * z2)
+            gx, gy = cx - r_g * math.cos(b) + (0.0 + 0.3 * z3), cy - r_g * math.sin(b) + (0.0 + 0.3 * z4)
+            if _shorter_nb(gx - sx, gy - sy, 1.0):
+                continue
+            near = False
+            for q in range(m):
+                if _shorter_nb(sx - starts[q, 0], sy - starts[q, 1], apart):
+                    near = True
+                    break
+            if near:
+                continue
+            for q in range(m):
+                if _shorter_nb(gx - goals[q, 0], gy - goals[q, 1], apart):
+                    near = True
+                    break
+            if near:
+                continue
+            if not (
+                _clear_nb(sx, sy, walls_f, n_walls, obst_f, n_obst, margin)
+                and _clear_nb(gx, gy, walls_f, n_walls, obst_f, n_obst, margin)
+            ):
+                continue
+            starts[m, 0], starts[m, 1] = sx, sy
+            goals[m, 0], goals[m, 1] = gx, gy
+            m += 1
+            break
+    return m
+
+
+@njit(cache=True)
+def _sample_nb(rng, layer, n_robots, n_walls, n_obstacles, radius):
+    """:func:`_sample_episode_py` of layers 3 and 4 (``layer`` 2, 3) without ``scatter`` and
+    ``parked``: starts, goals, headings, walls (k, 2, 2), disc centres (k, 2) and radii."""
+    size = n_robots + 8
+    starts = np.empty((size, 2))
+    goals = np.empty((size, 2))
+    headings = np.empty(size)
+    walls = np.empty((n_walls + 1, 2, 2))
+    obst = np.empty((n_obstacles + 1, 2))
+    radii = np.empty(n_obstacles + 1)
+    walls_f = np.empty((n_walls + 1, 5))
+    obst_f = np.empty((n_obstacles + 1, 3))
+    nw = no = 0
+    c0 = rng.uniform(-2.0, 2.0)  # the centre
+    c1 = rng.uniform(-2.0, 2.0)
+    n = rng.integers(3, 5) if layer == 2 else rng.integers(4, n_robots + 1)
+    for _ in range(n_obstacles):
+        if rng.random() < (0.3 if layer == 2 else 0.4):
+            obst[no, 0] = c0 + rng.uniform(-1.0, 1.0)
+            obst[no, 1] = c1 + rng.uniform(-1.0, 1.0)
+            radii[no] = rng.uniform(0.1, 0.4)
+            no += 1
+    for _ in range(n_walls):
+        if rng.random() < (0.3 if layer == 2 else 0.5):
+            w_a = rng.uniform(0.0, math.pi)
+            r_c = rng.uniform(1.0, 2.2)
+            wx, wy = c0 + r_c * math.cos(w_a + math.pi / 2), c1 + r_c * math.sin(w_a + math.pi / 2)
+            half = rng.uniform(1.0, 3.0)
+            hx, hy = half * math.cos(w_a), half * math.sin(w_a)
+            walls[nw, 0, 0], walls[nw, 0, 1] = wx - hx, wy - hy
+            walls[nw, 1, 0], walls[nw, 1, 1] = wx + hx, wy + hy
+            nw += 1
+    lo, hi = (0.8, 2.0) if layer == 2 else (1.0, 2.6)
+    _statics_nb(walls, nw, obst, radii, no, walls_f, obst_f)
+    n = _place_nb(rng, n, c0, c1, walls_f, nw, obst_f, no, radius, lo, hi, starts, goals)
+    for q in range(n):
+        headings[q] = 0.0 if rng.random() < 0.5 else rng.uniform(-math.pi, math.pi)
+    return starts[:n], goals[:n], headings[:n], walls[:nw], obst[:no], radii[:no]
+
+
 def sample_episode(rng: np.random.Generator, cur: LayerCurriculum, radius: float):
     """(starts, goals, headings, walls, obstacles, parked) of one random episode of layer ``cur``.
 
     ``parked`` maps the robots that have already arrived (``cur.parked``; start = goal) to the
-    world-frame bearing of their last move; empty otherwise."""
+    world-frame bearing of their last move; empty otherwise.  Layers 3 and 4 are sampled compiled
+    (:func:`_sample_nb`) unless ``scatter`` or ``parked`` is on: the same episodes from the same
+    draws; in layers 1 and 2 the call would cost more than the Python sampler."""
+    if cur.scatter > 0 or cur.parked > 0 or cur.layer not in (2, 3):
+        return _sample_episode_py(rng, cur, radius)
+    starts, goals, headings, walls, obst, radii = _sample_nb(
+        rng, cur.layer, cur.n_robots, cur.n_walls, cur.n_obstacles, float(radius)
+    )
+    return (
+        list(starts),
+        list(goals),
+        headings.tolist(),
+        [(w[0], w[1]) for w in walls],
+        [(c, r) for c, r in zip(obst, radii.tolist())],
+        {},
+    )
+
+
+def _sample_episode_py(rng: np.random.Generator, cur: LayerCurriculum, radius: float):
+    """:func:`sample_episode` in Python (the reference of the compiled sampler)."""
     walls: list[tuple[np.ndarray, np.ndarray]] = []
     obstacles: list[tuple[np.ndarray, float]] = []
     centre = rng.uniform(-2.0, 2.0, 2)
@@ -361,42 +556,88 @@ def write_episode(world, w: int, episode, rng: np.random.Generator, random_motio
     sensing, transmitting, an obstacle to the others)."""
     starts, goals, headings, walls, obstacles, parked = episode
     n = len(starts)
-    R = world.n_robots
-    world.active[w] = False
-    world.reached[w] = False
-    world.speed[w] = 0
     world.time[w] = 0.0
-    world.active[w, :n] = True
-    # park inactive robots far away so that nothing ever meets them
-    pos = np.empty((R, 2))
-    pos[n:] = 1e6 + np.arange(R - n)[:, None] * 10.0
-    goal = pos.copy()
-    if n:
-        pos[:n] = starts
-        goal[:n] = goals
-        world.heading[w, :n] = headings
-    world.pos[w] = pos
-    world.goal[w] = goal
+    _write_nb(
+        w,
+        np.array(starts, dtype=np.float64).reshape(n, 2),
+        np.array(goals, dtype=np.float64).reshape(n, 2),
+        np.array(headings, dtype=np.float64).reshape(n),
+        np.array(walls, dtype=np.float64).reshape(len(walls), 2, 2),
+        np.array([c for c, _ in obstacles], dtype=np.float64).reshape(len(obstacles), 2),
+        np.array([r for _, r in obstacles], dtype=np.float64).reshape(len(obstacles)),
+        not random_motion,
+        world.active,
+        world.reached,
+        world.speed,
+        world.motion_dir,
+        world.heading,
+        world.pos,
+        world.goal,
+        world.walls,
+        world.wall_mask,
+        world.obstacle_center,
+        world.obstacle_radius,
+        world.obstacle_mask,
+    )
     if random_motion:
         for i in range(n):  # one draw of each per robot, in this order
             world.motion_dir[w, i] = int(rng.integers(0, enc.N_DIRECTIONS))
             world.speed[w, i] = int(rng.integers(0, enc.N_SPEEDS))
-    elif n:
-        world.motion_dir[w, :n] = [
-            enc.sector_of_angle(math.atan2(goal[i, 1] - pos[i, 1], goal[i, 0] - pos[i, 0]) - headings[i])
-            for i in range(n)
-        ]
     for i, bearing in parked.items():
         world.reached[w, i] = True
         world.speed[w, i] = 0
         world.motion_dir[w, i] = enc.sector_of_angle(bearing - headings[i])
-    world.wall_mask[w] = False
-    for k, (a, b) in enumerate(walls):
-        world.walls[w, k, 0] = a
-        world.walls[w, k, 1] = b
-        world.wall_mask[w, k] = True
-    world.obstacle_mask[w] = False
-    for k, (c, r) in enumerate(obstacles):
-        world.obstacle_center[w, k] = c
-        world.obstacle_radius[w, k] = r
-        world.obstacle_mask[w, k] = True
+
+
+@njit(cache=True)
+def _write_nb(
+    w,
+    starts,
+    goals,
+    headings,
+    walls,
+    centres,
+    radii,
+    towards_goal,
+    active,
+    reached,
+    speed,
+    motion_dir,
+    heading,
+    pos,
+    goal,
+    wall_v,
+    wall_mask,
+    centre_v,
+    radius_v,
+    obstacle_mask,
+):
+    """:func:`write_episode`'s writes into world ``w`` (the world's public (W, ...) arrays): robots
+    ``n = len(starts)`` and on parked far apart (1e6 + 10 k m) where nothing meets them; with
+    ``towards_goal``, each robot's motion direction the sector of its goal."""
+    n = starts.shape[0]
+    R = active.shape[1]
+    for i in range(R):
+        active[w, i] = i < n
+        reached[w, i] = False
+        speed[w, i] = 0
+        if i < n:
+            pos[w, i, 0], pos[w, i, 1] = starts[i, 0], starts[i, 1]
+            goal[w, i, 0], goal[w, i, 1] = goals[i, 0], goals[i, 1]
+            heading[w, i] = headings[i]
+            if towards_goal:
+                a = math.atan2(goals[i, 1] - starts[i, 1], goals[i, 0] - starts[i, 0]) - headings[i]
+                motion_dir[w, i] = np.int64(math.floor(a / _SECTOR + 0.5)) % enc.N_DIRECTIONS
+        else:
+            far = 1e6 + (i - n) * 10.0
+            pos[w, i, 0] = pos[w, i, 1] = goal[w, i, 0] = goal[w, i, 1] = far
+    for k in range(wall_mask.shape[1]):
+        wall_mask[w, k] = k < walls.shape[0]
+        if k < walls.shape[0]:
+            for e in range(2):
+                wall_v[w, k, e, 0], wall_v[w, k, e, 1] = walls[k, e, 0], walls[k, e, 1]
+    for k in range(obstacle_mask.shape[1]):
+        obstacle_mask[w, k] = k < centres.shape[0]
+        if k < centres.shape[0]:
+            centre_v[w, k, 0], centre_v[w, k, 1] = centres[k, 0], centres[k, 1]
+            radius_v[w, k] = radii[k]
