@@ -120,6 +120,14 @@ def cabs(re, im):
 
 
 @njit(cache=True, inline="always")
+def _beyond(re, im, limit):
+    """Is :func:`cabs` ``(re, im)`` surely greater than ``limit`` >= 0?  Decided from the squared
+    length with a margin far above rounding, without the division and root; False: cannot tell."""
+    q = re * re + im * im
+    return q > limit * limit * (1.0 + 1e-9) + 1e-300
+
+
+@njit(cache=True, inline="always")
 def _npmax(a, b):
     """``np.maximum`` of two floats (NaN propagates)."""
     if a != a:
@@ -244,6 +252,8 @@ def _sense_world(
                     continue
                 dzr = z[j, w].real - zir
                 dzi = z[j, w].imag - zii
+                if _beyond(dzr, dzi, comm_range):
+                    continue
                 dist = cabs(dzr, dzi)
                 if not dist <= comm_range:
                     continue
@@ -784,7 +794,10 @@ def _integrate_world(
         gr, gi = goal[i, w].real, goal[i, w].imag
         last = 0 if disp[i, w].real == 0 and disp[i, w].imag == 0 else S  # one point: test it once
         for n in range(last + 1):
-            if cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol:
+            if (
+                not _beyond(zs[n, i].real - gr, zs[n, i].imag - gi, tol)
+                and cabs(zs[n, i].real - gr, zs[n, i].imag - gi) <= tol
+            ):
                 arrives[i] = True
                 any_arrival = True
                 cap[i] = n
@@ -1067,6 +1080,8 @@ def _distances_world(
         for j in range(R):
             if pair_valid[i, j, w] == 0.0:
                 v = 0.0  # a finite distance times 0
+            elif _beyond(z[j, w].real - zr, z[j, w].imag - zi, comm_range):
+                v = comm_range * pair_valid[i, j, w]
             else:
                 v = _npmin(cabs(z[j, w].real - zr, z[j, w].imag - zi), comm_range) * pair_valid[i, j, w]
             sr = v if j == 0 else sr + v
@@ -1080,7 +1095,10 @@ def _distances_world(
                 abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
                 t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
                 t = _npmin(_npmax(t, 0.0), 1.0)
-                v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range)
+                if _beyond(t * abr + ar, t * abi + ai, obstacle_range):
+                    v = obstacle_range
+                else:
+                    v = _npmin(cabs(t * abr + ar, t * abi + ai), obstacle_range)
             sw = v if n == 0 else sw + v
         so = 0.0
         for o in range(NO):
