@@ -62,6 +62,9 @@ def main() -> None:
     ap.add_argument(
         "--no-ranging", action="store_true", help="shield and restarts without ranging (locirl_hw.controllers.ranging)"
     )
+    ap.add_argument(
+        "--tables-only", action="store_true", help="every deployment rule off: the tables' choice goes to the wheels"
+    )
     args = ap.parse_args()
     randoms = [random_instance(s, n=args.robots, side=args.side) for s in range(args.seed0, args.seed0 + args.count)]
     if args.random_headings:
@@ -76,12 +79,18 @@ def main() -> None:
     overrides.update(parse_overrides(args.param))
     if overrides:
         randoms = [dataclasses.replace(s, params=s.params.with_overrides(overrides)) for s in randoms]
+    if args.tables_only:
+        rules_text = "every deployment rule off (tables only)"
+    else:
+        rules_text = (
+            f"unstick_after {args.unstick_after}, "
+            f"shield {'off' if args.no_shield else 'on'}{' (no sidestep)' if args.no_sidestep else ''}, "
+            f"ranging {'off' if args.no_ranging else 'on'}"
+        )
     print(
         f"random: {args.robots} robots in {args.side:g} m x {args.side:g} m, "
         f"seeds {args.seed0}..{args.seed0 + args.count - 1}, "
-        f"unstick_after {args.unstick_after}, controller seed {args.seed}, "
-        f"shield {'off' if args.no_shield else 'on'}{' (no sidestep)' if args.no_sidestep else ''}, "
-        f"ranging {'off' if args.no_ranging else 'on'}, "
+        f"controller seed {args.seed}, {rules_text}, "
         f"ir_loss {args.ir_loss:g}{', random headings' if args.random_headings else ''}"
         f"{''.join(', ' + kv for kv in args.param)}; "
         "success = every robot arrived, clean = success without contact"
@@ -91,11 +100,15 @@ def main() -> None:
         "| circle4 | circle8 | circle16 | seconds |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    rules = DeploymentRules(
-        unstick_after=args.unstick_after,
-        shield=not args.no_shield,
-        sidestep=not args.no_sidestep,
-        ranging=not args.no_ranging,
+    rules = (
+        DeploymentRules.tables_only()
+        if args.tables_only
+        else DeploymentRules(
+            unstick_after=args.unstick_after,
+            shield=not args.no_shield,
+            sidestep=not args.no_sidestep,
+            ranging=not args.no_ranging,
+        )
     )
     for path in args.tables:
         t0 = time.perf_counter()
