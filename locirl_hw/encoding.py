@@ -129,6 +129,21 @@ def sectors_of_angles(angle: np.ndarray) -> np.ndarray:
     return np.floor(angle / SECTOR + 0.5).astype(np.int64) % N_DIRECTIONS
 
 
+def held_sector(angle: float, held: int, margin: float) -> int:
+    """:func:`sector_of_angle` with hysteresis: sector ``held`` (-1: none) is kept while the angle
+    lies within half a sector plus ``margin`` (radians) of its centre, so that an angle on a
+    sector boundary does not flip the sector from cycle to cycle."""
+    if held >= 0 and abs((angle - held * SECTOR + math.pi) % (2.0 * math.pi) - math.pi) <= SECTOR / 2 + margin:
+        return held
+    return sector_of_angle(angle)
+
+
+def held_sectors(angle: np.ndarray, held: np.ndarray, margin: float) -> np.ndarray:
+    """Vectorised :func:`held_sector`."""
+    off = np.abs((angle - held * SECTOR + np.pi) % (2.0 * np.pi) - np.pi)
+    return np.where((held >= 0) & (off <= SECTOR / 2 + margin), held, sectors_of_angles(angle))
+
+
 @overload
 def sensor_number(channel: int, m: int) -> int: ...
 @overload

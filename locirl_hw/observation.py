@@ -21,6 +21,7 @@ __all__ = [
     "Observation",
     "Reception",
     "body_bearing",
+    "HeldGoal",
     "goal_sectors_batch",
     "object_code",
     "sensor_objects",
@@ -43,11 +44,15 @@ class Observation:
     speed: int
     goal_bearing: float  # radians, body frame
     goal_distance: float  # metres
+    #: the goal's body sector as the tables' goal hysteresis holds it (:class:`HeldGoal`);
+    #: -1: the sector of ``goal_bearing``
+    goal_body_sector: int = -1
 
     @property
     def goal_sector(self) -> int:
         """Goal sector in the motion frame (0..7): layer 1's input."""
-        return (enc.sector_of_angle(self.goal_bearing) - self.motion_dir) % enc.N_DIRECTIONS
+        body = self.goal_body_sector if self.goal_body_sector >= 0 else enc.sector_of_angle(self.goal_bearing)
+        return (body - self.motion_dir) % enc.N_DIRECTIONS
 
 
 def object_code(report: ChannelReport, n: int) -> int:
@@ -81,9 +86,37 @@ def sensor_objects_batch(kind: np.ndarray, code: np.ndarray, speed: np.ndarray, 
     )
 
 
-def goal_sectors_batch(goal_bearing: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
-    """Vectorised :attr:`Observation.goal_sector`."""
-    return (enc.sectors_of_angles(goal_bearing) - motion_dir) % enc.N_DIRECTIONS
+def goal_sectors_batch(goal_bearing: np.ndarray, motion_dir: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
+    """Vectorised :attr:`Observation.goal_sector`; ``body``: the held body sectors, if any."""
+    return ((enc.sectors_of_angles(goal_bearing) if body is None else body) - motion_dir) % enc.N_DIRECTIONS
+
+
+@dataclass
+class HeldGoal:
+    """The goal's body sector of N robots with hysteresis (a table file's ``goal_hysteresis``).
+
+    Layer 1 sees the goal by its sector; a goal bearing on a sector boundary would flip the
+    situation, and so the behaviour, from cycle to cycle.  The held sector changes only once
+    the bearing is ``margin`` beyond the boundary (:func:`locirl_hw.encoding.held_sectors`).
+    The runtime holds one robot, the batched rollout and the trainer every robot of a batch.
+    """
+
+    margin: float  # radians
+    body: np.ndarray  # (N,) int64 held body sector, -1: none yet
+
+    @classmethod
+    def empty(cls, n: int, hysteresis_deg: float) -> HeldGoal:
+        return cls(math.radians(hysteresis_deg), np.full(n, -1, dtype=np.int64))
+
+    def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
+        """Forget robots ``rows`` (a new run or a new goal)."""
+        self.body[rows] = -1
+
+    def update(self, rows: np.ndarray, goal_bearing: np.ndarray) -> np.ndarray:
+        """The held body sectors of robots ``rows`` after this cycle's bearings (kept)."""
+        body = enc.held_sectors(goal_bearing, self.body[rows], self.margin)
+        self.body[rows] = body
+        return body
 
 
 def body_bearing(dx: float, dy: float, heading: float) -> float:

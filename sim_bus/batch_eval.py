@@ -74,7 +74,13 @@ def run_batched(
         load_scenario_into(world, w, s)
     world.reset_contacts(np.ones(n, dtype=bool))
     q = tables.quantised()
-    policy = policy_type(q.scores.astype(np.float32), q.visited, rules=rules or DeploymentRules(), layout=q.layout)
+    policy = policy_type(
+        q.scores.astype(np.float32),
+        q.visited,
+        rules=rules or DeploymentRules(),
+        layout=q.layout,
+        goal_hysteresis=q.goal_hysteresis,
+    )
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
     collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), overrides=overrides)

@@ -16,7 +16,7 @@ from locirl_hw.controllers.ranging import update as update_ranging
 from locirl_hw.controllers.shield import held_receptions
 from locirl_hw.controllers.unstick import stalled_batch
 from locirl_hw.controllers.wall_follow import Following, parked_sensors, standing_counts
-from locirl_hw.observation import Reception, goal_sectors_batch, sensor_objects_batch, with_standing_ranges
+from locirl_hw.observation import HeldGoal, Reception, goal_sectors_batch, sensor_objects_batch, with_standing_ranges
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.policy_kernels import sensor_objects_rows
 
@@ -35,11 +35,13 @@ def decision_inputs(
     polar: tuple[np.ndarray, np.ndarray] | None = None,
     compiled: bool = True,
     ranges: np.ndarray | None = None,
+    held: HeldGoal | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(goal sector, own speed, object codes) of the robots ``idx`` (a np.nonzero of (W, R));
     ``polar``: their :func:`goal_polar`, if already computed; ``compiled``: the object codes
     through :func:`policy_kernels.sensor_objects_rows` (the same values); ``ranges``: the
-    standing robots' codes (:func:`layout_ranges`) for layout ``standing-range``."""
+    standing robots' codes (:func:`layout_ranges`) for layout ``standing-range``; ``held``: the
+    goal sectors held with the tables' hysteresis, one row per robot of the batch (updated)."""
     if compiled:
         objs = np.empty((idx[0].size, enc.N_DIRECTIONS), dtype=np.int64)
         sensor_objects_rows(sensing.kind, sensing.code, sensing.speed, world.motion_dir, idx[0], idx[1], objs)
@@ -48,7 +50,8 @@ def decision_inputs(
     if ranges is not None:
         objs = with_standing_ranges(objs, ranges, world.motion_dir[idx])
     bearing = (polar if polar is not None else goal_polar(world, idx))[0]
-    return goal_sectors_batch(bearing, world.motion_dir[idx]), world.speed[idx], objs
+    body = None if held is None else held.update(idx[0] * world.n_robots + idx[1], bearing)
+    return goal_sectors_batch(bearing, world.motion_dir[idx], body), world.speed[idx], objs
 
 
 def ring_view(
@@ -107,16 +110,17 @@ def ranged_inputs(
     polar: tuple[np.ndarray, np.ndarray],
     state: RangingState | None,
     policy: BatchPolicy,
+    held_goal: HeldGoal | None = None,
 ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], RingView | None, np.ndarray]:
     """One cycle's decision inputs (:func:`decision_inputs`) of the robots ``idx`` of ``deciding``,
     the ranging kept in ``state`` (None: none) updated first; with the view the shield judges
     (None unless ``policy.rules.ranging``) and the object codes the rules judge (``held``
     receptions, Table 1's codes whatever the layout).  ``policy.layout`` says whether the
-    tables' object codes carry the standing robots' ranges."""
+    tables' object codes carry the standing robots' ranges; ``held_goal``: as :func:`decision_inputs`."""
     view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
     ranges = layout_ranges(sensing, idx, view) if view is not None and policy.layout == enc.STANDING_RANGE else None
     shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
-    inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges)
+    inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges, held_goal)
     return inputs, view if policy.rules.ranging else None, shield_objs
 
 
@@ -149,6 +153,7 @@ def greedy_rollout(
     # the ranging serves the shield (``rules.ranging``) and a layout that ranges standing robots
     state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging or ranged_layout else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
+    held_goal = HeldGoal.empty(n * world.n_robots, policy.goal_hysteresis) if policy.goal_hysteresis else None
     follow = Following.none(n * world.n_robots) if wall_follow else None
     # cycles each robot has received each sender standing without a break (parked robots)
     standing = np.zeros((n * world.n_robots, world.n_robots), dtype=np.int64) if wall_follow else None
@@ -169,7 +174,7 @@ def greedy_rollout(
         held = now if prev is None or world.params.ir_loss <= 0 else held_receptions(*now, *prev)
         prev = now
         polar = goal_polar(world, idx)  # one goal bearing and distance for the tables and the ranging
-        inputs, view, shield_objs = ranged_inputs(world, sensing, idx, deciding, held, polar, state, policy)
+        inputs, view, shield_objs = ranged_inputs(world, sensing, idx, deciding, held, polar, state, policy, held_goal)
         behaviour[:] = enc.STOP
         parked = None
         if follow is not None:  # robots standing for long: wall following goes round them

@@ -50,7 +50,8 @@ def format_table1(info: dict[str, Any]) -> str:
         f"{'flat (1 table)':<15} {1:>11} {flat:>16.3e} {flat:>12.3e} {flat * 32:>12.3e} {flat * 32:>12.3e}",
         f"layered / flat: {total_sit * 32 / (flat * 32):.2e} of the memory",
         "",
-        f"format version {h.get('format_version')}, layout {header_layout(h)}, created {h.get('created')}, "
+        f"format version {h.get('format_version')}, layout {header_layout(h)}, "
+        f"goal hysteresis {h.get('goal_hysteresis', 0)} deg, created {h.get('created')}, "
         f"seed {h.get('seed')}, steps per layer {h.get('steps_per_layer')}",
         f"visited situations: {info['visited']:,} of {total_sit:,}; deployed in memory: "
         f"{info['bytes_in_memory']:,} bytes (a byte per score, a bit per situation)",

@@ -162,6 +162,15 @@ def add_parser(sub: Any) -> None:
         "passes it, instead of its relative direction",
     )
     t.add_argument(
+        "--goal-hysteresis",
+        type=float,
+        default=d.goal_hysteresis,
+        metavar="DEG",
+        help="degrees beyond a sector boundary the goal's bearing must go before layer 1's goal "
+        "sector changes (in training and in the tables written, which every controller then "
+        "applies; 0: none, the paper's sectors)",
+    )
+    t.add_argument(
         "--validate-alone",
         action="store_true",
         help="checkpoints, candidates and restarts are judged on the tables alone (else behind the rules)",
@@ -216,6 +225,8 @@ def run(args: argparse.Namespace) -> int:
     for name in ("baseline_rate", "epsilon", "polish", "average", "parked"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be in [0, 1]")
+    if not 0.0 <= args.goal_hysteresis < 22.5:
+        raise UsageError(f"--goal-hysteresis must be in [0, 22.5) degrees (half a sector), got {args.goal_hysteresis}")
     physical = physical_overrides(args.param)
     cfg = TrainConfig(
         steps_per_layer=steps,
@@ -242,6 +253,7 @@ def run(args: argparse.Namespace) -> int:
         stop_cost=args.stop_cost,
         parked=args.parked,
         layout=args.layout,
+        goal_hysteresis=args.goal_hysteresis,
         validate_alone=args.validate_alone,
         restarts=args.restarts,
         sidestep=not args.no_sidestep,

@@ -30,6 +30,7 @@ simulator from the scenario; default :class:`PhysicalParams`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import random
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -93,6 +94,9 @@ class LayeredController:
         self.greedy = greedy
         #: how the tables encode the objects: ``standing-range`` needs the ranging every cycle
         self.layout = tables.layout
+        #: the tables' goal hysteresis (radians) and the goal's body sector held by it (-1: none)
+        self._goal_margin = math.radians(tables.goal_hysteresis) if tables.goal_hysteresis else None
+        self._goal_body = -1
         #: which deployment rules act behind the tables, and the stages they turn on, in order
         self.rules = rules if rules is not None else DeploymentRules()
         self._stages = active_stages(self.rules)
@@ -137,6 +141,7 @@ class LayeredController:
 
     def reset(self) -> None:
         self.skip()
+        self._goal_body = -1  # a new run or a new goal: no sector is held
         self._rng = random.Random(self._seed)
         self._follow = OneRobotFollower()
 
@@ -304,6 +309,9 @@ class LayeredController:
         return final, {"goal": b_goal, "single": single, "groups": groups, "group_active": group_active}
 
     def decide(self, obs: Observation) -> Decision:
+        if self._goal_margin is not None:  # every stage sees the goal sector the tables see
+            self._goal_body = enc.held_sector(obs.goal_bearing, self._goal_body, self._goal_margin)
+            obs = dataclasses.replace(obs, goal_body_sector=self._goal_body)
         rules = self.rules
         self._still = self._still + 1 if obs.speed == 0 else 0
         st = stalled_one(self._still, obs.speed == 0, self._follow.since, rules)

@@ -85,6 +85,10 @@ class TrainConfig:
     #: and whether the way to the goal passes it, where Table 1 (``"table1"``) has its relative
     #: direction
     layout: str = "table1"
+    #: degrees beyond a sector boundary the goal's bearing must go before layer 1's goal sector
+    #: changes (:class:`locirl_hw.observation.HeldGoal`), in training and in the tables written
+    #: (their header's ``goal_hysteresis``, which every controller then applies; 0: none)
+    goal_hysteresis: float = 0.0
     #: every validation (checkpoints, candidates, restarts) judges the tables alone, without the
     #: deployment rules (False: behind the rules, as deployed)
     validate_alone: bool = False

@@ -60,7 +60,7 @@ from sim_bus.rollout import decision_inputs, goal_polar, greedy_rollout, ranged_
 from .. import encoding as enc
 from ..controllers.ranging import RangingState
 from ..controllers.shield import held_receptions
-from ..observation import Reception
+from ..observation import HeldGoal, Reception
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
 from ..tables import policy_kernels
@@ -355,11 +355,12 @@ def validate(
     rules: DeploymentRules | None = None,
     compiled: bool = True,
     layout: str = enc.TABLE1,
+    goal_hysteresis: float = 0.0,
 ) -> dict:
     """Greedy run of layers 0..cur.layer on fixed episodes: reached and collision counts.
 
     As deployed: behind the deployment rules ``rules`` (default: all on), the objects encoded
-    as ``layout`` says.
+    as ``layout`` says, the goal sectors held by ``goal_hysteresis``.
 
     The score is the share of episodes in which every robot arrived without any
     collision (what the evaluation calls success), with the share of robots that
@@ -375,6 +376,7 @@ def validate(
         rules=rules or DeploymentRules(),
         compiled=compiled,
         layout=layout,
+        goal_hysteresis=goal_hysteresis,
     )
     robots = int(world.active.sum())
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng)
@@ -422,6 +424,7 @@ def train_layer(
         and cfg.n_worlds > 1
         and tables.scores.dtype == np.float32
         and cfg.layout == enc.TABLE1
+        and not cfg.goal_hysteresis
     )
     world = World(
         phys,
@@ -443,6 +446,7 @@ def train_layer(
         rules=cfg.training_rules(),
         compiled=compiled,
         layout=cfg.layout,
+        goal_hysteresis=cfg.goal_hysteresis,
     )
     stats = LayerStats(cur.layer)
     bar = progress(steps, f"layer {cur.layer + 1}")
@@ -500,6 +504,7 @@ def train_layer(
             rules=cfg.validation_rules(),
             compiled=compiled,
             layout=cfg.layout,
+            goal_hysteresis=cfg.goal_hysteresis,
         )
         stats.validation.append({"step": stats.steps, **v})
         if best is None or v["score"] > best[0]:
@@ -516,6 +521,7 @@ def train_layer(
         RangingState.empty(cfg.n_worlds * cur.n_robots, cur.n_robots) if policy.rules.ranging or ranged_layout else None
     )
     prev: tuple[np.ndarray, ...] | None = None
+    held_goal = HeldGoal.empty(cfg.n_worlds * cur.n_robots, cfg.goal_hysteresis) if cfg.goal_hysteresis else None
 
     def general(tick: int) -> tuple[int, int, int]:
         """The cycle from sensing to the recorded slot, every option (numpy or compiled)."""
@@ -524,13 +530,15 @@ def train_layer(
         deciding = world.active & ~world.reached
         idx = np.nonzero(deciding)
         if ranging is None:
-            fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=compiled), rng)
+            fwd = policy.forward(*decision_inputs(world, sensing, idx, compiled=compiled, held=held_goal), rng)
         else:  # the shield judges as deployed: ranged standing robots, held receptions
             now = (sensing.kind, sensing.sender, sensing.code, sensing.speed)
             held = now if prev is None or phys.ir_loss <= 0 else held_receptions(*now, *prev)
             prev = now
             polar = goal_polar(world, idx)
-            inputs, view, shield_objs = ranged_inputs(world, sensing, idx, deciding, held, polar, ranging, policy)
+            inputs, view, shield_objs = ranged_inputs(
+                world, sensing, idx, deciding, held, polar, ranging, policy, held_goal
+            )
             fwd = policy.forward(*inputs, rng, None, view, shield_objs)
         executed = fwd.behaviour
         if cfg.shield_critic and fwd.tables is not None:
@@ -681,6 +689,8 @@ def train_layer(
                 ranging.reset(np.repeat(done, cur.n_robots))
                 if prev is not None:
                     prev[0][done] = Reception.NONE
+            if held_goal is not None:  # a new goal: no sector is held
+                held_goal.reset(np.repeat(done, cur.n_robots))
             cycles[done] = 0
             still[done] = 0
             p_rows[:, done] = -1
@@ -734,9 +744,14 @@ def train(
     """
     if cfg.restarts > 1:
         return _train_restarts(cfg, progress, tables)
-    tables = tables or ScoreTables.fresh(cfg.layout)
+    tables = tables or ScoreTables.fresh(cfg.layout, cfg.goal_hysteresis)
     if tables.layout != cfg.layout:
         raise ValueError(f"tables of layout {tables.layout!r} cannot go on learning as {cfg.layout!r}")
+    if tables.goal_hysteresis != cfg.goal_hysteresis:
+        raise ValueError(
+            f"tables of goal hysteresis {tables.goal_hysteresis:g} deg cannot go on learning "
+            f"with {cfg.goal_hysteresis:g}"
+        )
     all_stats = []
     baseline = np.zeros(tables.scores.shape[0], dtype=np.float32)
     visits = np.zeros(tables.scores.shape[0], dtype=np.int64)
@@ -754,7 +769,7 @@ def train(
         best = None
         judged = []
         for k in range(n_cand):
-            cand = ScoreTables(tables.scores.copy(), tables.visited.copy(), tables.layout)
+            cand = tables.with_arrays(tables.scores.copy(), tables.visited.copy())
             c_base, c_vis = baseline.copy(), visits.copy()
             st = train_layer(
                 cand,
@@ -776,6 +791,7 @@ def train(
                 rules=cfg.validation_rules(),
                 compiled=compiled_here(cfg),
                 layout=cfg.layout,
+                goal_hysteresis=cfg.goal_hysteresis,
             )
             judged.append({"candidate": k, **v})
             if best is None or v["score"] > best[0]:
@@ -801,7 +817,7 @@ def _train_restarts(
     judged = []
     for k in range(cfg.restarts):
         run_cfg = dataclasses.replace(cfg, restarts=1, seed=restart_seed(cfg.seed, k))
-        start = None if tables is None else ScoreTables(tables.scores.copy(), tables.visited.copy(), tables.layout)
+        start = None if tables is None else tables.with_arrays(tables.scores.copy(), tables.visited.copy())
         t, stats = train(run_cfg, progress, start)
         q = t.quantised()  # judged as deployed
         v = validate(
@@ -814,6 +830,7 @@ def _train_restarts(
             rules=cfg.validation_rules(),
             compiled=compiled_here(cfg),
             layout=cfg.layout,
+            goal_hysteresis=cfg.goal_hysteresis,
         )
         judged.append({"restart": k, "seed": run_cfg.seed, **v})
         if best is None or v["score"] > best[0]:

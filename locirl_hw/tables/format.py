@@ -99,6 +99,8 @@ def save_tables(path: str | Path, tables: ScoreTables, meta: TableMeta) -> Path:
         "trainer": meta.trainer,
         "sha256": meta.sha256,
     }
+    if tables.goal_hysteresis:  # files without it have none
+        header["goal_hysteresis"] = tables.goal_hysteresis
     header["header_sha256"] = _header_hash(header)
     raw = json.dumps(header, sort_keys=True).encode()
     p = Path(path)
@@ -207,6 +209,9 @@ def load_tables(
     layout = header_layout(header)
     if layout not in enc.LAYOUTS:
         raise TableFileError(f"{p}: table layout {layout!r}, this runtime reads {', '.join(map(repr, enc.LAYOUTS))}")
+    hysteresis = header.get("goal_hysteresis", 0.0)
+    if isinstance(hysteresis, bool) or not isinstance(hysteresis, int | float) or not 0.0 <= hysteresis < 22.5:
+        raise TableFileError(f"{p}: goal_hysteresis {hysteresis!r}: degrees from 0 to below 22.5 (half a sector)")
     if header.get("speed_levels") != list(SPEED_LEVELS):
         raise TableFileError(
             f"{p}: learned for speed levels {header.get('speed_levels')}, runtime has {list(SPEED_LEVELS)}"
@@ -225,7 +230,7 @@ def load_tables(
         raise TableParamsError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
     scores = np.frombuffer(payload, dtype=np.uint8, count=n_scores).reshape(N_SITUATIONS, enc.N_BEHAVIOURS)
     visited = np.unpackbits(np.frombuffer(payload, dtype=np.uint8, offset=n_scores), count=N_SITUATIONS).astype(bool)
-    return ScoreTables(scores.copy(), visited, layout)
+    return ScoreTables(scores.copy(), visited, layout, float(hysteresis))
 
 
 def learned_behind(header: dict[str, Any]) -> frozenset[str]:

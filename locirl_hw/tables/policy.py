@@ -109,7 +109,8 @@ class BatchPolicy:
     float scores (and ignores the visited flags, since it is being learned), and
     with probability ``epsilon`` picks a behaviour uniformly instead.  ``rules``: the
     deployment rules behind the tables (default: none, the trainer's pass).  ``layout``: the
-    tables' layout, which says how the callers encode the objects.
+    tables' layout, which says how the callers encode the objects; ``goal_hysteresis``: the
+    tables' (degrees), by which the callers hold the goal sectors.
     """
 
     def __init__(
@@ -122,12 +123,16 @@ class BatchPolicy:
         rules: DeploymentRules | None = None,
         compiled: bool = True,
         layout: str = enc.TABLE1,
+        goal_hysteresis: float = 0.0,
     ) -> None:
         if layout not in enc.LAYOUTS:
             raise ValueError(f"unknown table layout {layout!r} (known: {', '.join(enc.LAYOUTS)})")
         #: how the objects are encoded (:data:`locirl_hw.encoding.LAYOUTS`): the callers feed
         #: ``forward`` object codes of this layout
         self.layout = layout
+        #: the tables' goal hysteresis (degrees): the callers hold each robot's goal sector
+        #: (:class:`locirl_hw.observation.HeldGoal`) when it is not 0
+        self.goal_hysteresis = goal_hysteresis
         #: robots that have not stalled go through the compiled pass
         #: (:mod:`locirl_hw.tables.policy_kernels`; the same results, tested); False: numpy only
         self.compiled = compiled

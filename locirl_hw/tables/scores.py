@@ -80,12 +80,19 @@ class ScoreTables:
     visited: np.ndarray  # (N_SITUATIONS,) bool
     #: how the situations encode the objects (:data:`locirl_hw.encoding.LAYOUTS`)
     layout: str = enc.TABLE1
+    #: degrees beyond a sector boundary the goal's bearing must go before layer 1's goal sector
+    #: changes (:class:`locirl_hw.observation.HeldGoal`; 0: none, the paper's sectors)
+    goal_hysteresis: float = 0.0
 
     @classmethod
-    def fresh(cls, layout: str = enc.TABLE1) -> ScoreTables:
+    def fresh(cls, layout: str = enc.TABLE1, goal_hysteresis: float = 0.0) -> ScoreTables:
         scores = np.empty((N_SITUATIONS, enc.N_BEHAVIOURS), dtype=np.float32)
         scores[:] = initial_scores()
-        return cls(scores, np.zeros(N_SITUATIONS, dtype=bool), layout)
+        return cls(scores, np.zeros(N_SITUATIONS, dtype=bool), layout, goal_hysteresis)
+
+    def with_arrays(self, scores: np.ndarray, visited: np.ndarray) -> ScoreTables:
+        """Other scores and visited flags with this table's encoding (layout, goal hysteresis)."""
+        return ScoreTables(scores, visited, self.layout, self.goal_hysteresis)
 
     def layer(self, name: str) -> np.ndarray:
         """The rows of one layer (a view)."""
@@ -100,7 +107,7 @@ class ScoreTables:
         visited = self.visited.copy()
         if n < len(LAYERS):
             visited[LAYERS[n][1] :] = False
-        return ScoreTables(self.scores, visited, self.layout)
+        return self.with_arrays(self.scores, visited)
 
     def quantised(self) -> ScoreTables:
         """One unsigned byte per score, scaled per situation so that ratios survive.
@@ -116,7 +123,7 @@ class ScoreTables:
         scale = np.divide(255.0, top, out=np.zeros_like(top), where=top > 0)
         q = np.rint(s * scale)
         q = np.where((s > 0) & (q < 1), 1, q)
-        return ScoreTables(q.astype(np.uint8), self.visited.copy(), self.layout)
+        return self.with_arrays(q.astype(np.uint8), self.visited.copy())
 
     def greedy_choices(self) -> np.ndarray:
         """Argmax behaviour of every row (ties: the lowest index; all-zero rows: STOP)."""
