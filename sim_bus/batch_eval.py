@@ -73,14 +73,7 @@ def run_batched(
     for w, s in enumerate(scenarios):
         load_scenario_into(world, w, s)
     world.reset_contacts(np.ones(n, dtype=bool))
-    q = tables.quantised()
-    policy = policy_type(
-        q.scores.astype(np.float32),
-        q.visited,
-        rules=rules or DeploymentRules(),
-        layout=q.layout,
-        goal_hysteresis=q.goal_hysteresis,
-    )
+    policy = policy_type.deployed(tables, rules)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
     collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), overrides=overrides)

@@ -47,13 +47,11 @@ def main() -> None:
         n = len(episodes)
         rng = np.random.default_rng(0)
         world = episode_world(episodes, cur, phys, rng)
-        policy = BatchPolicy(
-            t.scores.astype(np.float32),
-            t.visited,
-            rules=DeploymentRules(
+        policy = BatchPolicy.deployed(
+            t,
+            DeploymentRules(
                 shield=not args.no_shield, sidestep=not args.no_sidestep, ranging=not args.no_ranging, wall_follow=False
             ),
-            layout=t.layout,
         )
         static = np.zeros(n, dtype=np.int64)
         per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, static=static)

@@ -143,12 +143,7 @@ def crowds(tables, phys: PhysicalParams, seed: int, wall_follow: bool, equal: bo
     n = len(episodes)
     rng = np.random.default_rng(0)
     world = episode_world(episodes, cur, phys, rng)
-    policy = BatchPolicy(
-        tables.scores.astype(np.float32),
-        tables.visited,
-        rules=DeploymentRules(wall_follow=wall_follow),
-        layout=tables.layout,
-    )
+    policy = BatchPolicy.deployed(tables, DeploymentRules(wall_follow=wall_follow))
     static = np.zeros(n, dtype=np.int64)
     per_world, _ = greedy_rollout(world, policy, np.full(n, int(cur.episode_cycles * 1.5)), rng, static=static)
     robot = per_world - static

@@ -148,6 +148,19 @@ class BatchPolicy:
         self.choice = np.argmax(scores, axis=1)  # frozen layers: greedy, computed once
         self._top: tuple[np.ndarray, np.ndarray] | None = None  # stalled robots' draw, made on first use
 
+    @classmethod
+    def deployed(cls, tables: ScoreTables, rules: DeploymentRules | None = None) -> BatchPolicy:
+        """The policy of a table file as robots run it: its one-byte scores, visited flags,
+        layout and goal hysteresis, behind ``rules`` (default: every deployment rule)."""
+        q = tables.quantised()
+        return cls(
+            q.scores.astype(np.float32),
+            q.visited,
+            rules=rules or DeploymentRules(),
+            layout=q.layout,
+            goal_hysteresis=q.goal_hysteresis,
+        )
+
     def _draw_moving(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Stalled robots: roulette over each row's best moving behaviours (as the runtime does)."""
         if self._top is None:
