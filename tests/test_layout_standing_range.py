@@ -203,3 +203,6 @@ def test_the_shipped_standing_range_tables_are_of_that_layout_and_were_learned_s
         if tables.visited[single_row(0, enc.standing_object(c), b)]
     }
     assert len(used) >= 4
+    # deployed with a goal hysteresis set after training (tools/set_goal_hysteresis.py)
+    assert tables.goal_hysteresis == 20.0
+    assert read_header(path)[0]["trainer"]["goal_hysteresis_set_after_training"]["degrees"] == 20.0
