@@ -641,3 +641,176 @@ def _write_nb(
         if k < centres.shape[0]:
             centre_v[w, k, 0], centre_v[w, k, 1] = centres[k, 0], centres[k, 1]
             radius_v[w, k] = radii[k]
+
+
+@njit(cache=True)
+def _sample_pair_nb(rng, radius, starts, goals, walls, obst, radii):
+    """:func:`_sample_episode_py` of layer 2 (``layer`` 1) into ``starts``/``goals`` (2, 2), ``walls``
+    (1, 2, 2), ``obst`` (1, 2) and ``radii`` (1,); returns how many robots, walls and discs."""
+    c0 = rng.uniform(-2.0, 2.0)  # the centre
+    c1 = rng.uniform(-2.0, 2.0)
+    a = rng.uniform(0.0, 2 * math.pi)
+    length = rng.uniform(2.5, 4.5)
+    ca, sa = math.cos(a), math.sin(a)
+    hl = 0.5 * length
+    sx, sy = c0 - hl * ca, c1 - hl * sa
+    gx, gy = c0 + hl * ca, c1 + hl * sa
+    starts[0, 0], starts[0, 1] = sx, sy
+    goals[0, 0], goals[0, 1] = gx, gy
+    n = 1
+    nw = no = 0
+    kind = rng.random()
+    if kind < 0.55:  # a second robot on a conflicting course
+        frac = rng.uniform(0.3, 0.7)
+        mx, my = sx + frac * (gx - sx), sy + frac * (gy - sy)
+        other = rng.uniform(0.5, 2 * math.pi - 0.5)  # drawn as the list's element, before the choice
+        k = rng.integers(0, 4)
+        b = a + (math.pi if k < 2 else (other if k == 2 else 0.0))
+        travel = frac * length * rng.uniform(0.6, 1.6)
+        cb, sb = math.cos(b), math.sin(b)
+        s2x, s2y = mx - travel * cb, my - travel * sb
+        ahead = rng.uniform(1.0, 2.5)
+        g2x, g2y = mx + ahead * cb, my + ahead * sb
+        if b % (2 * math.pi) == a % (2 * math.pi):
+            lead = rng.uniform(0.6, 1.2)
+            s2x, s2y = sx + lead * ca, sy + lead * sa
+            g2x, g2y = gx + 0.5 * ca, gy + 0.5 * sa
+        apart = 2 * radius + 0.2
+        if not _shorter_nb(s2x - sx, s2y - sy, apart) and not _shorter_nb(g2x - gx, g2y - gy, apart):
+            starts[1, 0], starts[1, 1] = s2x, s2y
+            goals[1, 0], goals[1, 1] = g2x, g2y
+            n = 2
+    elif kind < 0.8:  # a disc
+        f = rng.uniform(0.35, 0.65)
+        cx, cy = sx + f * (gx - sx), sy + f * (gy - sy)
+        side = rng.uniform(-0.3, 0.3)
+        n_ = a + math.pi / 2
+        obst[0, 0], obst[0, 1] = cx + side * math.cos(n_), cy + side * math.sin(n_)
+        radii[0] = rng.uniform(0.1, 0.45)
+        no = 1
+    else:  # a wall
+        f = rng.uniform(0.3, 0.7)
+        mx, my = sx + f * (gx - sx), sy + f * (gy - sy)
+        if rng.random() < 0.6:
+            off = rng.uniform(0.25, 0.7) * (-1.0 if rng.integers(0, 2) == 0 else 1.0)
+            w_a = a + rng.normal(0.0, 0.25)
+            n_ = a + math.pi / 2
+            cx, cy = mx + off * math.cos(n_), my + off * math.sin(n_)
+            half = rng.uniform(0.5, 2.0)
+        else:
+            w_a = a + math.pi / 2 + rng.normal(0.0, 0.3)
+            along = rng.uniform(-0.5, 0.5)
+            cx, cy = mx + along * math.cos(w_a), my + along * math.sin(w_a)
+            half = rng.uniform(0.2, 0.5)
+        cw, sw = math.cos(w_a), math.sin(w_a)
+        walls[0, 0, 0], walls[0, 0, 1] = cx - half * cw, cy - half * sw
+        walls[0, 1, 0], walls[0, 1, 1] = cx + half * cw, cy + half * sw
+        nw = 1
+    if nw or no:  # every start and goal clear of the object, or the object goes
+        walls_f = np.empty((1, 5))
+        obst_f = np.empty((1, 3))
+        _statics_nb(walls, nw, obst, radii, no, walls_f, obst_f)
+        margin = radius + 0.15
+        for q in range(2 * n):
+            p = starts[q] if q < n else goals[q - n]
+            if not _clear_nb(p[0], p[1], walls_f, nw, obst_f, no, margin):
+                nw = no = 0
+                break
+    return n, nw, no
+
+
+@njit(cache=True)
+def _sample_write_nb(
+    rng,
+    worlds,
+    layer,
+    n_robots,
+    n_walls,
+    n_obstacles,
+    radius,
+    active,
+    reached,
+    speed,
+    motion_dir,
+    heading,
+    pos,
+    goal,
+    wall_v,
+    wall_mask,
+    centre_v,
+    radius_v,
+    obstacle_mask,
+):
+    """:func:`sample_episode` then :func:`write_episode` of each world of ``worlds`` in turn (layers
+    2-4, ``layer`` 1-3, without ``scatter`` and ``parked``: no draw in the writer)."""
+    p_starts = np.empty((2, 2))
+    p_goals = np.empty((2, 2))
+    p_walls = np.empty((1, 2, 2))
+    p_obst = np.empty((1, 2))
+    p_radii = np.empty(1)
+    p_head = np.empty(2)
+    for w in worlds:
+        if layer == 1:
+            n, nw, no = _sample_pair_nb(rng, radius, p_starts, p_goals, p_walls, p_obst, p_radii)
+            for q in range(n):
+                p_head[q] = 0.0 if rng.random() < 0.5 else rng.uniform(-math.pi, math.pi)
+            starts, goals, headings = p_starts[:n], p_goals[:n], p_head[:n]
+            walls, obst, radii = p_walls[:nw], p_obst[:no], p_radii[:no]
+        else:
+            starts, goals, headings, walls, obst, radii = _sample_nb(rng, layer, n_robots, n_walls, n_obstacles, radius)
+        _write_nb(
+            w,
+            starts,
+            goals,
+            headings,
+            walls,
+            obst,
+            radii,
+            True,
+            active,
+            reached,
+            speed,
+            motion_dir,
+            heading,
+            pos,
+            goal,
+            wall_v,
+            wall_mask,
+            centre_v,
+            radius_v,
+            obstacle_mask,
+        )
+
+
+def write_episodes(world, worlds: np.ndarray, rng: np.random.Generator, cur: LayerCurriculum, radius: float) -> None:
+    """``write_episode(world, w, sample_episode(rng, cur, radius), rng, cur.layer == 0)`` for each
+    world ``w`` of ``worlds`` (indices) in order: the same draws and writes.  Layers 2-4 without
+    ``scatter`` and ``parked`` in one compiled call (the per-episode calls cost more than the
+    sampling), the rest episode by episode."""
+    worlds = np.asarray(worlds, dtype=np.int64)
+    if cur.layer == 0 or cur.scatter > 0 or cur.parked > 0:
+        for w in worlds.tolist():
+            write_episode(world, w, sample_episode(rng, cur, radius), rng, cur.layer == 0)
+        return
+    world.time[worlds] = 0.0
+    _sample_write_nb(
+        rng,
+        worlds,
+        cur.layer,
+        cur.n_robots,
+        cur.n_walls,
+        cur.n_obstacles,
+        float(radius),
+        world.active,
+        world.reached,
+        world.speed,
+        world.motion_dir,
+        world.heading,
+        world.pos,
+        world.goal,
+        world.walls,
+        world.wall_mask,
+        world.obstacle_center,
+        world.obstacle_radius,
+        world.obstacle_mask,
+    )
