@@ -220,3 +220,43 @@ def evaluate_and_record(
         behaviour[w, r] = executed[q]
         steps += used
     return steps
+
+
+@njit(cache=True)
+def after_step(collided, active, reached, new_p, new_s, reached_now, p_rows, p_b, scores, cycles, episode_cycles, done):
+    """The trainer's bookkeeping after a step of the world (``train_layer`` without ``stall_cycles``),
+    as its numpy code does it: a robot that collided (``collided`` and ``active``, (W, R)) has every
+    behaviour waiting for its evaluation in ``p_rows``/``p_b`` disabled (score 0) and its slots
+    cleared; each world's episode counts a cycle in ``cycles``, and ``done`` (W,) says which ended
+    (every robot arrived or inactive, or ``episode_cycles`` run), their cycles reset to 0 and their
+    slots cleared.  Returns the new contacts (robot pairs counted once), the arrivals and the
+    episodes ended."""
+    window, W, R, k = p_rows.shape
+    pairs = statics = arrived = ended = 0
+    for w in range(W):
+        over = True
+        for i in range(R):
+            if collided[w, i] and active[w, i]:
+                for s in range(window):
+                    for c in range(k):
+                        row = p_rows[s, w, i, c]
+                        if row >= 0:
+                            scores[row, p_b[s, w, i]] = np.float32(0.0)
+                            p_rows[s, w, i, c] = -1
+            for j in range(R):
+                pairs += new_p[w, i, j]
+            statics += new_s[w, i]
+            arrived += reached_now[w, i]
+            if active[w, i] and not reached[w, i]:
+                over = False
+        cycles[w] += 1
+        over = over or cycles[w] >= episode_cycles
+        done[w] = over
+        if over:
+            ended += 1
+            cycles[w] = 0
+            for s in range(window):
+                for i in range(R):
+                    for c in range(k):
+                        p_rows[s, w, i, c] = -1
+    return pairs // 2 + statics, arrived, ended

@@ -67,8 +67,8 @@ from ..tables import policy_kernels
 from ..tables.policy import BatchPolicy, explore_draws
 from ..tables.scores import FINAL_OFFSET, GROUP_OFFSET, LAYERS, SINGLE_OFFSET, ScoreTables
 from .config import TrainConfig
-from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode
-from .kernels import accumulate_ratios, apply_updates, cycle_inputs, evaluate_and_record
+from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode, write_episodes
+from .kernels import accumulate_ratios, after_step, apply_updates, cycle_inputs, evaluate_and_record
 
 
 @dataclass
@@ -596,6 +596,10 @@ def train_layer(
         return int(used.any(axis=1).sum()), int(deciding.sum()), tick
 
     cycle = _FastCycle(cfg.n_worlds, cur.n_robots) if fast else None
+    # the bookkeeping after the step compiled (kernels.after_step): the fast cycle's options, with
+    # no stall limit, no ranging and no held goal to reset with a new episode
+    books = fast and cfg.stall_cycles <= 0 and ranging is None and held_goal is None
+    done = np.zeros(cfg.n_worlds, dtype=bool)  # after_step's output: the episodes ended
     threads = ThreadChooser()
 
     while stats.steps < steps:
@@ -655,46 +659,71 @@ def train_layer(
             n_steps, n_dec, tick = general(tick)
 
         result = world.step(behaviour)
-        # a collision disables every behaviour of the robot still waiting for its evaluation
-        failed = result.collided & world.active
-        if cfg.stall_cycles > 0:
-            standing = (world.speed == 0) & world.active & ~world.reached
-            still = np.where(standing, still + 1, 0)
-            failed = failed | (still >= cfg.stall_cycles)
-        hit_w, hit_i = np.nonzero(failed)
-        if hit_w.size:
-            hr = p_rows[:, hit_w, hit_i, :]  # (window, M, k)
-            hb = np.broadcast_to(p_b[:, hit_w, hit_i][..., None], hr.shape)
-            ok = hr >= 0
-            scores[hr[ok], hb[ok]] = 0.0
-            p_rows[:, hit_w, hit_i, :] = -1
         stats.steps += n_steps
         stats.robot_cycles += n_dec
-        threads.stop(n_dec)
-        # robot contacts are symmetric with an empty diagonal: each pair counted twice
-        stats.collisions += int(np.count_nonzero(result.new_robot_contacts)) // 2 + int(
-            np.count_nonzero(result.new_static_contacts)
-        )
-        stats.reached += int(result.reached_now.sum())
         bar.update(n_steps)
+        if books:  # the default options: the bookkeeping below in one kernel, the episodes in one call
+            n_contacts, n_reached, n_done = after_step(
+                result.collided,
+                world.active,
+                world.reached,
+                result.new_robot_contacts,
+                result.new_static_contacts,
+                result.reached_now,
+                p_rows,
+                p_b,
+                scores,
+                cycles,
+                cur.episode_cycles,
+                done,
+            )
+            threads.stop(n_dec)
+            stats.collisions += n_contacts
+            stats.reached += n_reached
+            if n_done:
+                worlds = np.flatnonzero(done)
+                write_episodes(world, worlds, rng, cur, phys.robot_radius)
+                world.note_written(worlds)
+                world.reset_contacts(done)
+                stats.episodes += n_done
+        else:
+            # a collision disables every behaviour of the robot still waiting for its evaluation
+            failed = result.collided & world.active
+            if cfg.stall_cycles > 0:
+                standing = (world.speed == 0) & world.active & ~world.reached
+                still = np.where(standing, still + 1, 0)
+                failed = failed | (still >= cfg.stall_cycles)
+            hit_w, hit_i = np.nonzero(failed)
+            if hit_w.size:
+                hr = p_rows[:, hit_w, hit_i, :]  # (window, M, k)
+                hb = np.broadcast_to(p_b[:, hit_w, hit_i][..., None], hr.shape)
+                ok = hr >= 0
+                scores[hr[ok], hb[ok]] = 0.0
+                p_rows[:, hit_w, hit_i, :] = -1
+            threads.stop(n_dec)
+            # robot contacts are symmetric with an empty diagonal: each pair counted twice
+            stats.collisions += int(np.count_nonzero(result.new_robot_contacts)) // 2 + int(
+                np.count_nonzero(result.new_static_contacts)
+            )
+            stats.reached += int(result.reached_now.sum())
 
-        cycles += 1
-        done = (world.reached | ~world.active).all(axis=1) | (cycles >= cur.episode_cycles)
-        if done.any():
-            for w in np.flatnonzero(done).tolist():
-                write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
-            world.note_written(np.flatnonzero(done))
-            world.reset_contacts(done)
-            if ranging is not None:  # a new episode: the robots' tracks and held receptions go
-                ranging.reset(np.repeat(done, cur.n_robots))
-                if prev is not None:
-                    prev[0][done] = Reception.NONE
-            if held_goal is not None:  # a new goal: no sector is held
-                held_goal.reset(np.repeat(done, cur.n_robots))
-            cycles[done] = 0
-            still[done] = 0
-            p_rows[:, done] = -1
-            stats.episodes += int(done.sum())
+            cycles += 1
+            done = (world.reached | ~world.active).all(axis=1) | (cycles >= cur.episode_cycles)
+            if done.any():
+                for w in np.flatnonzero(done).tolist():
+                    write_episode(world, w, sample_episode(rng, cur, phys.robot_radius), rng, cur.layer == 0)
+                world.note_written(np.flatnonzero(done))
+                world.reset_contacts(done)
+                if ranging is not None:  # a new episode: the robots' tracks and held receptions go
+                    ranging.reset(np.repeat(done, cur.n_robots))
+                    if prev is not None:
+                        prev[0][done] = Reception.NONE
+                if held_goal is not None:  # a new goal: no sector is held
+                    held_goal.reset(np.repeat(done, cur.n_robots))
+                cycles[done] = 0
+                still[done] = 0
+                p_rows[:, done] = -1
+                stats.episodes += int(done.sum())
         if stats.robot_cycles and tick % 20 == 0:
             el = time.perf_counter() - t0
             bar.set_postfix_str(
