@@ -1386,3 +1386,59 @@ def matches_numpy(n: int = 4096, seed: int = 0) -> bool:
         _sums(v, m, sums)
         ok &= np.array_equal(sums, v.sum(axis=1))
     return bool(ok)
+
+
+# --- the world state's derived arrays ------------------------------------------------
+
+
+@njit(cache=True)
+def derive_columns(
+    cols,
+    act,
+    wall_mask,
+    walls_z,
+    obstacle_mask,
+    obstacle_radius,
+    robot_rad2,
+    pair_add,
+    pair_valid,
+    act_f,
+    wall_a,
+    wall_ab,
+    wall_inv_l2,
+    wall_add,
+    static_add,
+    rad2,
+):
+    """``WorldState._derive`` of the worlds ``cols`` into the derived arrays (world index last), as
+    numpy computes them: ``pair_add``/``pair_valid`` (R, R, W), ``act_f`` (R, W), the walls'
+    start, vector, ``geometry.inverse_square_length`` and 0/inf mask (NW, W, empty without walls),
+    ``static_add`` (R, NW + NO, W, empty without walls and discs) and ``rad2`` (R + NO, W);
+    ``robot_rad2``: the robot radius squared."""
+    R = act.shape[0]
+    NW = wall_mask.shape[0]
+    NO = obstacle_mask.shape[0]
+    NS = static_add.shape[1]
+    for w in cols:
+        for i in range(R):
+            for j in range(R):
+                ok = act[i, w] and act[j, w] and i != j
+                pair_add[i, j, w] = 0.0 if ok else _INF
+                pair_valid[i, j, w] = 1.0 if ok else 0.0
+            act_f[i, w] = 1.0 if act[i, w] else 0.0
+            rad2[i, w] = robot_rad2 if act[i, w] else 0.0
+            for s in range(NS):
+                m = wall_mask[s, w] if s < NW else obstacle_mask[s - NW, w]
+                static_add[i, s, w] = 0.0 if act[i, w] and m else _INF
+        for n in range(wall_a.shape[0]):
+            a = walls_z[n, 0, w]
+            ab = complex(walls_z[n, 1, w].real - a.real, walls_z[n, 1, w].imag - a.imag)
+            wall_a[n, w] = a
+            wall_ab[n, w] = ab
+            l2 = cabs(ab.real, ab.imag)
+            l2 *= l2
+            wall_inv_l2[n, w] = 1.0 / _npmax(l2, 1e-300)
+            wall_add[n, w] = 0.0 if wall_mask[n, w] else _INF
+        for o in range(NO):
+            r = obstacle_radius[o, w]
+            rad2[R + o, w] = r * r if obstacle_mask[o, w] else 0.0

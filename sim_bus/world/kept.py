@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import world_kernels as kernels
 from .state import WorldState
 
 __all__ = ["KeptState"]
@@ -74,15 +75,21 @@ class KeptState(WorldState):
         now = self._derived_inputs()
         assert self._kept_derived is not None  # only called once the arrays are derived
         _, kept, out = self._kept_derived
-        act, wall_mask, walls_z, obstacle_mask, obstacle_radius = (x[..., cols] for x in now)
-        part = self._derive(act, wall_mask, walls_z, obstacle_mask, obstacle_radius, self._obstacle_z[..., cols])
-        for name in ("pair_add", "pair_valid", "act", "rad2"):
-            out[name][..., cols] = part[name]
-        if out["walls"] is not None:  # the statics share the walls' first three arrays
-            for full, sub in zip(out["walls"], part["walls"]):
-                full[..., cols] = sub
-        if out["statics"] is not None:  # [3] and [4] are the state's own arrays
-            out["statics"][5][..., cols] = part["statics"][5]
+        R, W = self.n_robots, self.n_worlds
+        walls = out["walls"] or (np.zeros((0, W), np.complex128),) * 2 + (np.zeros((0, W)),) * 2
+        # the statics share the walls' first three arrays; [3] and [4] are the state's own arrays
+        static_add = out["statics"][5] if out["statics"] is not None else np.zeros((R, 0, W))
+        kernels.derive_columns(  # type: ignore[call-arg]  # numba's stub
+            cols,
+            *now,
+            self.params.robot_radius**2,
+            out["pair_add"],
+            out["pair_valid"],
+            out["act"],
+            *walls,
+            static_add,
+            out["rad2"],
+        )
         for x, y in zip(now, kept):
             y[..., cols] = x[..., cols]
 
