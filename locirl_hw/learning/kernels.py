@@ -93,6 +93,49 @@ def apply_updates(scores, baseline, rows, behaviours, e, rate, acc, count):
 def cycle_inputs(
     active, reached, kind, code, rx_speed, motion_dir, speed, goal_atan, heading, wi, ri, goal_sector, own, objs, counts
 ):
+    """:func:`cycle_inputs_from` with the goal bearings ``goal_atan`` (W, R) given."""
+    empty = np.empty((0, 0, 2))
+    return cycle_inputs_from(
+        active,
+        reached,
+        kind,
+        code,
+        rx_speed,
+        motion_dir,
+        speed,
+        goal_atan,
+        empty,
+        empty,
+        heading,
+        wi,
+        ri,
+        goal_sector,
+        own,
+        objs,
+        counts,
+    )
+
+
+@njit(cache=True)
+def cycle_inputs_from(
+    active,
+    reached,
+    kind,
+    code,
+    rx_speed,
+    motion_dir,
+    speed,
+    goal_atan,
+    pos,
+    goal,
+    heading,
+    wi,
+    ri,
+    goal_sector,
+    own,
+    objs,
+    counts,
+):
     """The trainer's deciding robots and their decision inputs in one pass (all arrays (W, R, ...)).
 
     The robots that decide (active, not arrived) go to ``wi``/``ri`` in ``np.nonzero`` order; their
@@ -101,7 +144,10 @@ def cycle_inputs(
     (:func:`locirl_hw.tables.policy_kernels.sensor_objects_rows`) to ``goal_sector``/``own``/``objs``.
     ``counts`` (6,): how many look-ups each layer's selection calls make
     (:func:`locirl_hw.tables.policy_kernels.explore_counts`): all robots, seen sensors, robots
-    seeing something in each sensor group, robots seeing anything.  Returns the number deciding."""
+    seeing something in each sensor group, robots seeing anything.  Returns the number deciding.
+    With ``pos`` and ``goal`` (W, R, 2) given (not empty), the bearings are taken here, of the
+    deciding robots only (``goal_atan`` unread): where a compiled ``atan2`` is numpy's
+    (:func:`sim_bus.world_kernels.atan2_matches_numpy`)."""
     W, R = active.shape
     n = 0
     for w in range(W):
@@ -116,7 +162,11 @@ def cycle_inputs(
     counts[0] = n
     for m in range(n):
         w, i = wi[m], ri[m]
-        sector = np.int64(math.floor((goal_atan[w, i] - heading[w, i]) / _SECTOR + 0.5)) % N_DIR
+        if pos.shape[0]:  # numpy's arctan2 of goal - position (a complex difference: per component)
+            bearing = math.atan2(goal[w, i, 1] - pos[w, i, 1], goal[w, i, 0] - pos[w, i, 0])
+        else:
+            bearing = goal_atan[w, i]
+        sector = np.int64(math.floor((bearing - heading[w, i]) / _SECTOR + 0.5)) % N_DIR
         goal_sector[m] = (sector - motion_dir[w, i]) % N_DIR
         own[m] = speed[w, i]
         seen_any = False

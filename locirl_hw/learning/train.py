@@ -68,7 +68,7 @@ from ..tables.policy import BatchPolicy, explore_draws
 from ..tables.scores import FINAL_OFFSET, GROUP_OFFSET, LAYERS, SINGLE_OFFSET, ScoreTables
 from .config import TrainConfig
 from .curriculum import CURRICULA, LayerCurriculum, sample_episode, write_episode, write_episodes
-from .kernels import accumulate_ratios, after_step, apply_updates, cycle_inputs, evaluate_and_record
+from .kernels import accumulate_ratios, after_step, apply_updates, cycle_inputs_from, evaluate_and_record
 
 
 @dataclass
@@ -176,6 +176,10 @@ def explore_sizes(layer: int, counts: np.ndarray) -> list[int]:
     return [c] if c else []
 
 
+_NO_ATAN = np.empty((0, 0))
+_NO_POS = np.empty((0, 0, 2))
+
+
 class _FastCycle:
     """The compiled trainer's cycle from sensing to the recorded slot, for the default options
     (no deployment rules, no clearance penalty, no stop cost): the policy's compiled pass with its
@@ -183,6 +187,10 @@ class _FastCycle:
     once.  The same results as the general loop of :func:`train_layer` (tested)."""
 
     def __init__(self, n_worlds: int, n_robots: int) -> None:
+        from sim_bus.world_kernels import atan2_matches_numpy
+
+        #: the kernel takes the deciding robots' goal bearings (else numpy's, of every robot)
+        self.own_atan = atan2_matches_numpy()
         n = n_worlds * n_robots
         self.wi = np.empty(n, np.int64)
         self.ri = np.empty(n, np.int64)
@@ -201,7 +209,8 @@ class _FastCycle:
 
     def decide(self, world, sensing, policy: BatchPolicy, layer: int, rng: np.random.Generator) -> int:
         """Decision inputs and the pass through the layers of the deciding robots; returns how many."""
-        n = cycle_inputs(
+        own_atan = self.own_atan
+        n = cycle_inputs_from(
             world.active,
             world.reached,
             sensing.kind,
@@ -209,7 +218,9 @@ class _FastCycle:
             sensing.speed,
             world.motion_dir,
             world.speed,
-            world.goal_atan(),
+            _NO_ATAN if own_atan else world.goal_atan(),
+            world.pos if own_atan else _NO_POS,
+            world.goal if own_atan else _NO_POS,
             world.heading,
             self.wi,
             self.ri,
