@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from locirl_hw.tables.format import TableMeta, load_tables, read_header, save_tables  # noqa: E402
+from locirl_hw.tables.format import TableFileError, TableMeta, load_tables, read_header, save_tables  # noqa: E402
 from locirl_hw.tables.scores import ScoreTables  # noqa: E402
 
 
@@ -30,8 +30,11 @@ def main() -> None:
     args = ap.parse_args()
     if not 0.0 <= args.degrees < 22.5:
         ap.error(f"--degrees must be in [0, 22.5), got {args.degrees}")
-    tables = load_tables(args.source, check=())
-    header, _ = read_header(args.source)
+    try:
+        tables = load_tables(args.source, check=())
+        header, _ = read_header(args.source)
+    except TableFileError as exc:
+        ap.error(str(exc))
     trainer = dict(header.get("trainer", {}))
     trainer["goal_hysteresis_set_after_training"] = {"degrees": args.degrees, "payload_sha256": header["sha256"]}
     meta = TableMeta(
