@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from locirl_hw.learning import curriculum as C
+from locirl_hw.learning import curriculum_kernels as K
 from locirl_hw.params import PhysicalParams
 from sim_bus.world import World
 
@@ -82,7 +83,7 @@ def test_layer2_compiled_sampler_is_the_python_one():
     kinds = [0, 0, 0]
     for _ in range(3000):
         starts, goals, headings, walls, obstacles, _ = C._sample_episode_py(a, cur, P.robot_radius)
-        n, nw, no = C._sample_pair_nb(b, P.robot_radius, s, g, wl, ob, rd)
+        n, nw, no = K._sample_pair_nb(b, P.robot_radius, s, g, wl, ob, rd)
         assert n == len(starts) and nw == len(walls) and no == len(obstacles)
         assert np.asarray(starts).tobytes() == s[:n].tobytes()
         assert np.asarray(goals).tobytes() == g[:n].tobytes()

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from locirl_hw.learning import curriculum as C
+from locirl_hw.learning import curriculum_kernels as K
 from locirl_hw.params import PhysicalParams
 
 P = PhysicalParams()
@@ -51,7 +52,7 @@ def test_compiled_decisions_at_the_limit_are_numpys():
         v = rng.normal(0, 1.5, 2)
         exact = float(np.linalg.norm(v))
         for limit in (exact, np.nextafter(exact, 0), np.nextafter(exact, 9), exact * 1.1):
-            assert C._shorter_nb(float(v[0]), float(v[1]), limit) == C._shorter(float(v[0]), float(v[1]), limit)
+            assert K._shorter_nb(float(v[0]), float(v[1]), limit) == C._shorter(float(v[0]), float(v[1]), limit)
     margin = 0.35
     for _ in range(500):
         walls = [(rng.uniform(-2, 2, 2), rng.uniform(-2, 2, 2)) for _ in range(int(rng.integers(0, 3)))]
@@ -62,5 +63,5 @@ def test_compiled_decisions_at_the_limit_are_numpys():
         wf, of = C._static_floats(walls, discs)
         wa = np.array(wf, dtype=np.float64).reshape(-1, 5)
         oa = np.array(of, dtype=np.float64).reshape(-1, 3)
-        got = C._clear_nb(float(p[0]), float(p[1]), wa, len(wf), oa, len(of), margin)
+        got = K._clear_nb(float(p[0]), float(p[1]), wa, len(wf), oa, len(of), margin)
         assert got == C._clear_of_static((float(p[0]), float(p[1])), wf, of, margin)
