@@ -390,6 +390,24 @@ def _sample_episode_py(rng: np.random.Generator, cur: LayerCurriculum, radius: f
     return starts, goals, headings, walls, obstacles, parked
 
 
+def _written_columns(world) -> tuple:
+    """The world's arrays an episode is written into, in the compiled writers' order."""
+    return (
+        world.active,
+        world.reached,
+        world.speed,
+        world.motion_dir,
+        world.heading,
+        world.pos,
+        world.goal,
+        world.walls,
+        world.wall_mask,
+        world.obstacle_center,
+        world.obstacle_radius,
+        world.obstacle_mask,
+    )
+
+
 def write_episode(world, w: int, episode, rng: np.random.Generator, random_motion: bool) -> None:
     """Write one sampled episode into world ``w`` (padding robots, walls, obstacles off).
 
@@ -410,18 +428,7 @@ def write_episode(world, w: int, episode, rng: np.random.Generator, random_motio
         np.array([c for c, _ in obstacles], dtype=np.float64).reshape(len(obstacles), 2),
         np.array([r for _, r in obstacles], dtype=np.float64).reshape(len(obstacles)),
         not random_motion,
-        world.active,
-        world.reached,
-        world.speed,
-        world.motion_dir,
-        world.heading,
-        world.pos,
-        world.goal,
-        world.walls,
-        world.wall_mask,
-        world.obstacle_center,
-        world.obstacle_radius,
-        world.obstacle_mask,
+        *_written_columns(world),
     )
     if random_motion:
         for i in range(n):  # one draw of each per robot, in this order
@@ -454,16 +461,5 @@ def write_episodes(world, worlds: np.ndarray, rng: np.random.Generator, cur: Lay
         cur.n_walls,
         cur.n_obstacles,
         float(radius),
-        world.active,
-        world.reached,
-        world.speed,
-        world.motion_dir,
-        world.heading,
-        world.pos,
-        world.goal,
-        world.walls,
-        world.wall_mask,
-        world.obstacle_center,
-        world.obstacle_radius,
-        world.obstacle_mask,
+        *_written_columns(world),
     )
