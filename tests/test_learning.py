@@ -9,7 +9,7 @@ import pytest
 from locirl_hw import encoding as enc
 from locirl_hw.learning.curriculum import CURRICULA
 from locirl_hw.learning.fig10 import learn_fig10, write_fig10
-from locirl_hw.learning.train import TrainConfig, robot_distance_sum, train, train_layer
+from locirl_hw.learning.train import TrainConfig, distance_caps, robot_distance_sum, train, train_layer
 from locirl_hw.params import PhysicalParams
 from locirl_hw.tables.scores import LAYERS, ScoreTables, goal_row, initial_scores
 
@@ -91,6 +91,27 @@ def test_robot_distance_sum_counts_range_and_activity():
     assert d[0, 0] == pytest.approx(0.5) and d[0, 1] == pytest.approx(0.5) and d[0, 2] == 0.0
     far = np.array([[[0.0, 0.0], [3.0, 0.0], [5.0, 0.0]]])
     assert robot_distance_sum(far, far, np.ones((1, 3), bool), 1.2)[0, 0] == pytest.approx(2.4)
+
+
+def test_robot_distance_sum_caps_each_robot_on_its_own():
+    p = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])
+    reached = np.array([[False, True, False]])
+    caps = distance_caps(reached, 1.2, 0.0, 0.8)  # an arrived robot counts within 0.8 m only
+    assert caps.tolist() == [[1.2, 0.8, 1.2]]
+    d = robot_distance_sum(p, p, np.ones((1, 3), bool), caps)
+    assert d[0, 0] == pytest.approx(0.8 + 1.0)  # robot 1 (arrived, 1 m away) counts 0.8
+    assert d[0, 2] == pytest.approx(1.0 + 0.8)  # robot 0 at 1 m; robot 1 at 1.41 m counts 0.8
+    assert d[0, 1] == pytest.approx(1.0 + 1.2)  # robot 1 itself counts the others up to 1.2 m
+    # the robots' range alone, the arrived ones the same; never beyond the ring's range
+    assert distance_caps(reached, 1.2, 0.6, 0.0).tolist() == [[0.6, 0.6, 0.6]]
+    assert distance_caps(reached, 1.2, 2.0, 3.0).tolist() == [[1.2, 1.2, 1.2]]
+
+
+def test_robot_range_changes_what_approaching_costs():
+    base, _ = train(small_cfg(seed=3, parked=1.0))  # arrived robots in every layer 3-4 episode
+    for kw in ({"robot_range": 0.8}, {"arrived_range": 0.8}):
+        t, _ = train(small_cfg(seed=3, parked=1.0, **kw))
+        assert not np.array_equal(t.scores, base.scores), kw
 
 
 def test_fig10_outputs(tmp_path):
@@ -293,3 +314,13 @@ def test_shield_as_critic_only_executes_the_tables_choice():
     np.testing.assert_array_equal(critic.scores, base.scores)
     judged, _ = train(small_cfg(seed=3, shield=True, shield_critic=True, override_penalty=50.0))
     assert not np.array_equal(judged.scores, base.scores)
+
+
+def test_train_cli_checks_the_ranges(tmp_path, capsys):
+    from locirl_hw.cli import main
+
+    for flag in ("--robot-range", "--arrived-range"):
+        for bad in ("-0.5", "inf", "nan"):
+            assert main(["train", flag, bad, "--out", str(tmp_path / "t.lcrt")]) == 2
+            assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "t.lcrt").exists()

@@ -146,6 +146,21 @@ def add_parser(sub: Any) -> None:
         "--stop-cost", type=float, default=d.stop_cost, help="E of a stop made short of the goal loses this (0: off)"
     )
     t.add_argument(
+        "--robot-range",
+        type=float,
+        default=d.robot_range,
+        metavar="M",
+        help="d_r counts a robot only within this centre distance (m), as d_w counts an obstacle "
+        "within obstacle_range (0: comm_range, the paper's)",
+    )
+    t.add_argument(
+        "--arrived-range",
+        type=float,
+        default=d.arrived_range,
+        metavar="M",
+        help="the same for a robot that has arrived, standing at its goal (0: as --robot-range)",
+    )
+    t.add_argument(
         "--parked",
         type=float,
         default=d.parked,
@@ -214,7 +229,7 @@ def run(args: argparse.Namespace) -> int:
             "--window, --candidates, --validation-episodes and --restarts must be >= 1, "
             "--checkpoints and --stall-cycles >= 0"
         )
-    for name in ("override_penalty", "clearance", "clearance_penalty", "stop_cost"):
+    for name in ("override_penalty", "clearance", "clearance_penalty", "stop_cost", "robot_range", "arrived_range"):
         value = getattr(args, name)
         if not 0.0 <= value < float("inf"):
             raise UsageError(f"--{name.replace('_', '-')} must be a finite number >= 0, got {value}")
@@ -251,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
         clearance=args.clearance,
         clearance_penalty=args.clearance_penalty,
         stop_cost=args.stop_cost,
+        robot_range=args.robot_range,
+        arrived_range=args.arrived_range,
         parked=args.parked,
         layout=args.layout,
         goal_hysteresis=args.goal_hysteresis,

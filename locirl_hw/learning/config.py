@@ -71,6 +71,13 @@ class TrainConfig:
     #: deadlock costs nothing otherwise; unlike a cost per cycle it does not cancel out against
     #: the reinforcement comparison's mean (0: off)
     stop_cost: float = 0.0
+    #: d_r counts a robot only within this centre distance (m), as d_w counts an obstacle only
+    #: within ``obstacle_range``: coming nearer than that costs E, coming within ring range does
+    #: not.  The paper's d_r counts every robot up to ``comm_range`` (0: that)
+    robot_range: float = 0.0
+    #: the same for a robot that has arrived (standing at its goal; 0: as ``robot_range``).  With
+    #: ``comm_range`` a goal beside arrived robots costs nearly as much as it earns
+    arrived_range: float = 0.0
     #: with ``shield``: the training shield judges standing robots by their ranged places, as
     #: deployed (the ranging of :mod:`locirl_hw.controllers.ranging`, fed each cycle; a lossy
     #: ring's held receptions too); False: by their sectors alone, so every brisk move into a

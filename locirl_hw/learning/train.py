@@ -135,13 +135,26 @@ class Progress(Protocol):
 ProgressFactory = Callable[[int, str], Progress]
 
 
-def robot_distance_sum(p_self: np.ndarray, p_other: np.ndarray, active: np.ndarray, comm_range: float) -> np.ndarray:
-    """(W, R): sum over the other active robots j of min(|p_self_i - p_other_j|, comm_range)."""
+def robot_distance_sum(
+    p_self: np.ndarray, p_other: np.ndarray, active: np.ndarray, comm_range: float | np.ndarray
+) -> np.ndarray:
+    """(W, R): sum over the other active robots j of min(|p_self_i - p_other_j|, comm_range);
+    ``comm_range`` may be (W, R), a cap per robot j (:func:`distance_caps`)."""
     d = np.linalg.norm(p_self[:, :, None, :] - p_other[:, None, :, :], axis=-1)
-    np.minimum(d, comm_range, out=d)
+    cap = comm_range if np.isscalar(comm_range) else np.asarray(comm_range)[:, None, :]
+    np.minimum(d, cap, out=d)
     mask = active[:, None, :] & active[:, :, None]
     mask &= ~np.eye(active.shape[1], dtype=bool)[None]
     return np.where(mask, d, 0.0).sum(axis=2)
+
+
+def distance_caps(reached: np.ndarray, comm_range: float, robot_range: float, arrived_range: float) -> np.ndarray:
+    """(W, R): up to which centre distance d_r counts each robot (:attr:`TrainConfig.robot_range`,
+    :attr:`TrainConfig.arrived_range`; 0: the one before, ``comm_range`` first), never beyond
+    ``comm_range``."""
+    moving = min(robot_range, comm_range) if robot_range > 0 else comm_range
+    arrived = min(arrived_range, comm_range) if arrived_range > 0 else moving
+    return np.where(reached, arrived, moving)
 
 
 def robot_gaps(pos: np.ndarray, active: np.ndarray, radius: float) -> np.ndarray:
@@ -436,6 +449,7 @@ def train_layer(
         and tables.scores.dtype == np.float32
         and cfg.layout == enc.TABLE1
         and not cfg.goal_hysteresis
+        and not (cfg.robot_range > 0 or cfg.arrived_range > 0)
     )
     world = World(
         phys,
@@ -560,9 +574,15 @@ def train_layer(
         # evaluate the slot recorded `window` cycles ago against the state now
         slot = tick % window
         dw, dr, dg = world.distances()
+        caps = None  # d_r's reach per robot, when not comm_range for all
+        if cfg.robot_range > 0 or cfg.arrived_range > 0:
+            caps = distance_caps(world.reached, phys.comm_range, cfg.robot_range, cfg.arrived_range)
+            dr = robot_distance_sum(world.pos, world.pos, world.active, caps)
         if cfg.robot_credit == "own":
             # d_r had the robot stood where it was while the others moved
-            if compiled and cur.n_robots <= 128:  # the kernel sums as numpy does up to 128
+            if caps is not None:
+                dr_then = robot_distance_sum(p_pos[slot], world.pos, world.active, caps)
+            elif compiled and cur.n_robots <= 128:  # the kernel sums as numpy does up to 128
                 dr_then = np.empty((cfg.n_worlds, cur.n_robots))
                 robot_distance_sum_compiled(p_pos[slot], world.pos, world.active, phys.comm_range, dr_then)
             else:
