@@ -193,30 +193,36 @@ def test_sense_and_distances_in_one_loop_equal_the_separate_calls():
 
 
 def test_cycle_inputs_equal_the_decision_inputs():
-    from locirl_hw.learning.kernels import cycle_inputs
+    from locirl_hw.learning.kernels import cycle_inputs_from
+    from locirl_hw.learning.train import explore_sizes
     from locirl_hw.tables.policy_kernels import explore_counts
     from sim_bus.rollout import decision_inputs
+    from sim_bus.world_kernels import atan2_matches_numpy
 
     _, b = _curriculum_worlds(3, 80, seed=10)
     rng = np.random.default_rng(4)
     n_all = b.n_worlds * b.n_robots
+    empty = np.empty((0, 0, 2))
     for _ in range(10):
         b.reached[rng.random(b.reached.shape) < 0.1] = True
         s = b.sense()
         idx = np.nonzero(b.active & ~b.reached)
-        wi, ri, gs, own = (np.empty(n_all, np.int64) for _ in range(4))
-        objs, counts = np.empty((n_all, 8), np.int64), np.empty(6, np.int64)
-        n = cycle_inputs(
-            b.active, b.reached, s.kind, s.code, s.speed, b.motion_dir, b.speed, b.goal_atan(), b.heading,
-            wi, ri, gs, own, objs, counts,
-        )  # fmt: skip
-        assert n == idx[0].size and _same(wi[:n], idx[0]) and _same(ri[:n], idx[1])
-        for x, y in zip((gs[:n], own[:n], objs[:n]), decision_inputs(b, s, idx, compiled=False)):
-            assert _same(x, y)
-        from locirl_hw.learning.train import explore_sizes
-
-        for layer in range(4):
-            assert explore_sizes(layer, counts) == explore_counts(objs[:n], layer)
+        # the goal bearings given, and (where a compiled atan2 is numpy's) taken in the kernel
+        bearings = [(b.goal_atan(), empty, empty)]
+        if atan2_matches_numpy():
+            bearings.append((np.empty((0, 0)), b.pos, b.goal))
+        for goal_atan, pos, goal in bearings:
+            wi, ri, gs, own = (np.empty(n_all, np.int64) for _ in range(4))
+            objs, counts = np.empty((n_all, 8), np.int64), np.empty(6, np.int64)
+            n = cycle_inputs_from(
+                b.active, b.reached, s.kind, s.code, s.speed, b.motion_dir, b.speed, goal_atan, pos, goal,
+                b.heading, wi, ri, gs, own, objs, counts,
+            )  # fmt: skip
+            assert n == idx[0].size and _same(wi[:n], idx[0]) and _same(ri[:n], idx[1])
+            for x, y in zip((gs[:n], own[:n], objs[:n]), decision_inputs(b, s, idx, compiled=False)):
+                assert _same(x, y)
+            for layer in range(4):
+                assert explore_sizes(layer, counts) == explore_counts(objs[:n], layer)
         b.step(rng.integers(0, 32, b.active.shape))
 
 

@@ -90,33 +90,6 @@ def apply_updates(scores, baseline, rows, behaviours, e, rate, acc, count):
 
 
 @njit(cache=True)
-def cycle_inputs(
-    active, reached, kind, code, rx_speed, motion_dir, speed, goal_atan, heading, wi, ri, goal_sector, own, objs, counts
-):
-    """:func:`cycle_inputs_from` with the goal bearings ``goal_atan`` (W, R) given."""
-    empty = np.empty((0, 0, 2))
-    return cycle_inputs_from(
-        active,
-        reached,
-        kind,
-        code,
-        rx_speed,
-        motion_dir,
-        speed,
-        goal_atan,
-        empty,
-        empty,
-        heading,
-        wi,
-        ri,
-        goal_sector,
-        own,
-        objs,
-        counts,
-    )
-
-
-@njit(cache=True)
 def cycle_inputs_from(
     active,
     reached,

@@ -180,7 +180,7 @@ def penalise_overrides(
 
 def explore_sizes(layer: int, counts: np.ndarray) -> list[int]:
     """:func:`locirl_hw.tables.policy_kernels.explore_counts` of the explored ``layer`` from the
-    ``counts`` of :func:`locirl_hw.learning.kernels.cycle_inputs`."""
+    ``counts`` of :func:`locirl_hw.learning.kernels.cycle_inputs_from`."""
     if layer == 0:
         return [int(counts[0])]
     if layer == 2:
