@@ -20,7 +20,6 @@ from locirl_hw.pipeline import DeploymentRules
 from locirl_hw.resources import default_tables
 from locirl_hw.tables.format import MAGIC, TableFileError, TableMeta, load_tables, read_header, save_tables
 from locirl_hw.tables.scores import ScoreTables
-from sim_bus.runner import run_direct
 
 EMPTY = (NOTHING,) * enc.N_DIRECTIONS
 
@@ -73,22 +72,6 @@ def test_the_controller_holds_the_goal_sector_and_forgets_it_on_reset():
     assert free != ahead  # the shipped layer 1 heads to sector 1 there
     ctl.reset()
     assert ctl.decide(Observation(EMPTY, 0, 3, just_over, 2.0)).trace.goal == free
-
-
-@pytest.mark.parametrize("layout", [enc.TABLE1, enc.STANDING_RANGE])
-def test_the_batched_rollout_and_the_runtime_agree_with_a_goal_hysteresis(layout):
-    from sim_bus.batch_eval import run_batched
-    from sim_bus.families import random_instance
-
-    tables = _held(load_tables(default_tables()), 20.0, layout)
-    scens = [random_instance(s) for s in range(940, 944)]
-    for rules in (DeploymentRules.tables_only(), DeploymentRules(unstick_after=0)):
-        batched = run_batched(tables, scens, rules=rules)
-        for s, b in zip(scens, batched):
-            d = run_direct(
-                s, lambda spec, rules=rules: LayeredController(tables, seed=0, rules=rules), "layered", record=False
-            ).summary
-            assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
 
 
 def test_the_hysteresis_changes_runs(tmp_path):

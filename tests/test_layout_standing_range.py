@@ -19,7 +19,6 @@ from locirl_hw.resources import default_tables
 from locirl_hw.tables.format import TableFileError, TableMeta, load_tables, save_tables, table_layout
 from locirl_hw.tables.scores import ScoreTables
 from sim_bus.rollout import layout_ranges, ring_view
-from sim_bus.runner import run_direct
 from sim_bus.world import World
 
 PHYS = PhysicalParams()
@@ -82,21 +81,6 @@ def test_an_unranged_standing_robot_has_range_zero_and_moving_robots_keep_their_
         out = with_standing_ranges(objs, ranges_m, np.array([m]))
         want = [enc.standing_object(0), -1, enc.robot_object(3, 2), enc.OBSTACLE_OBJECT, -1, -1, -1, -1]
         assert out.tolist() == [want]
-
-
-def test_the_batched_rollout_and_the_runtime_agree_in_the_ranged_layout():
-    from sim_bus.batch_eval import run_batched
-    from sim_bus.families import random_instance
-
-    tables = _ranged(load_tables(default_tables()))
-    scens = [random_instance(s) for s in range(920, 926)]
-    for rules in (DeploymentRules.tables_only(), DeploymentRules(unstick_after=0)):
-        batched = run_batched(tables, scens, rules=rules)
-        for s, b in zip(scens, batched):
-            d = run_direct(
-                s, lambda spec, rules=rules: LayeredController(tables, seed=0, rules=rules), "layered", record=False
-            ).summary
-            assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
 
 
 def test_the_layout_changes_decisions_only_beside_standing_robots():

@@ -5,7 +5,8 @@ cases (sparse and dense rings, reflections, moving and standing robots, stalled 
 wall-following state); and the tables' pass, whose one-robot form is the runtime controller
 and whose batched forms are the numpy pass and the compiled kernel.  A new stage is covered
 by adding it to the list.  (Without ranging history: the ranging's own forms are compared on
-whole runs in ``test_ranging.py``.)
+whole runs in ``test_ranging.py``.)  And whole runs: the batched rollout and the runtime
+controller give the same runs in every table encoding (layout, goal hysteresis).
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from locirl_hw.observation import ChannelReport, Observation, Reception, sensor_
 from locirl_hw.pipeline import DeploymentRules
 from locirl_hw.pipeline.stages import STAGES, Stage
 from locirl_hw.pipeline.steps import BatchStep, OneRobotStep
+from locirl_hw.resources import default_tables
+from locirl_hw.tables.format import load_tables
 from locirl_hw.tables.policy import BatchPolicy, Forward
 from locirl_hw.tables.scores import ScoreTables
 
@@ -208,3 +211,24 @@ def test_the_trace_says_what_the_tables_chose_and_which_rules_changed_it() -> No
         counts["shielded"] += d.trace.shielded
         counts["sidestepped"] += d.trace.sidestepped
     assert counts["shielded"] > 0 and counts["sidestepped"] > 0, counts
+
+
+@pytest.mark.parametrize(
+    ("layout", "hysteresis", "seed0"),
+    [(enc.STANDING_RANGE, 0.0, 920), (enc.TABLE1, 20.0, 940), (enc.STANDING_RANGE, 20.0, 944)],
+)
+def test_the_batched_rollout_and_the_runtime_give_the_same_runs(layout, hysteresis, seed0) -> None:
+    from sim_bus.batch_eval import run_batched
+    from sim_bus.families import random_instance
+    from sim_bus.runner import run_direct
+
+    shipped = load_tables(default_tables())
+    tables = ScoreTables(shipped.scores, shipped.visited, layout, hysteresis)
+    scens = [random_instance(s) for s in range(seed0, seed0 + 5)]
+    for rules in (DeploymentRules.tables_only(), DeploymentRules(unstick_after=0)):
+        batched = run_batched(tables, scens, rules=rules)
+        for s, b in zip(scens, batched):
+            d = run_direct(
+                s, lambda spec, rules=rules: LayeredController(tables, seed=0, rules=rules), "layered", record=False
+            ).summary
+            assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
