@@ -20,7 +20,7 @@ from locirl_hw.pipeline.config import DeploymentRules
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.scores import ScoreTables
 
-from .rollout import greedy_rollout
+from .rollout import RowsSeen, greedy_rollout
 from .runner import load_scenario_into
 from .scenario import Scenario
 from .world import World
@@ -50,11 +50,13 @@ def run_batched(
     seed: int = 0,
     overrides: np.ndarray | None = None,
     policy_type: type[BatchPolicy] = BatchPolicy,
+    rows_seen: RowsSeen | None = None,
 ) -> list[BatchOutcome]:
     """Run every scenario (same robot count and physical parameters) to its end, greedily, behind
     the deployment rules ``rules`` (default: all on); ``overrides`` (2,), if given, accumulates the
     decisions with a reception and those of them the rules changed.  ``policy_type``: a subclass of
-    the batched policy (research tools record or change its decisions through it)."""
+    the batched policy (research tools record or change its decisions through it); ``rows_seen``, if
+    given, records the table rows each scenario's run looked up (world index = scenario index)."""
     if not scenarios:
         return []
     first = scenarios[0]
@@ -76,7 +78,9 @@ def run_batched(
     policy = policy_type.deployed(tables, rules)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
-    collisions, gap = greedy_rollout(world, policy, limit, np.random.default_rng(seed), overrides=overrides)
+    collisions, gap = greedy_rollout(
+        world, policy, limit, np.random.default_rng(seed), overrides=overrides, rows_seen=rows_seen
+    )
     done = world.reached | ~world.active
     return [
         BatchOutcome(

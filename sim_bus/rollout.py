@@ -124,6 +124,38 @@ def ranged_inputs(
     return inputs, view if policy.rules.ranging else None, shield_objs
 
 
+class RowsSeen:
+    """Which table rows each world of a batch looked up (any layer), for a search over rows: a
+    change to row r can only change the runs of the worlds that looked r up."""
+
+    #: pairs buffered before they are reduced to the distinct ones
+    FLUSH = 1 << 22
+
+    def __init__(self, n_situations: int) -> None:
+        self.n_situations = n_situations
+        self._keys: list[np.ndarray] = []
+        self._buffered = 0
+
+    def add(self, worlds: np.ndarray, fwd) -> None:
+        """The rows of one cycle's decisions (``fwd``, a :class:`~locirl_hw.tables.policy.Forward`)
+        made by robots of ``worlds`` (one world index per decision)."""
+        rows = np.concatenate(
+            [fwd.goal_rows[:, None], fwd.single_rows, fwd.group_rows, fwd.final_rows[:, None]], axis=1
+        )
+        w = np.broadcast_to(worlds[:, None], rows.shape)
+        used = rows >= 0
+        self._keys.append(w[used].astype(np.int64) * self.n_situations + rows[used])
+        self._buffered += self._keys[-1].size
+        if self._buffered > self.FLUSH:
+            self._keys = [np.unique(np.concatenate(self._keys))]
+            self._buffered = self._keys[0].size
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """(world, row) of every distinct look-up, sorted by world then row."""
+        keys = np.unique(np.concatenate(self._keys)) if self._keys else np.zeros(0, np.int64)
+        return keys // self.n_situations, keys % self.n_situations
+
+
 def greedy_rollout(
     world,
     policy: BatchPolicy,
@@ -131,6 +163,7 @@ def greedy_rollout(
     rng: np.random.Generator,
     static: np.ndarray | None = None,
     overrides: np.ndarray | None = None,
+    rows_seen: RowsSeen | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
@@ -140,7 +173,8 @@ def greedy_rollout(
     and the parked robots).  A world past its cycles just stands.  Returns the contact events
     per world (robot pairs and static) and the least robot gap per world (m); ``static`` (W,),
     if given, accumulates the static ones alone; ``overrides`` (2,), if given, the decisions
-    taken with a reception and those of them whose behaviour the rules changed.
+    taken with a reception and those of them whose behaviour the rules changed; ``rows_seen``, if
+    given, records the rows each world looked up.
     """
     rules = policy.rules
     ranging, wall_follow = rules.ranging, rules.wall_follow
@@ -202,6 +236,8 @@ def greedy_rollout(
             if fwd.tables is not None:
                 overrides[1] += int((received & (fwd.tables != fwd.behaviour)).sum())
         behaviour[idx] = fwd.behaviour
+        if rows_seen is not None:
+            rows_seen.add(idx[0], fwd)
         if follow is not None:
             assert fwd.follow is not None  # the wall-following stage ran (rules.wall_follow) and set it
             follow.assign(rows, fwd.follow)

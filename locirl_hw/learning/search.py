@@ -1,0 +1,200 @@
+"""Policy search over the visited rows: after training, a row's choice is changed where whole runs
+say so.
+
+The trainer's rule credits a behaviour with the distance change of a few cycles; it cannot see
+that a choice sends a robot back and forth for a minute, or into a deadlock, many cycles later.
+This search judges choices by whole runs instead.  It runs the tables (greedily, behind
+``rules``) over a set of training scenarios, recording which rows each run looked up
+(:class:`sim_bus.rollout.RowsSeen`).  Then, for the rows that the failed runs looked up most,
+it tries each row's next best behaviours (by the row's own learned scores) in its place.  Only
+the runs that looked the row up can change, so only they are run again.  A change is kept when
+the summed :func:`run_value` of those runs rises by at least ``min_gain`` and no fewer of them
+are clean successes than before.
+
+The scenarios are the caller's: keep them apart from every set the tables are judged on.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim_bus.batch_eval import BatchOutcome, run_batched
+from sim_bus.rollout import RowsSeen
+from sim_bus.scenario import Scenario
+
+from ..pipeline.config import DeploymentRules
+from ..tables.scores import N_SITUATIONS, SINGLE_OFFSET, ScoreTables
+
+#: what one clean success is worth against one more robot home, and what a contact costs
+CLEAN_VALUE = 10.0
+CONTACT_COST = 5.0
+
+
+def run_value(o: BatchOutcome) -> float:
+    """A run's worth to the search: ``CLEAN_VALUE`` for a clean success, one per robot that
+    arrived, ``CONTACT_COST`` off per contact event."""
+    return CLEAN_VALUE * o.clean + o.reached - CONTACT_COST * o.collisions
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """How much the search tries and what it keeps."""
+
+    #: candidate rows tried, those looked up by the most failed runs first
+    rows: int = 200
+    #: per row, the best other behaviours (by the row's scores) tried in place of its choice
+    alternatives: int = 3
+    #: the summed run value of the affected runs must rise by this much to keep a change
+    min_gain: float = CLEAN_VALUE
+    #: rows looked up by more than this share of the runs are not tried (the cost of rerunning)
+    max_share: float = 0.5
+    #: layer 1 (32 rows, looked up by every run) is not searched: from this row on
+    first_row: int = SINGLE_OFFSET
+
+    def __post_init__(self) -> None:
+        if self.rows < 0 or self.alternatives < 1 or not 0.0 < self.max_share <= 1.0:
+            raise ValueError("rows must be >= 0, alternatives >= 1 and max_share in (0, 1]")
+
+
+@dataclass
+class SearchResult:
+    """The searched tables and what the search did."""
+
+    tables: ScoreTables
+    #: (row, old behaviour, new behaviour, gain) of every change kept, in order
+    changes: list[tuple[int, int, int, float]] = field(default_factory=list)
+    tried: int = 0
+    value_before: float = 0.0
+    value_after: float = 0.0
+    clean_before: int = 0
+    clean_after: int = 0
+    seconds: float = 0.0
+
+
+def with_choice(tables: ScoreTables, row: int, behaviour: int) -> ScoreTables:
+    """``tables`` (one byte per score) with ``behaviour`` the greedy choice of ``row``; the
+    row's other scores keep their order below it."""
+    scores = tables.scores.copy()
+    scores[row] = np.minimum(scores[row], 254)
+    scores[row, behaviour] = 255
+    return tables.with_arrays(scores, tables.visited)
+
+
+class _Runs:
+    """The training scenarios' current outcomes and the rows each run looked up."""
+
+    def __init__(self, groups: list[list[Scenario]]) -> None:
+        self.groups = groups
+        self.outcomes: list[list[BatchOutcome]] = [[] for _ in groups]
+        self.rows: list[list[np.ndarray]] = [[] for _ in groups]  # per group, per run: rows looked up
+        self.by_row: dict[int, set[tuple[int, int]]] = {}
+
+    @property
+    def n(self) -> int:
+        return sum(len(g) for g in self.groups)
+
+    def value(self) -> float:
+        return sum(run_value(o) for out in self.outcomes for o in out)
+
+    def clean(self) -> int:
+        return sum(o.clean for out in self.outcomes for o in out)
+
+    def failed(self) -> list[tuple[int, int]]:
+        return [(g, w) for g, out in enumerate(self.outcomes) for w, o in enumerate(out) if not o.clean]
+
+    def run(self, tables: ScoreTables, rules: DeploymentRules, runs: list[tuple[int, int]], record: bool):
+        """Outcomes of ``runs`` ((group, index) pairs) under ``tables``; with ``record`` they
+        replace the kept outcomes and rows."""
+        result: dict[tuple[int, int], BatchOutcome] = {}
+        for g in sorted({g for g, _ in runs}):
+            idx = [w for gg, w in runs if gg == g]
+            seen = RowsSeen(N_SITUATIONS) if record else None
+            outs = run_batched(tables, [self.groups[g][w] for w in idx], rules, rows_seen=seen)
+            for w, o in zip(idx, outs):
+                result[(g, w)] = o
+            if seen is not None:
+                worlds, rows = seen.pairs()
+                for k, w in enumerate(idx):
+                    self._replace_rows(g, w, rows[worlds == k])
+                    self.outcomes[g][w] = outs[k]
+        return result
+
+    def _replace_rows(self, g: int, w: int, rows: np.ndarray) -> None:
+        for r in self.rows[g][w].tolist():
+            self.by_row[r].discard((g, w))
+        self.rows[g][w] = rows
+        for r in rows.tolist():
+            self.by_row.setdefault(r, set()).add((g, w))
+
+    def start(self, tables: ScoreTables, rules: DeploymentRules) -> None:
+        for g, scens in enumerate(self.groups):
+            self.outcomes[g] = [BatchOutcome(s.name, False, 0, len(s.robots), 0, 0.0) for s in scens]
+            self.rows[g] = [np.zeros(0, np.int64) for _ in scens]
+        self.run(tables, rules, [(g, w) for g, scens in enumerate(self.groups) for w in range(len(scens))], True)
+
+
+def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[int]:
+    """Visited rows from ``cfg.first_row`` on, looked up by at most ``cfg.max_share`` of the
+    runs, the ones looked up by the most failed runs first."""
+    count: dict[int, int] = {}
+    for g, w in runs.failed():
+        for r in runs.rows[g][w].tolist():
+            count[r] = count.get(r, 0) + 1
+    limit = cfg.max_share * runs.n
+    rows = [
+        r for r, c in count.items() if r >= cfg.first_row and tables.visited[r] and len(runs.by_row.get(r, ())) <= limit
+    ]
+    rows.sort(key=lambda r: (-count[r], len(runs.by_row[r]), r))
+    return rows[: cfg.rows]
+
+
+def search_rows(
+    tables: ScoreTables,
+    groups: list[list[Scenario]],
+    rules: DeploymentRules | None = None,
+    cfg: SearchConfig | None = None,
+    log: Callable[[str], None] | None = None,
+) -> SearchResult:
+    """Search the choices of ``tables`` on the training scenarios ``groups`` (each a list of
+    scenarios of one robot count and one set of parameters) behind ``rules`` (default: the
+    tables alone); see the module doc."""
+    cfg = cfg or SearchConfig()
+    rules = rules if rules is not None else DeploymentRules.tables_only()
+    t0 = time.perf_counter()
+    current = tables.quantised()
+    runs = _Runs(groups)
+    runs.start(current, rules)
+    res = SearchResult(current, value_before=runs.value(), clean_before=runs.clean())
+    for k, row in enumerate(candidate_rows(runs, current, cfg)):
+        affected = sorted(runs.by_row.get(row, ()))
+        if not affected:
+            continue  # an earlier change took every run that looked it up elsewhere
+        before = sum(run_value(runs.outcomes[g][w]) for g, w in affected)
+        clean = sum(runs.outcomes[g][w].clean for g, w in affected)
+        old = int(np.argmax(current.scores[row]))
+        order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
+        best: tuple[float, int] | None = None
+        for b in order[: cfg.alternatives]:
+            res.tried += 1
+            outs = runs.run(with_choice(current, row, b), rules, affected, record=False)
+            gain = sum(run_value(o) for o in outs.values()) - before
+            kept = sum(o.clean for o in outs.values()) >= clean
+            if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
+                best = (gain, b)
+        if best is not None:
+            current = with_choice(current, row, best[1])
+            runs.run(current, rules, affected, record=True)
+            res.changes.append((row, old, best[1], best[0]))
+            if log:
+                log(
+                    f"row {row}: {old} -> {best[1]}, gain {best[0]:g} on {len(affected)} runs "
+                    f"(clean {runs.clean()} of {runs.n}; candidate {k + 1})"
+                )
+    res.tables = current
+    res.value_after, res.clean_after = runs.value(), runs.clean()
+    res.seconds = time.perf_counter() - t0
+    return res

@@ -1,0 +1,85 @@
+"""The search over visited rows (:mod:`locirl_hw.learning.search`) and what it relies on."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from locirl_hw import encoding as enc
+from locirl_hw.learning.search import SearchConfig, run_value, search_rows, with_choice
+from locirl_hw.pipeline import DeploymentRules
+from locirl_hw.resources import default_tables
+from locirl_hw.tables.format import load_tables
+from locirl_hw.tables.scores import N_SITUATIONS, goal_row
+from sim_bus.batch_eval import run_batched
+from sim_bus.families import random_instance
+from sim_bus.rollout import RowsSeen
+
+ALONE = DeploymentRules.tables_only()
+STANDING_RANGE = Path(__file__).resolve().parent.parent / "tables" / "standing_range.lcrt"
+
+
+def _outcome(o):
+    return o.success, o.reached, o.collisions
+
+
+def test_with_choice_makes_a_behaviour_the_choice_and_keeps_the_rest_in_order():
+    t = load_tables(default_tables())
+    row = int(np.flatnonzero(t.visited)[100])
+    b = int(np.argsort(t.scores[row])[3])
+    c = with_choice(t, row, b)
+    assert int(np.argmax(c.scores[row])) == b and c.scores[row, b] == 255
+    others = [k for k in range(enc.N_BEHAVIOURS) if k != b]
+    assert np.array_equal(np.argsort(-c.scores[row, others].astype(int), kind="stable"),
+                          np.argsort(-np.minimum(t.scores[row, others], 254).astype(int), kind="stable"))  # fmt: skip
+    assert np.array_equal(np.delete(c.scores, row, 0), np.delete(t.scores, row, 0))
+    assert c.layout == t.layout and c.goal_hysteresis == t.goal_hysteresis
+
+
+def test_a_run_is_the_same_alone_or_in_a_batch_and_records_its_rows():
+    """The search reruns only the runs that looked a row up: that is sound only if a run does
+    not depend on the others of its batch."""
+    t = load_tables(default_tables())
+    scens = [random_instance(s) for s in range(700, 712)]
+    seen = RowsSeen(N_SITUATIONS)
+    full = run_batched(t, scens, ALONE, rows_seen=seen)
+    part = run_batched(t, scens[3:6], ALONE)
+    assert [_outcome(o) for o in full[3:6]] == [_outcome(o) for o in part]
+    worlds, rows = seen.pairs()
+    assert set(worlds.tolist()) == set(range(len(scens)))
+    first = rows[worlds == 0]
+    assert np.all(np.diff(first) > 0)  # distinct, sorted
+    assert goal_row(0, 0) <= first.min() < N_SITUATIONS and (first >= goal_row(0, 0)).all()
+
+
+def test_the_search_mends_a_row_that_was_broken():
+    """Lone robots, and the layer-1 row a robot standing at its start meets turned into a stop:
+    the runs that meet it never leave; the search finds a move there again and they come home,
+    and rows no failed run met are not touched."""
+    t = load_tables(STANDING_RANGE)
+    scens = [random_instance(s, n=1) for s in range(720, 736)]
+    seen = RowsSeen(N_SITUATIONS)
+    assert all(o.clean for o in run_batched(t, scens, ALONE, rows_seen=seen))
+    worlds, rows = seen.pairs()
+    standing = {goal_row(g, 0) for g in range(enc.N_DIRECTIONS)}
+    row = next(r for r in rows[worlds == 0].tolist() if r in standing)
+    broken = with_choice(t, row, enc.STOP)
+    hurt = run_batched(broken, scens, ALONE)
+    stuck = [o for o in hurt if not o.success]
+    assert stuck and all(o.reached == 0 for o in stuck)
+    res = search_rows(broken, [scens], ALONE, SearchConfig(rows=5, alternatives=2, first_row=0, max_share=1.0))
+    assert [r for r, *_ in res.changes] == [row]
+    assert res.clean_before == len(scens) - len(stuck) and res.clean_after == len(scens)
+    assert int(np.argmax(res.tables.scores[row])) != enc.STOP
+    assert sum(map(run_value, run_batched(res.tables, scens, ALONE))) == pytest.approx(res.value_after)
+    untouched = np.setdiff1d(np.arange(N_SITUATIONS), [row])
+    assert np.array_equal(res.tables.scores[untouched], broken.scores[untouched])
+
+
+def test_the_search_config_is_checked():
+    with pytest.raises(ValueError, match="alternatives"):
+        SearchConfig(alternatives=0)
+    with pytest.raises(ValueError, match="max_share"):
+        SearchConfig(max_share=0.0)
