@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from locirl_hw import encoding as enc
-from locirl_hw.learning.search import SearchConfig, run_value, search_rows, with_choice
+from locirl_hw.learning.config import SearchConfig
+from locirl_hw.learning.search import run_value, search_rows, training_scenarios, with_choice
 from locirl_hw.pipeline import DeploymentRules
 from locirl_hw.resources import default_tables
 from locirl_hw.tables.format import load_tables
@@ -83,3 +84,38 @@ def test_the_search_config_is_checked():
         SearchConfig(alternatives=0)
     with pytest.raises(ValueError, match="max_share"):
         SearchConfig(max_share=0.0)
+
+
+def test_the_training_scenarios_are_seeded_groups_of_one_robot_count():
+    groups = training_scenarios(123, 6)
+    assert [len(g) for g in groups] == [6, 2, 2, 2]
+    assert [len(g[0].robots) for g in groups] == [6, 4, 8, 6]
+    assert groups[3][0].obstacles and groups[3][0].walls
+    assert [s.robots for s in training_scenarios(123, 6)[0]] == [s.robots for s in groups[0]]
+    with pytest.raises(ValueError, match="count"):
+        training_scenarios(0, 0)
+
+
+def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, capsys):
+    from locirl_hw.cli import main
+    from locirl_hw.tables.format import read_header
+
+    out = tmp_path / "searched.lcrt"
+    args = ["tables", "search", str(STANDING_RANGE), "--out", str(out), "--count", "3", "--rows", "2"]
+    assert main(args) == 0
+    header, _ = read_header(out)
+    search = header["trainer"]["row_search"]
+    assert search["payload_sha256"] == read_header(STANDING_RANGE)[0]["sha256"]
+    assert search["rows"] == 2 and search["clean"][2] == 6
+    assert header["layout"] == enc.STANDING_RANGE and header["goal_hysteresis"] == 20.0
+    assert "rows changed" in capsys.readouterr().out
+    # bad input: one message, nothing written
+    bad = tmp_path / "cut.lcrt"
+    bad.write_bytes(STANDING_RANGE.read_bytes()[:1000])
+    for argv in (["--count", "0"], ["--alternatives", "0"], ["--rows", "-1"], ["--min-gain", "nan"]):
+        assert main([*args[:3], "--out", str(tmp_path / "x.lcrt"), *argv]) == 2
+    assert main(["tables", "search", str(bad), "--out", str(tmp_path / "x.lcrt")]) == 2
+    err = capsys.readouterr().err
+    assert "--count and --alternatives must be >= 1" in err and "--min-gain must be a finite" in err
+    assert "truncated table file" in err
+    assert not (tmp_path / "x.lcrt").exists()

@@ -1,4 +1,5 @@
-"""``locirl tables info``: the paper's Table 1 figures and the metadata of a table file."""
+"""``locirl tables info``: the paper's Table 1 figures and the metadata of a table file
+(``locirl tables search``: :mod:`locirl_hw.cli.tables_search`)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,9 @@ def add_parser(sub: Any) -> None:
     ti = tsub.add_parser("info", help="Table 1 figures and metadata of a table file")
     ti.add_argument("path", nargs="?", default=str(default_tables()))
     ti.set_defaults(func=run)
+    from . import tables_search
+
+    tables_search.add_parser(tsub)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -1,5 +1,6 @@
 """The trainer's options (:class:`TrainConfig`): each a switch whose neutral value gives the
-paper's learning rule back (see :mod:`locirl_hw.learning.train`)."""
+paper's learning rule back (see :mod:`locirl_hw.learning.train`); and the row search's
+(:class:`SearchConfig`, :mod:`locirl_hw.learning.search`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from dataclasses import dataclass, field, fields, replace
 
 from ..params import LearningParams, PhysicalParams
 from ..pipeline.config import DeploymentRules
+from ..tables.scores import SINGLE_OFFSET
 from .curriculum import CURRICULA, LayerCurriculum
 
 #: default learning steps per layer (the paper used 1000 each)
@@ -144,3 +146,32 @@ class TrainConfig:
             if f.name not in ("physical", "learning", "compiled")
             for v in [getattr(self, f.name)]
         }
+
+
+#: the first seed of the default training scenarios: apart from the acceptance seeds 0-19, the
+#: development seeds 5000-5059 and the evaluation seeds 100000-100499, 200000-200499, 300000-300499
+TRAINING_SEED0 = 400_000
+
+#: what one clean success is worth against one more robot home, and what a contact costs
+CLEAN_VALUE = 10.0
+CONTACT_COST = 5.0
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """How much the search tries and what it keeps."""
+
+    #: candidate rows tried, the most promising first (:func:`~locirl_hw.learning.search.candidate_rows`)
+    rows: int = 200
+    #: per row, the best other behaviours (by the row's scores) tried in place of its choice
+    alternatives: int = 3
+    #: the summed run value of the affected runs must rise by this much to keep a change
+    min_gain: float = CLEAN_VALUE
+    #: rows looked up by more than this share of the runs are not tried (the cost of rerunning)
+    max_share: float = 0.3
+    #: layer 1 (32 rows, looked up by every run) is not searched: from this row on
+    first_row: int = SINGLE_OFFSET
+
+    def __post_init__(self) -> None:
+        if self.rows < 0 or self.alternatives < 1 or not 0.0 < self.max_share <= 1.0:
+            raise ValueError("rows must be >= 0, alternatives >= 1 and max_share in (0, 1]")

@@ -16,6 +16,7 @@ The scenarios are the caller's: keep them apart from every set the tables are ju
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,41 +24,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim_bus.batch_eval import BatchOutcome, run_batched
+from sim_bus.families import random_instance, random_obstacle_instance
 from sim_bus.rollout import RowsSeen
 from sim_bus.scenario import Scenario
 
 from ..pipeline.config import DeploymentRules
-from ..tables.scores import N_SITUATIONS, SINGLE_OFFSET, ScoreTables
-
-#: what one clean success is worth against one more robot home, and what a contact costs
-CLEAN_VALUE = 10.0
-CONTACT_COST = 5.0
+from ..tables.scores import N_SITUATIONS, ScoreTables
+from .config import CLEAN_VALUE, CONTACT_COST, TRAINING_SEED0, SearchConfig
 
 
 def run_value(o: BatchOutcome) -> float:
     """A run's worth to the search: ``CLEAN_VALUE`` for a clean success, one per robot that
     arrived, ``CONTACT_COST`` off per contact event."""
     return CLEAN_VALUE * o.clean + o.reached - CONTACT_COST * o.collisions
-
-
-@dataclass(frozen=True)
-class SearchConfig:
-    """How much the search tries and what it keeps."""
-
-    #: candidate rows tried, those looked up by the most failed runs first
-    rows: int = 200
-    #: per row, the best other behaviours (by the row's scores) tried in place of its choice
-    alternatives: int = 3
-    #: the summed run value of the affected runs must rise by this much to keep a change
-    min_gain: float = CLEAN_VALUE
-    #: rows looked up by more than this share of the runs are not tried (the cost of rerunning)
-    max_share: float = 0.5
-    #: layer 1 (32 rows, looked up by every run) is not searched: from this row on
-    first_row: int = SINGLE_OFFSET
-
-    def __post_init__(self) -> None:
-        if self.rows < 0 or self.alternatives < 1 or not 0.0 < self.max_share <= 1.0:
-            raise ValueError("rows must be >= 0, alternatives >= 1 and max_share in (0, 1]")
 
 
 @dataclass
@@ -73,6 +52,22 @@ class SearchResult:
     clean_before: int = 0
     clean_after: int = 0
     seconds: float = 0.0
+
+
+def training_scenarios(seed0: int = TRAINING_SEED0, count: int = 300) -> list[list[Scenario]]:
+    """The default training scenarios, as groups of one robot count: ``count`` random six-robot
+    instances of the family's 5 m square, and ``count // 3`` each of 4 and of 8 robots in squares
+    of the same density and of 6 robots with two discs and a wall (from seeds ``seed0`` and
+    ``seed0`` + 10000, 20000, 30000)."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    third = max(1, count // 3)
+    groups = [[random_instance(seed0 + k) for k in range(count)]]
+    for j, n in ((1, 4), (2, 8)):
+        side = 5.0 * math.sqrt(n / 6.0)
+        groups.append([random_instance(seed0 + 10_000 * j + k, n=n, side=side) for k in range(third)])
+    groups.append([random_obstacle_instance(seed0 + 30_000 + k) for k in range(third)])
+    return groups
 
 
 def with_choice(tables: ScoreTables, row: int, behaviour: int) -> ScoreTables:
@@ -139,7 +134,8 @@ class _Runs:
 
 def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[int]:
     """Visited rows from ``cfg.first_row`` on, looked up by at most ``cfg.max_share`` of the
-    runs, the ones looked up by the most failed runs first."""
+    runs: first those that many failed runs and few others looked up (by f^2 / n, f failed runs
+    of n), where a change can mend much and costs little to judge."""
     count: dict[int, int] = {}
     for g, w in runs.failed():
         for r in runs.rows[g][w].tolist():
@@ -148,7 +144,7 @@ def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[
     rows = [
         r for r, c in count.items() if r >= cfg.first_row and tables.visited[r] and len(runs.by_row.get(r, ())) <= limit
     ]
-    rows.sort(key=lambda r: (-count[r], len(runs.by_row[r]), r))
+    rows.sort(key=lambda r: (-(count[r] ** 2) / len(runs.by_row[r]), r))
     return rows[: cfg.rows]
 
 

@@ -1,0 +1,84 @@
+"""``locirl tables search``: a table file's row choices searched on whole runs, written as a new file."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from .common import UsageError, needs
+
+
+def add_parser(tsub: Any) -> None:
+    from ..learning.config import TRAINING_SEED0, SearchConfig
+
+    d = SearchConfig()
+    ts = tsub.add_parser(
+        "search",
+        help="change row choices where whole runs on training scenarios say so (locirl_hw.learning.search)",
+    )
+    ts.add_argument("path", help="the table file searched")
+    ts.add_argument("--out", required=True, help="where the searched tables are written")
+    ts.add_argument(
+        "--count",
+        type=int,
+        default=300,
+        help="random six-robot training instances (and a third as many each of 4 and 8 robots and with obstacles)",
+    )
+    ts.add_argument(
+        "--seed0",
+        type=int,
+        default=TRAINING_SEED0,
+        help="first seed of the training instances (keep them apart from the seeds the tables are judged on)",
+    )
+    ts.add_argument("--rows", type=int, default=d.rows, help="candidate rows tried")
+    ts.add_argument("--alternatives", type=int, default=d.alternatives, help="other behaviours tried per row")
+    ts.add_argument("--min-gain", type=float, default=d.min_gain, help="run value a change must add to be kept")
+    ts.add_argument(
+        "--behind-rules", action="store_true", help="judge the runs behind the default rules (else the tables alone)"
+    )
+    ts.add_argument("--quiet", action="store_true", help="no line per change kept")
+    ts.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    needs("sim", "tables search")
+    from ..learning.config import SearchConfig
+    from ..learning.search import search_rows, training_scenarios
+    from ..pipeline import DeploymentRules
+    from ..tables.format import TableFileError, TableMeta, load_tables, read_header, save_tables
+
+    if args.count < 1 or args.alternatives < 1 or args.rows < 0:
+        raise UsageError("--count and --alternatives must be >= 1, --rows >= 0")
+    if not 0.0 <= args.min_gain < float("inf"):
+        raise UsageError(f"--min-gain must be a finite number >= 0, got {args.min_gain}")
+    cfg = SearchConfig(rows=args.rows, alternatives=args.alternatives, min_gain=args.min_gain)
+    groups = training_scenarios(args.seed0, args.count)
+    try:
+        tables = load_tables(args.path, check=())
+        header, _ = read_header(args.path)
+    except TableFileError as exc:
+        raise UsageError(str(exc)) from None
+    rules = DeploymentRules() if args.behind_rules else DeploymentRules.tables_only()
+    res = search_rows(tables, groups, rules, cfg, log=None if args.quiet else lambda s: print(s, flush=True))
+    n = sum(len(g) for g in groups)
+    trainer = dict(header.get("trainer", {}))
+    trainer["row_search"] = {
+        "payload_sha256": header["sha256"],
+        "seed0": args.seed0,
+        "count": args.count,
+        "rows": cfg.rows,
+        "alternatives": cfg.alternatives,
+        "min_gain": cfg.min_gain,
+        "behind_rules": args.behind_rules,
+        "changes": [list(c) for c in res.changes],
+        "clean": [res.clean_before, res.clean_after, n],
+    }
+    meta = TableMeta(header["physical"], header["learning"], header["seed"], header["steps_per_layer"], "", trainer)
+    out = save_tables(args.out, res.tables, meta)
+    print(
+        f"{len(res.changes)} rows changed of {res.tried} tries in {res.seconds:.0f} s; training runs clean "
+        f"{res.clean_before} -> {res.clean_after} of {n}; wrote {out}",
+        file=sys.stderr if args.quiet else sys.stdout,
+    )
+    return 0
