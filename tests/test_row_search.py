@@ -77,11 +77,18 @@ def test_the_search_mends_a_row_that_was_broken():
     assert sum(map(run_value, run_batched(res.tables, scens, ALONE))) == pytest.approx(res.value_after)
     untouched = np.setdiff1d(np.arange(N_SITUATIONS), [row])
     assert np.array_equal(res.tables.scores[untouched], broken.scores[untouched])
+    # a second pass starts from runs that all came home: nothing is left to judge
+    again = search_rows(
+        broken, [scens], ALONE, SearchConfig(rows=5, alternatives=2, first_row=0, max_share=1.0, passes=2)
+    )
+    assert again.changes == res.changes and again.tried == res.tried
 
 
 def test_the_search_config_is_checked():
     with pytest.raises(ValueError, match="alternatives"):
         SearchConfig(alternatives=0)
+    with pytest.raises(ValueError, match="passes"):
+        SearchConfig(passes=0)
     with pytest.raises(ValueError, match="max_share"):
         SearchConfig(max_share=0.0)
 
@@ -112,10 +119,10 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     # bad input: one message, nothing written
     bad = tmp_path / "cut.lcrt"
     bad.write_bytes(STANDING_RANGE.read_bytes()[:1000])
-    for argv in (["--count", "0"], ["--alternatives", "0"], ["--rows", "-1"], ["--min-gain", "nan"]):
+    for argv in (["--count", "0"], ["--passes", "0"], ["--rows", "-1"], ["--min-gain", "nan"]):
         assert main([*args[:3], "--out", str(tmp_path / "x.lcrt"), *argv]) == 2
     assert main(["tables", "search", str(bad), "--out", str(tmp_path / "x.lcrt")]) == 2
     err = capsys.readouterr().err
-    assert "--count and --alternatives must be >= 1" in err and "--min-gain must be a finite" in err
+    assert "--count, --alternatives and --passes must be >= 1" in err and "--min-gain must be a finite" in err
     assert "truncated table file" in err
     assert not (tmp_path / "x.lcrt").exists()

@@ -33,6 +33,9 @@ def add_parser(tsub: Any) -> None:
     )
     ts.add_argument("--rows", type=int, default=d.rows, help="candidate rows tried")
     ts.add_argument("--alternatives", type=int, default=d.alternatives, help="other behaviours tried per row")
+    ts.add_argument(
+        "--passes", type=int, default=d.passes, help="passes over the candidate rows (a pass that changes nothing ends)"
+    )
     ts.add_argument("--min-gain", type=float, default=d.min_gain, help="run value a change must add to be kept")
     ts.add_argument(
         "--behind-rules", action="store_true", help="judge the runs behind the default rules (else the tables alone)"
@@ -48,11 +51,11 @@ def run(args: argparse.Namespace) -> int:
     from ..pipeline import DeploymentRules
     from ..tables.format import TableFileError, TableMeta, load_tables, read_header, save_tables
 
-    if args.count < 1 or args.alternatives < 1 or args.rows < 0:
-        raise UsageError("--count and --alternatives must be >= 1, --rows >= 0")
+    if args.count < 1 or args.alternatives < 1 or args.passes < 1 or args.rows < 0:
+        raise UsageError("--count, --alternatives and --passes must be >= 1, --rows >= 0")
     if not 0.0 <= args.min_gain < float("inf"):
         raise UsageError(f"--min-gain must be a finite number >= 0, got {args.min_gain}")
-    cfg = SearchConfig(rows=args.rows, alternatives=args.alternatives, min_gain=args.min_gain)
+    cfg = SearchConfig(rows=args.rows, alternatives=args.alternatives, min_gain=args.min_gain, passes=args.passes)
     groups = training_scenarios(args.seed0, args.count)
     try:
         tables = load_tables(args.path, check=())
@@ -69,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         "count": args.count,
         "rows": cfg.rows,
         "alternatives": cfg.alternatives,
+        "passes": cfg.passes,
         "min_gain": cfg.min_gain,
         "behind_rules": args.behind_rules,
         "changes": [list(c) for c in res.changes],

@@ -171,7 +171,10 @@ class SearchConfig:
     max_share: float = 0.3
     #: layer 1 (32 rows, looked up by every run) is not searched: from this row on
     first_row: int = SINGLE_OFFSET
+    #: passes over the candidates, each from the runs as the last left them (a pass that changes
+    #: nothing ends the search); a row is judged again only when one of its runs changed
+    passes: int = 1
 
     def __post_init__(self) -> None:
-        if self.rows < 0 or self.alternatives < 1 or not 0.0 < self.max_share <= 1.0:
-            raise ValueError("rows must be >= 0, alternatives >= 1 and max_share in (0, 1]")
+        if self.rows < 0 or self.alternatives < 1 or self.passes < 1 or not 0.0 < self.max_share <= 1.0:
+            raise ValueError("rows must be >= 0, alternatives and passes >= 1, and max_share in (0, 1]")

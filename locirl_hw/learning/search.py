@@ -86,6 +86,7 @@ class _Runs:
         self.groups = groups
         self.outcomes: list[list[BatchOutcome]] = [[] for _ in groups]
         self.rows: list[list[np.ndarray]] = [[] for _ in groups]  # per group, per run: rows looked up
+        self.version: list[list[int]] = [[0] * len(g) for g in groups]  # per run: times it was rerun
         self.by_row: dict[int, set[tuple[int, int]]] = {}
 
     @property
@@ -116,6 +117,7 @@ class _Runs:
                 for k, w in enumerate(idx):
                     self._replace_rows(g, w, rows[worlds == k])
                     self.outcomes[g][w] = outs[k]
+                    self.version[g][w] += 1
         return result
 
     def _replace_rows(self, g: int, w: int, rows: np.ndarray) -> None:
@@ -148,6 +150,32 @@ def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[
     return rows[: cfg.rows]
 
 
+def _best_choice(
+    current: ScoreTables,
+    row: int,
+    affected: list[tuple[int, int]],
+    runs: _Runs,
+    rules: DeploymentRules,
+    cfg: SearchConfig,
+    res: SearchResult,
+) -> tuple[float, int] | None:
+    """(gain, behaviour) of the best of ``row``'s next best behaviours that passes (module doc),
+    judged on the ``affected`` runs; None if none does."""
+    before = sum(run_value(runs.outcomes[g][w]) for g, w in affected)
+    clean = sum(runs.outcomes[g][w].clean for g, w in affected)
+    old = int(np.argmax(current.scores[row]))
+    order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
+    best: tuple[float, int] | None = None
+    for b in order[: cfg.alternatives]:
+        res.tried += 1
+        outs = runs.run(with_choice(current, row, b), rules, affected, record=False)
+        gain = sum(run_value(o) for o in outs.values()) - before
+        kept = sum(o.clean for o in outs.values()) >= clean
+        if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
+            best = (gain, b)
+    return best
+
+
 def search_rows(
     tables: ScoreTables,
     groups: list[list[Scenario]],
@@ -165,31 +193,30 @@ def search_rows(
     runs = _Runs(groups)
     runs.start(current, rules)
     res = SearchResult(current, value_before=runs.value(), clean_before=runs.clean())
-    for k, row in enumerate(candidate_rows(runs, current, cfg)):
-        affected = sorted(runs.by_row.get(row, ()))
-        if not affected:
-            continue  # an earlier change took every run that looked it up elsewhere
-        before = sum(run_value(runs.outcomes[g][w]) for g, w in affected)
-        clean = sum(runs.outcomes[g][w].clean for g, w in affected)
-        old = int(np.argmax(current.scores[row]))
-        order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
-        best: tuple[float, int] | None = None
-        for b in order[: cfg.alternatives]:
-            res.tried += 1
-            outs = runs.run(with_choice(current, row, b), rules, affected, record=False)
-            gain = sum(run_value(o) for o in outs.values()) - before
-            kept = sum(o.clean for o in outs.values()) >= clean
-            if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
-                best = (gain, b)
-        if best is not None:
-            current = with_choice(current, row, best[1])
-            runs.run(current, rules, affected, record=True)
-            res.changes.append((row, old, best[1], best[0]))
-            if log:
-                log(
-                    f"row {row}: {old} -> {best[1]}, gain {best[0]:g} on {len(affected)} runs "
-                    f"(clean {runs.clean()} of {runs.n}; candidate {k + 1})"
-                )
+    judged: dict[int, tuple] = {}  # row -> the runs (and their versions) it was last judged on
+    for p in range(cfg.passes):
+        changes = len(res.changes)
+        for k, row in enumerate(candidate_rows(runs, current, cfg)):
+            affected = sorted(runs.by_row.get(row, ()))
+            state = tuple((g, w, runs.version[g][w]) for g, w in affected)
+            if not affected or judged.get(row) == state:
+                continue  # no run looks it up any more, or none changed since it was judged
+            judged[row] = state
+            better = _best_choice(current, row, affected, runs, rules, cfg, res)
+            if better is not None:
+                gain, b = better
+                old = int(np.argmax(current.scores[row]))
+                current = with_choice(current, row, b)
+                runs.run(current, rules, affected, record=True)
+                judged[row] = tuple((g, w, runs.version[g][w]) for g, w in affected)
+                res.changes.append((row, old, b, gain))
+                if log:
+                    log(
+                        f"row {row}: {old} -> {b}, gain {gain:g} on {len(affected)} runs "
+                        f"(clean {runs.clean()} of {runs.n}; pass {p + 1}, candidate {k + 1})"
+                    )
+        if len(res.changes) == changes:
+            break  # a pass that changed nothing: the next would judge the same
     res.tables = current
     res.value_after, res.clean_after = runs.value(), runs.clean()
     res.seconds = time.perf_counter() - t0
