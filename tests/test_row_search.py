@@ -108,12 +108,24 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     from locirl_hw.tables.format import read_header
 
     out = tmp_path / "searched.lcrt"
-    args = ["tables", "search", str(STANDING_RANGE), "--out", str(out), "--count", "3", "--rows", "2"]
+    args = [
+        "tables",
+        "search",
+        str(STANDING_RANGE),
+        "--out",
+        str(out),
+        "--count",
+        "3",
+        "--rows",
+        "2",
+        "--judge",
+        "both",
+    ]
     assert main(args) == 0
     header, _ = read_header(out)
     search = header["trainer"]["row_search"]
     assert search["payload_sha256"] == read_header(STANDING_RANGE)[0]["sha256"]
-    assert search["rows"] == 2 and search["clean"][2] == 6
+    assert search["rows"] == 2 and search["judge"] == "both" and search["clean"][2] == 12  # 6 runs alone, 6 behind
     assert header["layout"] == enc.STANDING_RANGE and header["goal_hysteresis"] == 20.0
     assert "rows changed" in capsys.readouterr().out
     # bad input: one message, nothing written

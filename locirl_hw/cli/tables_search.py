@@ -38,7 +38,10 @@ def add_parser(tsub: Any) -> None:
     )
     ts.add_argument("--min-gain", type=float, default=d.min_gain, help="run value a change must add to be kept")
     ts.add_argument(
-        "--behind-rules", action="store_true", help="judge the runs behind the default rules (else the tables alone)"
+        "--judge",
+        choices=("alone", "rules", "both"),
+        default="alone",
+        help="judge the runs of the tables alone, behind the default rules, or both (each scenario run twice)",
     )
     ts.add_argument("--quiet", action="store_true", help="no line per change kept")
     ts.set_defaults(func=run)
@@ -62,9 +65,11 @@ def run(args: argparse.Namespace) -> int:
         header, _ = read_header(args.path)
     except TableFileError as exc:
         raise UsageError(str(exc)) from None
-    rules = DeploymentRules() if args.behind_rules else DeploymentRules.tables_only()
+    settings = {"alone": [DeploymentRules.tables_only()], "rules": [DeploymentRules()]}
+    settings["both"] = settings["alone"] + settings["rules"]
+    rules = settings[args.judge]
     res = search_rows(tables, groups, rules, cfg, log=None if args.quiet else lambda s: print(s, flush=True))
-    n = sum(len(g) for g in groups)
+    n = sum(len(g) for g in groups) * len(rules)
     trainer = dict(header.get("trainer", {}))
     trainer["row_search"] = {
         "payload_sha256": header["sha256"],
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         "alternatives": cfg.alternatives,
         "passes": cfg.passes,
         "min_gain": cfg.min_gain,
-        "behind_rules": args.behind_rules,
+        "judge": args.judge,
         "changes": [list(c) for c in res.changes],
         "clean": [res.clean_before, res.clean_after, n],
     }

@@ -4,7 +4,8 @@ say so.
 The trainer's rule credits a behaviour with the distance change of a few cycles; it cannot see
 that a choice sends a robot back and forth for a minute, or into a deadlock, many cycles later.
 This search judges choices by whole runs instead.  It runs the tables (greedily, behind
-``rules``) over a set of training scenarios, recording which rows each run looked up
+each of the given rule settings) over a set of training scenarios, recording which rows each
+run looked up
 (:class:`sim_bus.rollout.RowsSeen`).  Then, for the rows that the failed runs looked up most,
 it tries each row's next best behaviours (by the row's own learned scores) in its place.  Only
 the runs that looked the row up can change, so only they are run again.  A change is kept when
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -80,13 +81,15 @@ def with_choice(tables: ScoreTables, row: int, behaviour: int) -> ScoreTables:
 
 
 class _Runs:
-    """The training scenarios' current outcomes and the rows each run looked up."""
+    """The training runs' current outcomes and the rows each looked up: every group of scenarios
+    behind every rule setting is a set of runs of its own."""
 
-    def __init__(self, groups: list[list[Scenario]]) -> None:
-        self.groups = groups
-        self.outcomes: list[list[BatchOutcome]] = [[] for _ in groups]
-        self.rows: list[list[np.ndarray]] = [[] for _ in groups]  # per group, per run: rows looked up
-        self.version: list[list[int]] = [[0] * len(g) for g in groups]  # per run: times it was rerun
+    def __init__(self, groups: list[list[Scenario]], rules: Sequence[DeploymentRules]) -> None:
+        self.groups = [g for _ in rules for g in groups]
+        self.rules = [r for r in rules for _ in groups]
+        self.outcomes: list[list[BatchOutcome]] = [[] for _ in self.groups]
+        self.rows: list[list[np.ndarray]] = [[] for _ in self.groups]  # per set, per run: rows looked up
+        self.version: list[list[int]] = [[0] * len(g) for g in self.groups]  # per run: times it was rerun
         self.by_row: dict[int, set[tuple[int, int]]] = {}
 
     @property
@@ -102,14 +105,14 @@ class _Runs:
     def failed(self) -> list[tuple[int, int]]:
         return [(g, w) for g, out in enumerate(self.outcomes) for w, o in enumerate(out) if not o.clean]
 
-    def run(self, tables: ScoreTables, rules: DeploymentRules, runs: list[tuple[int, int]], record: bool):
+    def run(self, tables: ScoreTables, runs: list[tuple[int, int]], record: bool):
         """Outcomes of ``runs`` ((group, index) pairs) under ``tables``; with ``record`` they
         replace the kept outcomes and rows."""
         result: dict[tuple[int, int], BatchOutcome] = {}
         for g in sorted({g for g, _ in runs}):
             idx = [w for gg, w in runs if gg == g]
             seen = RowsSeen(N_SITUATIONS) if record else None
-            outs = run_batched(tables, [self.groups[g][w] for w in idx], rules, rows_seen=seen)
+            outs = run_batched(tables, [self.groups[g][w] for w in idx], self.rules[g], rows_seen=seen)
             for w, o in zip(idx, outs):
                 result[(g, w)] = o
             if seen is not None:
@@ -127,11 +130,11 @@ class _Runs:
         for r in rows.tolist():
             self.by_row.setdefault(r, set()).add((g, w))
 
-    def start(self, tables: ScoreTables, rules: DeploymentRules) -> None:
+    def start(self, tables: ScoreTables) -> None:
         for g, scens in enumerate(self.groups):
             self.outcomes[g] = [BatchOutcome(s.name, False, 0, len(s.robots), 0, 0.0) for s in scens]
             self.rows[g] = [np.zeros(0, np.int64) for _ in scens]
-        self.run(tables, rules, [(g, w) for g, scens in enumerate(self.groups) for w in range(len(scens))], True)
+        self.run(tables, [(g, w) for g, scens in enumerate(self.groups) for w in range(len(scens))], True)
 
 
 def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[int]:
@@ -155,7 +158,6 @@ def _best_choice(
     row: int,
     affected: list[tuple[int, int]],
     runs: _Runs,
-    rules: DeploymentRules,
     cfg: SearchConfig,
     res: SearchResult,
 ) -> tuple[float, int] | None:
@@ -168,7 +170,7 @@ def _best_choice(
     best: tuple[float, int] | None = None
     for b in order[: cfg.alternatives]:
         res.tried += 1
-        outs = runs.run(with_choice(current, row, b), rules, affected, record=False)
+        outs = runs.run(with_choice(current, row, b), affected, record=False)
         gain = sum(run_value(o) for o in outs.values()) - before
         kept = sum(o.clean for o in outs.values()) >= clean
         if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
@@ -179,19 +181,21 @@ def _best_choice(
 def search_rows(
     tables: ScoreTables,
     groups: list[list[Scenario]],
-    rules: DeploymentRules | None = None,
+    rules: DeploymentRules | Sequence[DeploymentRules] | None = None,
     cfg: SearchConfig | None = None,
     log: Callable[[str], None] | None = None,
 ) -> SearchResult:
     """Search the choices of ``tables`` on the training scenarios ``groups`` (each a list of
-    scenarios of one robot count and one set of parameters) behind ``rules`` (default: the
-    tables alone); see the module doc."""
+    scenarios of one robot count and one set of parameters) behind ``rules`` (one setting or
+    several, each judged on every scenario; default: the tables alone); see the module doc."""
     cfg = cfg or SearchConfig()
-    rules = rules if rules is not None else DeploymentRules.tables_only()
+    if rules is None:
+        rules = DeploymentRules.tables_only()
+    settings = [rules] if isinstance(rules, DeploymentRules) else list(rules)
     t0 = time.perf_counter()
     current = tables.quantised()
-    runs = _Runs(groups)
-    runs.start(current, rules)
+    runs = _Runs(groups, settings)
+    runs.start(current)
     res = SearchResult(current, value_before=runs.value(), clean_before=runs.clean())
     judged: dict[int, tuple] = {}  # row -> the runs (and their versions) it was last judged on
     for p in range(cfg.passes):
@@ -202,12 +206,12 @@ def search_rows(
             if not affected or judged.get(row) == state:
                 continue  # no run looks it up any more, or none changed since it was judged
             judged[row] = state
-            better = _best_choice(current, row, affected, runs, rules, cfg, res)
+            better = _best_choice(current, row, affected, runs, cfg, res)
             if better is not None:
                 gain, b = better
                 old = int(np.argmax(current.scores[row]))
                 current = with_choice(current, row, b)
-                runs.run(current, rules, affected, record=True)
+                runs.run(current, affected, record=True)
                 judged[row] = tuple((g, w, runs.version[g][w]) for g, w in affected)
                 res.changes.append((row, old, b, gain))
                 if log:
