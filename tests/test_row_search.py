@@ -45,7 +45,11 @@ def test_a_run_is_the_same_alone_or_in_a_batch_and_records_its_rows():
     t = load_tables(default_tables())
     scens = [random_instance(s) for s in range(700, 712)]
     seen = RowsSeen(N_SITUATIONS)
+    small = RowsSeen(N_SITUATIONS)
+    small.FLUSH = 50  # reduced to the distinct pairs every few cycles: the same pairs
     full = run_batched(t, scens, ALONE, rows_seen=seen)
+    run_batched(t, scens, ALONE, rows_seen=small)
+    assert all(np.array_equal(a, b) for a, b in zip(seen.pairs(), small.pairs()))
     part = run_batched(t, scens[3:6], ALONE)
     assert [_outcome(o) for o in full[3:6]] == [_outcome(o) for o in part]
     worlds, rows = seen.pairs()
