@@ -127,11 +127,16 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     ]
     assert main(args) == 0
     header, _ = read_header(out)
-    search = header["trainer"]["row_search"]
+    (search,) = header["trainer"]["row_searches"]
     assert search["payload_sha256"] == read_header(STANDING_RANGE)[0]["sha256"]
     assert search["rows"] == 2 and search["judge"] == "both" and search["clean"][2] == 12  # 6 runs alone, 6 behind
     assert header["layout"] == enc.STANDING_RANGE and header["goal_hysteresis"] == 20.0
     assert "rows changed" in capsys.readouterr().out
+    # a second search adds its record to the first's
+    again = tmp_path / "again.lcrt"
+    assert main(["tables", "search", str(out), "--out", str(again), "--count", "3", "--rows", "1"]) == 0
+    first, second = read_header(again)[0]["trainer"]["row_searches"]
+    assert first == search and second["payload_sha256"] == header["sha256"] and second["judge"] == "alone"
     # bad input: one message, nothing written
     bad = tmp_path / "cut.lcrt"
     bad.write_bytes(STANDING_RANGE.read_bytes()[:1000])

@@ -71,18 +71,22 @@ def run(args: argparse.Namespace) -> int:
     res = search_rows(tables, groups, rules, cfg, log=None if args.quiet else lambda s: print(s, flush=True))
     n = sum(len(g) for g in groups) * len(rules)
     trainer = dict(header.get("trainer", {}))
-    trainer["row_search"] = {
-        "payload_sha256": header["sha256"],
-        "seed0": args.seed0,
-        "count": args.count,
-        "rows": cfg.rows,
-        "alternatives": cfg.alternatives,
-        "passes": cfg.passes,
-        "min_gain": cfg.min_gain,
-        "judge": args.judge,
-        "changes": [list(c) for c in res.changes],
-        "clean": [res.clean_before, res.clean_after, n],
-    }
+    # every search of the file's history, oldest first
+    trainer["row_searches"] = [
+        *trainer.get("row_searches", []),
+        {
+            "payload_sha256": header["sha256"],
+            "seed0": args.seed0,
+            "count": args.count,
+            "rows": cfg.rows,
+            "alternatives": cfg.alternatives,
+            "passes": cfg.passes,
+            "min_gain": cfg.min_gain,
+            "judge": args.judge,
+            "changes": [list(c) for c in res.changes],
+            "clean": [res.clean_before, res.clean_after, n],
+        },
+    ]
     meta = TableMeta(header["physical"], header["learning"], header["seed"], header["steps_per_layer"], "", trainer)
     out = save_tables(args.out, res.tables, meta)
     print(
