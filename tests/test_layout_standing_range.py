@@ -169,10 +169,11 @@ def test_validate_alone_judges_every_validation_on_the_tables_alone():
     assert TrainConfig(validate_alone=True).options()["validate_alone"] is True  # recorded in the table file
 
 
-def test_the_shipped_standing_range_tables_are_of_that_layout_and_were_learned_so():
+@pytest.mark.parametrize("name", ["standing_range_trained.lcrt", "standing_range.lcrt"])
+def test_the_shipped_standing_range_tables_are_of_that_layout_and_were_learned_so(name):
     from locirl_hw.tables.format import read_header
 
-    path = Path(__file__).resolve().parent.parent / "tables" / "standing_range.lcrt"
+    path = Path(__file__).resolve().parent.parent / "tables" / name
     tables = load_tables(path)
     assert tables.layout == enc.STANDING_RANGE
     config = read_header(path)[0]["trainer"]["config"]
@@ -190,3 +191,17 @@ def test_the_shipped_standing_range_tables_are_of_that_layout_and_were_learned_s
     # deployed with a goal hysteresis set after training (tools/set_goal_hysteresis.py)
     assert tables.goal_hysteresis == 20.0
     assert read_header(path)[0]["trainer"]["goal_hysteresis_set_after_training"]["degrees"] == 20.0
+
+
+def test_the_shipped_standing_range_tables_are_the_trained_ones_after_the_row_search():
+    from locirl_hw.tables.format import read_header
+
+    root = Path(__file__).resolve().parent.parent / "tables"
+    trained, searched = load_tables(root / "standing_range_trained.lcrt"), load_tables(root / "standing_range.lcrt")
+    (search,) = read_header(root / "standing_range.lcrt")[0]["trainer"]["row_searches"]
+    assert search["payload_sha256"] == read_header(root / "standing_range_trained.lcrt")[0]["sha256"]
+    changed = np.flatnonzero((trained.scores != searched.scores).any(axis=1))
+    last = {row: new for row, _old, new, _gain in search["changes"]}  # a row's last change stands
+    assert set(changed.tolist()) == set(last) and len(last) > 0
+    assert np.array_equal(trained.visited, searched.visited)
+    assert all(np.argmax(searched.scores[row]) == new for row, new in last.items())

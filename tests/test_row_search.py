@@ -19,7 +19,7 @@ from sim_bus.families import random_instance
 from sim_bus.rollout import RowsSeen
 
 ALONE = DeploymentRules.tables_only()
-STANDING_RANGE = Path(__file__).resolve().parent.parent / "tables" / "standing_range.lcrt"
+STANDING_RANGE = Path(__file__).resolve().parent.parent / "tables" / "standing_range_trained.lcrt"
 
 
 def _outcome(o):
