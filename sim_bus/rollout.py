@@ -139,9 +139,7 @@ class RowsSeen:
     def add(self, worlds: np.ndarray, fwd) -> None:
         """The rows of one cycle's decisions (``fwd``, a :class:`~locirl_hw.tables.policy.Forward`)
         made by robots of ``worlds`` (one world index per decision)."""
-        rows = np.concatenate(
-            [fwd.goal_rows[:, None], fwd.single_rows, fwd.group_rows, fwd.final_rows[:, None]], axis=1
-        )
+        rows = np.concatenate([fwd.rows_of_layer(layer) for layer in range(4)], axis=1)
         w = np.broadcast_to(worlds[:, None], rows.shape)
         used = rows >= 0
         self._keys.append(w[used].astype(np.int64) * self.n_situations + rows[used])

@@ -37,9 +37,7 @@ def main() -> None:
         ap.error(str(exc))
     trainer = dict(header.get("trainer", {}))
     trainer["goal_hysteresis_set_after_training"] = {"degrees": args.degrees, "payload_sha256": header["sha256"]}
-    meta = TableMeta(
-        header["physical"], header["learning"], header["seed"], header["steps_per_layer"], header["created"], trainer
-    )
+    meta = TableMeta.derived(header, trainer, header["created"])
     out = save_tables(args.out, ScoreTables(tables.scores, tables.visited, tables.layout, args.degrees), meta)
     print(f"wrote {out}: layout {tables.layout}, goal hysteresis {args.degrees:g} deg, payload as {args.source}")
 

@@ -87,8 +87,7 @@ def run(args: argparse.Namespace) -> int:
             "clean": [res.clean_before, res.clean_after, n],
         },
     ]
-    meta = TableMeta(header["physical"], header["learning"], header["seed"], header["steps_per_layer"], "", trainer)
-    out = save_tables(args.out, res.tables, meta)
+    out = save_tables(args.out, res.tables, TableMeta.derived(header, trainer))
     print(
         f"{len(res.changes)} rows changed of {res.tried} tries in {res.seconds:.0f} s; training runs clean "
         f"{res.clean_before} -> {res.clean_after} of {n}; wrote {out}",

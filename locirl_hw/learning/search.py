@@ -156,16 +156,16 @@ def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[
 def _best_choice(
     current: ScoreTables,
     row: int,
+    old: int,
     affected: list[tuple[int, int]],
     runs: _Runs,
     cfg: SearchConfig,
     res: SearchResult,
 ) -> tuple[float, int] | None:
-    """(gain, behaviour) of the best of ``row``'s next best behaviours that passes (module doc),
-    judged on the ``affected`` runs; None if none does."""
+    """(gain, behaviour) of the best of ``row``'s next best behaviours after its choice ``old``
+    that passes (module doc), judged on the ``affected`` runs; None if none does."""
     before = sum(run_value(runs.outcomes[g][w]) for g, w in affected)
     clean = sum(runs.outcomes[g][w].clean for g, w in affected)
-    old = int(np.argmax(current.scores[row]))
     order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
     best: tuple[float, int] | None = None
     for b in order[: cfg.alternatives]:
@@ -206,10 +206,10 @@ def search_rows(
             if not affected or judged.get(row) == state:
                 continue  # no run looks it up any more, or none changed since it was judged
             judged[row] = state
-            better = _best_choice(current, row, affected, runs, cfg, res)
+            old = int(np.argmax(current.scores[row]))
+            better = _best_choice(current, row, old, affected, runs, cfg, res)
             if better is not None:
                 gain, b = better
-                old = int(np.argmax(current.scores[row]))
                 current = with_choice(current, row, b)
                 runs.run(current, affected, record=True)
                 judged[row] = tuple((g, w, runs.version[g][w]) for g, w in affected)

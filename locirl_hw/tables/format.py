@@ -73,6 +73,13 @@ class TableMeta:
     sha256: str = ""
     format_version: int = FORMAT_VERSION
 
+    @classmethod
+    def derived(cls, header: dict[str, Any], trainer: dict[str, Any], created: str = "") -> TableMeta:
+        """The metadata of a file made from the one with ``header``: its physical and learning
+        parameters, seed and steps kept, ``trainer`` as its trainer section, ``created`` (empty:
+        the time it is saved)."""
+        return cls(header["physical"], header["learning"], header["seed"], header["steps_per_layer"], created, trainer)
+
 
 def _payload(tables: ScoreTables) -> bytes:
     q = tables.quantised()
