@@ -396,3 +396,75 @@ def test_the_ranging_update_put_off_until_the_command_is_out_changes_no_decision
         for a, c, e in zip(settled, lazy, eager):
             assert a.neighbour_estimates() == c.neighbour_estimates() == e.neighbour_estimates()
     assert put_off > 0 and asked > 0
+
+
+def _moving_view(at, velocity, tracked=True, own_dir=0):
+    """One robot at the goal frame's origin receiving, on the channel of ``at``, a robot at
+    ``at`` (every candidate there) that reported the move ``velocity`` (m per cycle)."""
+    state = rg.RangingState.empty(1, 1)
+    state.tracked[0, 0] = tracked
+    state.cand[0, 0] = at
+    state.valid[0, 0] = True
+    state.velocity[0, 0] = velocity
+    channel = int(round(np.arctan2(at[1], at[0]) / enc.SECTOR)) % enc.N_DIRECTIONS
+    sender = np.full((1, 8), -1)
+    sender[0, channel] = 0
+    speed = np.zeros((1, 8), np.int64)
+    speed[0, channel] = 3
+    return rg.RingView(state, np.array([0]), np.zeros((1, 2)), sender, speed, np.array([own_dir]), PHYS)
+
+
+def _moving_hazard(view, offset, speed=3):
+    return bool(rg.moving_hazard(view, np.array([offset]), np.array([speed]))[0])
+
+
+def test_a_moving_robot_is_judged_by_where_its_track_puts_it():
+    step = PHYS.max_speed * PHYS.cycle
+    # head-on, closing at both top speeds: far enough for the look-ahead, then not
+    assert not _moving_hazard(_moving_view((1.1, 0.0), (-step, 0.0)), 0)
+    assert _moving_hazard(_moving_view((0.8, 0.0), (-step, 0.0)), 0)
+    # ahead and leaving at the same speed: following it is safe only beyond what its stopping
+    # now would close (the sender may change its move this cycle)
+    assert not _moving_hazard(_moving_view((0.8, 0.0), (step, 0.0)), 0)
+    assert _moving_hazard(_moving_view((0.55, 0.0), (step, 0.0)), 0)
+    # moving away from it is allowed however close it is, and a move beside its sector is not
+    # its business
+    assert not _moving_hazard(_moving_view((0.45, 0.0), (-step, 0.0)), 4)
+    assert not _moving_hazard(_moving_view((0.45, 0.0), (-step, 0.0)), 2)
+    # standing still never is a hazard
+    assert not _moving_hazard(_moving_view((0.45, 0.0), (-step, 0.0)), 0, speed=0)
+
+
+def test_a_moving_robot_without_a_track_is_judged_by_its_sector():
+    step = PHYS.max_speed * PHYS.cycle
+    untracked = _moving_view((1.1, 0.0), (-step, 0.0), tracked=False)
+    assert _moving_hazard(untracked, 0) and _moving_hazard(untracked, 1) and _moving_hazard(untracked, 7)
+    assert not _moving_hazard(untracked, 2)
+
+
+def test_a_robot_beside_that_stops_is_not_run_into():
+    """Two robots side by side 45 degrees apart, both driving the same way at top speed: the one
+    behind may not keep on, since the other may stop this cycle (a contact the sector rule's
+    relaxation first let through)."""
+    step = PHYS.max_speed * PHYS.cycle
+    d = 0.46 / np.sqrt(2)
+    view = _moving_view((d, -d), (step * np.cos(-np.pi / 4), step * np.sin(-np.pi / 4)), own_dir=7)
+    assert _moving_hazard(view, 0)
+
+
+def test_the_one_robot_shield_judges_moving_robots_as_the_batched_one():
+    from locirl_hw.controllers.shield import OneRobotShield, unsafe
+
+    step = PHYS.max_speed * PHYS.cycle
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        r, a = rng.uniform(0.4, 1.2), rng.uniform(-np.pi, np.pi)
+        v = rng.uniform(-step, step, 2)
+        view = _moving_view((r * np.cos(a), r * np.sin(a)), tuple(v), tracked=bool(rng.integers(2)))
+        objs = np.full((1, 8), -1)
+        channel = int(np.flatnonzero(view.sender[0] >= 0)[0])
+        objs[0, channel] = enc.N_SPEEDS * int(rng.integers(8)) + 3  # moving, some direction
+        for b in range(enc.N_BEHAVIOURS):
+            for strict in (False, True):
+                batched = bool(unsafe(np.array([b]), objs, view, strict)[0])
+                assert OneRobotShield(list(objs[0]), view).unsafe(b, strict) == batched

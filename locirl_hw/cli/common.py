@@ -165,7 +165,7 @@ def add_rule_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-ranging",
         action="store_true",
-        help="the shield and the restarts judge standing robots by sectors only, without "
+        help="the shield and the restarts judge received robots by sectors only, without "
         "ranging (locirl_hw.controllers.ranging)",
     )
     parser.add_argument(

@@ -362,6 +362,49 @@ def standing_ranges(
     return out
 
 
+def sender_change(phys: PhysicalParams) -> float:
+    """How far (m) a moving sender's move this cycle may lie from the one it reported: it
+    decides anew each cycle, at most reversing a move at top speed."""
+    return 2.0 * phys.max_speed * phys.cycle
+
+
+def moving_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(N,): the moves (direction offset, speed level) head into or beside the sector of a
+    received moving robot they could touch.
+
+    A moving robot with a track is judged by geometry, in its frame: the robot sweeps
+    ``LOOKAHEAD`` cycles of its move less the sender's reported one, and a candidate that path
+    comes within touching distance plus ``MARGIN`` plus :func:`sender_change` of makes the move
+    a hazard, unless the move alone leads away from the candidate (whatever the sender does
+    then is its own shield's business).  A moving robot without a track (one not received last
+    cycle: its track ended) by the sector alone, as without ranging.
+    """
+    hazard = np.zeros(offset.shape[0], bool)
+    move_dir = (view.motion_dir + offset) % enc.N_DIRECTIONS
+    r_i, k_i = np.nonzero((view.sender >= 0) & (view.speed > 0) & (speed > 0)[:, None])
+    off = (k_i - move_dir[r_i]) % enc.N_DIRECTIONS
+    ahead = (off <= 1) | (off == enc.N_DIRECTIONS - 1)
+    r_i, k_i = r_i[ahead], k_i[ahead]
+    if r_i.size == 0:
+        return hazard
+    st = view.state
+    b, j = view.rows[r_i], view.sender[r_i, k_i]
+    step = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
+    ang = move_dir[r_i] * enc.SECTOR
+    own = np.stack([step * np.cos(ang), step * np.sin(ang)], axis=1)
+    cand, valid = st.cand[b, j], st.valid[b, j]
+    here = view.pos[r_i]
+    rel = cand - here[:, None, :]
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    passing = segment_distance(cand, here, own - LOOKAHEAD * st.velocity[b, j])
+    reach = 2 * view.phys.robot_radius + MARGIN + sender_change(view.phys)
+    closer = segment_distance(cand, here, own) < dist - 1e-9
+    near = (passing < reach) & closer & valid
+    known = st.tracked[b, j] & valid.any(axis=1)
+    np.logical_or.at(hazard, r_i, np.where(known, near.any(axis=1), True))
+    return hazard
+
+
 def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, strict: bool) -> np.ndarray:
     """(N,): the moves (direction offset, speed level) could touch a received standing robot.
 

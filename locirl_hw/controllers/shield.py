@@ -6,9 +6,14 @@ about such a situation on average; a collision is the one outcome averaging cann
 buy back.  So every behaviour the tables choose passes these rules before it
 reaches the base:
 
-* no move towards a **moving** robot: a behaviour whose new motion direction's
-  sector, or either neighbouring sector, receives a robot with speed level > 0 is
-  blocked (the other robot is coming, passing or leaving; waiting costs 0.2 s);
+* no move towards a **moving** robot it could touch: a behaviour whose new motion
+  direction's sector, or either neighbouring sector, receives a robot with speed level
+  > 0 is blocked if the ranging's track of that robot has a candidate place the move
+  comes within touching distance of over the next two cycles (the sender moving as it
+  reported, give or take a reversal of its move this cycle), and the move itself leads
+  nearer to it.  A moving robot without a track (just received again), or any with the
+  ranging off, blocks such a move by its sector alone: it may be coming, passing or
+  leaving (waiting costs 0.2 s);
 * no move that could touch a **standing** robot: the ranging of
   :mod:`locirl_hw.controllers.ranging` (sectors seen while the robot moves, and the
   moment a robot comes within range) keeps the places each received robot can be
@@ -51,7 +56,7 @@ import numpy as np
 
 from .. import encoding as enc
 from ..observation import Reception
-from .ranging import FAST, RingView, standing_hazard
+from .ranging import FAST, RingView, moving_hazard, standing_hazard
 
 if TYPE_CHECKING:
     from ..pipeline.config import DeploymentRules
@@ -116,8 +121,12 @@ def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, stric
     robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
     moving = robot & (objs % enc.N_SPEEDS > 0)
     reflection = objs == enc.OBSTACLE_OBJECT
-    avoid = moving | reflection if strict else moving
-    bad = in_or_beside(avoid, d)
+    if view is None:  # by sectors: no move into or beside a moving robot
+        bad = in_or_beside(moving | reflection if strict else moving, d)
+    else:  # by the moving robots' tracks, and by sectors for those without one
+        bad = moving_hazard(view, d, speed)
+        if strict:
+            bad |= in_or_beside(reflection, d)
     if not strict:  # a reflection is an object of unknown range (up to obstacle_range): no fast move into it
         bad |= reflection[np.arange(d.shape[0]), d] & (speed >= FAST)
     if view is not None:
@@ -241,7 +250,7 @@ class OneRobotShield:
         self.view = view
         self.standing = [0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS == 0 for o in objs]
         self._any_standing = any(self.standing)
-        self._hazard: dict[tuple[int, int, bool], bool] = {}
+        self._hazard: dict[tuple[int, int, bool | None], bool] = {}
 
     def unsafe(self, b: int, strict: bool = False) -> bool:
         """:func:`unsafe` for one behaviour."""
@@ -250,9 +259,12 @@ class OneRobotShield:
             return False
         d = b // enc.N_SPEEDS
         near = [(d + k) % enc.N_DIRECTIONS for k in (-1, 0, 1)]
-        for n in near:
-            o = self.objs[n]
-            if (0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS > 0) or (strict and o == enc.OBSTACLE_OBJECT):
+        if strict and any(self.objs[n] == enc.OBSTACLE_OBJECT for n in near):
+            return True
+        if any(0 <= self.objs[n] < enc.OBSTACLE_OBJECT and self.objs[n] % enc.N_SPEEDS > 0 for n in near):
+            if self.view is None:
+                return True
+            if self._moving_hazard(d, speed):
                 return True
         if not strict and self.objs[d] == enc.OBSTACLE_OBJECT and speed >= FAST:
             return True
@@ -263,9 +275,22 @@ class OneRobotShield:
         key = (d, speed, strict)
         hit = self._hazard.get(key)
         if hit is None:
-            if callable(self.view):
-                self.view = self.view()
-            hit = bool(standing_hazard(self.view, np.array([d]), np.array([speed]), strict)[0])
+            hit = bool(standing_hazard(self._view(), np.array([d]), np.array([speed]), strict)[0])
+            self._hazard[key] = hit
+        return hit
+
+    def _view(self) -> RingView:
+        if callable(self.view):
+            self.view = self.view()
+        assert self.view is not None  # asked only with ranging
+        return self.view
+
+    def _moving_hazard(self, d: int, speed: int) -> bool:
+        """:func:`moving_hazard` for one move (the same whether strict or not)."""
+        key = (d, speed, None)
+        hit = self._hazard.get(key)
+        if hit is None:
+            hit = bool(moving_hazard(self._view(), np.array([d]), np.array([speed]))[0])
             self._hazard[key] = hit
         return hit
 

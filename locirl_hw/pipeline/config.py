@@ -31,7 +31,8 @@ class DeploymentRules:
     reflection and make a slow final approach near a goal by a wall; ``shield``: no move
     towards a moving robot or into a standing one, detours, slowing beside reflections;
     ``sidestep``: the shield turns away from a parallel robot right beside; ``ranging``: the
-    shield and the restarts judge standing robots by their ranged places (else by sectors);
+    shield and the restarts judge received robots by their tracks, standing ones by their
+    ranged places and moving ones by where they can be within the look-ahead (else by sectors);
     ``parked_cycles``: cycles a robot must stand in view to count as parked for wall following.
     """
 
