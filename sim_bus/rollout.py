@@ -118,6 +118,8 @@ def ranged_inputs(
     receptions, Table 1's codes whatever the layout).  ``policy.layout`` says whether the
     tables' object codes carry the standing robots' ranges; ``held_goal``: as :func:`decision_inputs`."""
     view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
+    if view is not None:  # the shield judges moving robots by their tracks only in a fleet of one heading
+        view.moving_tracks = policy.rules.common_heading
     ranges = layout_ranges(sensing, idx, view) if view is not None and policy.layout == enc.STANDING_RANGE else None
     shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
     inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges, held_goal)

@@ -411,7 +411,7 @@ def _moving_view(at, velocity, tracked=True, own_dir=0):
     sender[0, channel] = 0
     speed = np.zeros((1, 8), np.int64)
     speed[0, channel] = 3
-    return rg.RingView(state, np.array([0]), np.zeros((1, 2)), sender, speed, np.array([own_dir]), PHYS)
+    return rg.RingView(state, np.array([0]), np.zeros((1, 2)), sender, speed, np.array([own_dir]), PHYS, True)
 
 
 def _moving_hazard(view, offset, speed=3):
@@ -467,4 +467,27 @@ def test_the_one_robot_shield_judges_moving_robots_as_the_batched_one():
         for b in range(enc.N_BEHAVIOURS):
             for strict in (False, True):
                 batched = bool(unsafe(np.array([b]), objs, view, strict)[0])
-                assert OneRobotShield(list(objs[0]), view).unsafe(b, strict) == batched
+                assert OneRobotShield(list(objs[0]), view, True).unsafe(b, strict) == batched
+
+
+def test_only_a_fleet_of_one_heading_judges_moving_robots_by_their_tracks():
+    """With other body orientations a sender's reported motion is right only to within a sector,
+    and its track drifts from where it is: without ``common_heading`` a moving robot blocks a
+    move into or beside its sector however far its track puts it."""
+    from locirl_hw.cli import build_parser
+    from locirl_hw.cli.common import rules_from_args
+    from locirl_hw.controllers.shield import OneRobotShield, unsafe
+
+    step = PHYS.max_speed * PHYS.cycle
+    view = _moving_view((1.1, 0.0), (-step, 0.0))
+    objs = np.full((1, 8), -1)
+    objs[0, 0] = 4 * enc.N_SPEEDS + 3  # coming head-on
+    ahead = enc.behaviour_index(0, 3)
+    assert not unsafe(np.array([ahead]), objs, view)[0]
+    assert not OneRobotShield(list(objs[0]), view, True).unsafe(ahead)
+    view.moving_tracks = False
+    assert unsafe(np.array([ahead]), objs, view)[0]
+    assert OneRobotShield(list(objs[0]), view).unsafe(ahead)
+    assert not DeploymentRules().common_heading
+    args = build_parser().parse_args(["eval", "--common-heading"])
+    assert rules_from_args(args).common_heading

@@ -114,8 +114,10 @@ def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
     """The deployment rules' switches given on the command line, by the names the robot config
     uses; absent ones keep their defaults (``--tables-only``: every rule off)."""
     if getattr(args, "tables_only", False):
-        if getattr(args, "unstick_after", None) is not None or any(
-            getattr(args, f"no_{r}", False) for r in ("shield", "ranging", "sidestep", "wall_follow")
+        if (
+            getattr(args, "unstick_after", None) is not None
+            or any(getattr(args, f"no_{r}", False) for r in ("shield", "ranging", "sidestep", "wall_follow"))
+            or getattr(args, "common_heading", False)
         ):
             raise UsageError("--tables-only turns every deployment rule off: give no other rule switch")
         return DeploymentRules.tables_only().switches()  # by the robot config's names
@@ -127,6 +129,8 @@ def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
     for rule in ("shield", "ranging", "sidestep", "wall_follow"):
         if getattr(args, f"no_{rule}", False):
             switches[rule] = False
+    if getattr(args, "common_heading", False):
+        switches["common_heading"] = True
     return switches
 
 
@@ -165,8 +169,14 @@ def add_rule_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-ranging",
         action="store_true",
-        help="the shield and the restarts judge received robots by sectors only, without "
+        help="the shield and the restarts judge standing robots by sectors only, without "
         "ranging (locirl_hw.controllers.ranging)",
+    )
+    parser.add_argument(
+        "--common-heading",
+        action="store_true",
+        help="the robots share one body orientation: the shield judges moving robots by the "
+        "ranging's tracks of them, not by their sectors (locirl_hw.controllers.ranging)",
     )
     parser.add_argument(
         "--no-wall-follow",

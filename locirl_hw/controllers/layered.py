@@ -230,7 +230,16 @@ class LayeredController:
                 if r.kind == Reception.ROBOT and sender[0, k] < 0 and r.sender_id in self._slots:
                     sender[0, k] = self._slots[r.sender_id]
                     speed[0, k] = r.speed
-        view = RingView(st, np.zeros(1, dtype=np.int64), pos, sender, speed, np.array([obs.motion_dir]), self.physical)
+        view = RingView(
+            st,
+            np.zeros(1, dtype=np.int64),
+            pos,
+            sender,
+            speed,
+            np.array([obs.motion_dir]),
+            self.physical,
+            self.rules.common_heading,
+        )
 
         def up_to_date() -> RingView:
             self.settle()
@@ -339,7 +348,7 @@ class LayeredController:
         # pass (no draws) is worked out when asked, off the path to the wheel command
         tables: int | Callable[[], int] = (lambda: self._compose(obs, objs, False)[0]) if st and self.greedy else final
         # with nothing received no move is unsafe (the common case)
-        shield = OneRobotShield(guard, view) if any(o >= 0 for o in guard) else None
+        shield = OneRobotShield(guard, view, rules.common_heading) if any(o >= 0 for o in guard) else None
         step = self._step
         if step is None:  # one record per controller, refilled each decision (the runtime's path)
             step = self._step = OneRobotStep(

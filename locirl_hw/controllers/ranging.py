@@ -315,6 +315,9 @@ class RingView:
     speed: np.ndarray  # (N, 8) the senders' speed levels
     motion_dir: np.ndarray  # (N,) own motion direction (body sector)
     phys: PhysicalParams
+    #: the fleet shares one body orientation (``DeploymentRules.common_heading``): moving
+    #: robots' tracks are exact enough to judge them by (:func:`moving_hazard`)
+    moving_tracks: bool = False
 
     def subset(self, idx: np.ndarray) -> RingView:
         return RingView(
@@ -325,6 +328,7 @@ class RingView:
             self.speed[idx],
             self.motion_dir[idx],
             self.phys,
+            self.moving_tracks,
         )
 
 

@@ -6,14 +6,15 @@ about such a situation on average; a collision is the one outcome averaging cann
 buy back.  So every behaviour the tables choose passes these rules before it
 reaches the base:
 
-* no move towards a **moving** robot it could touch: a behaviour whose new motion
-  direction's sector, or either neighbouring sector, receives a robot with speed level
-  > 0 is blocked if the ranging's track of that robot has a candidate place the move
-  comes within touching distance of over the next two cycles (the sender moving as it
-  reported, give or take a reversal of its move this cycle), and the move itself leads
-  nearer to it.  A moving robot without a track (just received again), or any with the
-  ranging off, blocks such a move by its sector alone: it may be coming, passing or
-  leaving (waiting costs 0.2 s);
+* no move towards a **moving** robot: a behaviour whose new motion direction's
+  sector, or either neighbouring sector, receives a robot with speed level > 0 is
+  blocked (the other robot is coming, passing or leaving; waiting costs 0.2 s).  In a
+  fleet that shares one body orientation (``common_heading``) the ring reports every
+  sender's motion exactly, and with ranging such a move is blocked only if the track of
+  that robot has a candidate place the move comes within touching distance of over the
+  next two cycles (the sender moving as it reported, give or take a reversal of its move
+  this cycle) and the move itself leads nearer to it; a moving robot without a track
+  (just received again) still blocks it by its sector;
 * no move that could touch a **standing** robot: the ranging of
   :mod:`locirl_hw.controllers.ranging` (sectors seen while the robot moves, and the
   moment a robot comes within range) keeps the places each received robot can be
@@ -121,7 +122,7 @@ def unsafe(behaviour: np.ndarray, objs: np.ndarray, view: RingView | None, stric
     robot = (objs >= 0) & (objs < enc.OBSTACLE_OBJECT)
     moving = robot & (objs % enc.N_SPEEDS > 0)
     reflection = objs == enc.OBSTACLE_OBJECT
-    if view is None:  # by sectors: no move into or beside a moving robot
+    if view is None or not view.moving_tracks:  # by sectors: no move into or beside a moving robot
         bad = in_or_beside(moving | reflection if strict else moving, d)
     else:  # by the moving robots' tracks, and by sectors for those without one
         bad = moving_hazard(view, d, speed)
@@ -245,9 +246,12 @@ class OneRobotShield:
     (no ranging: sector rules).
     """
 
-    def __init__(self, objs: list[int], view: RingView | Callable[[], RingView] | None) -> None:
+    def __init__(
+        self, objs: list[int], view: RingView | Callable[[], RingView] | None, moving_tracks: bool = False
+    ) -> None:
         self.objs = objs
         self.view = view
+        self.moving_tracks = moving_tracks and view is not None
         self.standing = [0 <= o < enc.OBSTACLE_OBJECT and o % enc.N_SPEEDS == 0 for o in objs]
         self._any_standing = any(self.standing)
         self._hazard: dict[tuple[int, int, bool | None], bool] = {}
@@ -262,7 +266,7 @@ class OneRobotShield:
         if strict and any(self.objs[n] == enc.OBSTACLE_OBJECT for n in near):
             return True
         if any(0 <= self.objs[n] < enc.OBSTACLE_OBJECT and self.objs[n] % enc.N_SPEEDS > 0 for n in near):
-            if self.view is None:
+            if not self.moving_tracks:
                 return True
             if self._moving_hazard(d, speed):
                 return True

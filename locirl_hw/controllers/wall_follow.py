@@ -372,7 +372,7 @@ class WallFollow:
         close = follower.approach(guard, obs.goal_sector, obs.goal_distance, step.reach, final, step.stalled)
         # the final approach minds the robots around as the strict test does
         if close >= 0 and not OneRobotShield(
-            [enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard], step.view
+            [enc.NO_OBJECT if o == enc.OBSTACLE_OBJECT else o for o in guard], step.view, step.rules.common_heading
         ).unsafe(close, strict=True):
             final = close
         move = follower.step(around, obs.goal_sector, obs.goal_distance, step.stalled, step.reach)

@@ -19,7 +19,7 @@ PARKED_CYCLES = 50
 
 #: the rules' switches, as a robot config and the command line name them (``parked_cycles`` is
 #: wall following's tuning, not a switch)
-SWITCHES = ("unstick_after", "wall_follow", "shield", "sidestep", "ranging")
+SWITCHES = ("unstick_after", "wall_follow", "shield", "sidestep", "ranging", "common_heading")
 
 
 @dataclass(frozen=True)
@@ -31,8 +31,10 @@ class DeploymentRules:
     reflection and make a slow final approach near a goal by a wall; ``shield``: no move
     towards a moving robot or into a standing one, detours, slowing beside reflections;
     ``sidestep``: the shield turns away from a parallel robot right beside; ``ranging``: the
-    shield and the restarts judge received robots by their tracks, standing ones by their
-    ranged places and moving ones by where they can be within the look-ahead (else by sectors);
+    shield and the restarts judge standing robots by their ranged places (else by sectors);
+    ``common_heading``: the fleet's robots share one body orientation, so the ring reports
+    every sender's motion exactly and, with ``ranging``, the shield judges moving robots by
+    their tracks too (off: a mixed fleet, moving robots by sectors);
     ``parked_cycles``: cycles a robot must stand in view to count as parked for wall following.
     """
 
@@ -41,6 +43,7 @@ class DeploymentRules:
     shield: bool = True
     sidestep: bool = True
     ranging: bool = True
+    common_heading: bool = False
     parked_cycles: int = PARKED_CYCLES
 
     def __post_init__(self) -> None:
@@ -59,7 +62,9 @@ class DeploymentRules:
     @classmethod
     def tables_only(cls) -> DeploymentRules:
         """Every rule off: the tables' choice goes to the wheels as it is."""
-        return cls(unstick_after=0, wall_follow=False, shield=False, sidestep=False, ranging=False)
+        return cls(
+            unstick_after=0, wall_follow=False, shield=False, sidestep=False, ranging=False, common_heading=False
+        )
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, object], base: DeploymentRules | None = None) -> DeploymentRules:

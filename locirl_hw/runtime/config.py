@@ -136,6 +136,9 @@ class RobotConfig:
     wall_follow: bool = True
     #: the shield and the restarts judge standing robots by ranging (locirl_hw.controllers.ranging)
     ranging: bool = True
+    #: every robot of the fleet has this body orientation: the shield judges moving robots by
+    #: the ranging's tracks of them (locirl_hw.controllers.ranging.moving_hazard)
+    common_heading: bool = False
     seed: int = 0
     start: tuple[float, float] = (0.0, 0.0)
     heading: float = 0.0  # degrees
@@ -244,6 +247,7 @@ _FIELDS = Schema(
         Field("sidestep", Kind.BOOL),
         Field("wall_follow", Kind.BOOL),
         Field("ranging", Kind.BOOL),
+        Field("common_heading", Kind.BOOL),
         Field("seed", Kind.INT),
         Field("start", Kind.POINT),
         Field("heading", Kind.NUMBER, minimum=-360.0, maximum=360.0),

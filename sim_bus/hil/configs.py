@@ -106,6 +106,7 @@ def config_toml(config) -> str:
         "sidestep",
         "wall_follow",
         "ranging",
+        "common_heading",
         "seed",
         "start",
         "heading",
