@@ -372,6 +372,22 @@ def sender_change(phys: PhysicalParams) -> float:
     return 2.0 * phys.max_speed * phys.cycle
 
 
+def _sweep(
+    view: RingView, r_i: np.ndarray, k_i: np.ndarray, move_dir: np.ndarray, speed: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """For deciding robots ``r_i`` and the senders on their channels ``k_i``: the senders' track
+    indices (b, j), the robots' moves over ``LOOKAHEAD`` cycles (M, 2) in direction ``move_dir``
+    at ``speed`` (by robot), the tracks' candidates and validity, and the candidates' distances."""
+    st = view.state
+    b, j = view.rows[r_i], view.sender[r_i, k_i]
+    length = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
+    ang = move_dir[r_i] * enc.SECTOR
+    ab = np.stack([length * np.cos(ang), length * np.sin(ang)], axis=1)
+    cand, valid = st.cand[b, j], st.valid[b, j]
+    rel = cand - view.pos[r_i][:, None, :]
+    return b, j, ab, cand, valid, np.hypot(rel[..., 0], rel[..., 1])
+
+
 def moving_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """(N,): the moves (direction offset, speed level) head into or beside the sector of a
     received moving robot they could touch.
@@ -392,14 +408,8 @@ def moving_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray) -> np.n
     if r_i.size == 0:
         return hazard
     st = view.state
-    b, j = view.rows[r_i], view.sender[r_i, k_i]
-    step = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
-    ang = move_dir[r_i] * enc.SECTOR
-    own = np.stack([step * np.cos(ang), step * np.sin(ang)], axis=1)
-    cand, valid = st.cand[b, j], st.valid[b, j]
+    b, j, own, cand, valid, dist = _sweep(view, r_i, k_i, move_dir, speed)
     here = view.pos[r_i]
-    rel = cand - here[:, None, :]
-    dist = np.hypot(rel[..., 0], rel[..., 1])
     passing = segment_distance(cand, here, own - LOOKAHEAD * st.velocity[b, j])
     reach = 2 * view.phys.robot_radius + MARGIN + sender_change(view.phys)
     closer = segment_distance(cand, here, own) < dist - 1e-9
@@ -432,13 +442,7 @@ def standing_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray, stric
     else:
         sector_rule = (off == 0) & (speed[r_i] >= FAST)
     st = view.state
-    b, j = view.rows[r_i], view.sender[r_i, k_i]
-    length = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
-    ang = move_dir[r_i] * enc.SECTOR
-    ab = np.stack([length * np.cos(ang), length * np.sin(ang)], axis=1)
-    cand, valid = st.cand[b, j], st.valid[b, j]
-    rel = cand - view.pos[r_i][:, None, :]
-    dist = np.hypot(rel[..., 0], rel[..., 1])
+    b, j, ab, cand, valid, dist = _sweep(view, r_i, k_i, move_dir, speed)
     # a candidate the path comes within touching distance (+ margin) of, and closer than it is
     # now: moving away from a robot that may already be that close stays allowed (as the world
     # blocks only a move that makes an overlap new or deeper)
