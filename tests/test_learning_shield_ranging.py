@@ -29,6 +29,14 @@ def test_the_training_shield_ranges_only_when_asked():
     assert TrainConfig().options()["shield_ranging"] is False  # recorded in the table file
 
 
+def test_the_training_shield_judges_moving_robots_by_tracks_only_when_ranged_and_asked():
+    assert not TrainConfig(shield=True, shield_ranging=True).training_rules().common_heading
+    assert not TrainConfig(shield=True, common_heading=True).training_rules().common_heading  # no tracks
+    assert TrainConfig(shield=True, shield_ranging=True, common_heading=True).training_rules().common_heading
+    assert TrainConfig(common_heading=True).validation_rules().common_heading
+    assert not TrainConfig().validation_rules().common_heading
+
+
 def test_without_the_shield_the_option_keeps_the_tables():
     base, _ = train(small_cfg(seed=3))
     t, _ = train(small_cfg(seed=3, shield_ranging=True))

@@ -110,6 +110,12 @@ def add_parser(sub: Any) -> None:
         help="the shield of --shield training and of every validation without its sidestep (the table file records it)",
     )
     t.add_argument(
+        "--common-heading",
+        action="store_true",
+        help="the shield of --shield-ranging training and every validation judge moving robots by "
+        "their tracks, as in a fleet of one body orientation (the table file records it)",
+    )
+    t.add_argument(
         "--no-wall-follow",
         action="store_true",
         help="every validation without wall following (the table file records it)",
@@ -275,6 +281,7 @@ def run(args: argparse.Namespace) -> int:
         restarts=args.restarts,
         sidestep=not args.no_sidestep,
         wall_follow=not args.no_wall_follow,
+        common_heading=args.common_heading,
         compiled=not args.numpy,
     )
     tables, stats = train(cfg, progress=no_progress if args.quiet else tqdm_progress)

@@ -105,6 +105,10 @@ class TrainConfig:
     sidestep: bool = True
     #: wall following (:mod:`locirl_hw.controllers.wall_follow`) in every validation (as deployed)
     wall_follow: bool = True
+    #: the training shield (with ``shield_ranging``) and every validation take the fleet as one of
+    #: one body orientation, as the curriculum's robots are: moving robots judged by their tracks
+    #: (:attr:`~locirl_hw.pipeline.config.DeploymentRules.common_heading`)
+    common_heading: bool = False
     #: whole runs of the curriculum (seeds seed, seed + 1000, ...); the best on held-out scattered
     #: crowds is kept (1: a single run)
     restarts: int = 1
@@ -121,6 +125,7 @@ class TrainConfig:
             shield=self.shield,
             sidestep=self.shield and self.sidestep,
             ranging=self.shield and self.shield_ranging,
+            common_heading=self.shield and self.shield_ranging and self.common_heading,
         )
 
     def validation_rules(self) -> DeploymentRules:
@@ -128,7 +133,7 @@ class TrainConfig:
         following (none with ``validate_alone``)."""
         if self.validate_alone:
             return DeploymentRules.tables_only()
-        return DeploymentRules(sidestep=self.sidestep, wall_follow=self.wall_follow)
+        return DeploymentRules(sidestep=self.sidestep, wall_follow=self.wall_follow, common_heading=self.common_heading)
 
     def curriculum(self, layer: int) -> LayerCurriculum:
         """Layer ``layer``'s curriculum with this config's options (:data:`CURRICULA` when neutral)."""
