@@ -199,3 +199,14 @@ def test_eval_ablation_prints_the_three_variants(capsys):
     assert main(["eval", "--ablation", "--random", "0", "--circles", "4"]) == 0
     out = capsys.readouterr().out
     assert "tables alone" in out and "layer 1 + rules" in out and "default" in out and "circle4" in out
+
+
+def test_eval_ablation_takes_the_rule_switches_for_its_columns_behind_the_rules(capsys):
+    from locirl_hw.cli import main
+
+    off = ["--unstick-after", "0", "--no-shield", "--no-wall-follow"]
+    assert main(["eval", "--ablation", "--random", "0", "--circles", "4", "--json", *off]) == 0
+    rows = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(rows) == {"tables alone", "layer 1 + rules", "tables + these rules"}
+    assert all(r["overrides"] == 0.0 for label in rows for r in rows[label])  # no rule acts
+    assert main(["eval", "--ablation", "--tables-only"]) == 2

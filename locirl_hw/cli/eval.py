@@ -24,7 +24,7 @@ def add_parser(sub: Any) -> None:
         "--ablation",
         action="store_true",
         help="per family side by side: the tables alone, layer 1 alone behind the rules, and the "
-        "full default (what the learning contributes)",
+        "full default (what the learning contributes); rule switches set the two columns behind the rules",
     )
     e.add_argument("--json", action="store_true")
     e.add_argument("--verbose", action="store_true", help="print every run's summary")
@@ -40,10 +40,13 @@ def run(args: argparse.Namespace) -> int:
     if args.ablation:
         if args.controller != "layered":
             raise UsageError("--ablation compares the layered tables with and without their rules")
+        if args.tables_only:
+            raise UsageError("--ablation runs the tables alone itself: rule switches set its columns behind the rules")
+        rules = rules_from_args(args)  # the columns behind the rules: the default ones, or as switched
         variants = {
             "tables alone": (DeploymentRules.tables_only(), 4),
-            "layer 1 + rules": (DeploymentRules(), 1),
-            "default": (DeploymentRules(), 4),
+            "layer 1 + rules": (rules, 1),
+            "default" if rules == DeploymentRules() else "tables + these rules": (rules, 4),
         }
         results = {}
         for label, (rules, layers) in variants.items():
