@@ -29,7 +29,8 @@ from .world import World
 @dataclass(frozen=True)
 class BatchOutcome:
     """One scenario's outcome: ``success`` (every robot reached its goal before
-    ``duration``), contact events, least gap (m); ``clean`` is success without any contact."""
+    ``duration``), contact events, least gap (m); ``clean`` is success without any contact;
+    the decisions taken with a reception and those of them the rules changed."""
 
     scenario: str
     success: bool
@@ -37,6 +38,8 @@ class BatchOutcome:
     robots: int
     collisions: int
     min_separation: float
+    received_decisions: int = 0
+    overridden_decisions: int = 0
 
     @property
     def clean(self) -> bool:
@@ -78,9 +81,12 @@ def run_batched(
     policy = policy_type.deployed(tables, rules)
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
+    per_world = np.zeros((n, 2), dtype=np.int64)
     collisions, gap = greedy_rollout(
-        world, policy, limit, np.random.default_rng(seed), overrides=overrides, rows_seen=rows_seen
+        world, policy, limit, np.random.default_rng(seed), overrides=per_world, rows_seen=rows_seen
     )
+    if overrides is not None:
+        overrides += per_world.sum(axis=0)
     done = world.reached | ~world.active
     return [
         BatchOutcome(
@@ -90,6 +96,8 @@ def run_batched(
             len(s.robots),
             int(collisions[w]),
             float(gap[w]),
+            int(per_world[w, 0]),
+            int(per_world[w, 1]),
         )
         for w, s in enumerate(scenarios)
     ]

@@ -172,7 +172,7 @@ def greedy_rollout(
     counts for the stalled-robot rule, held receptions, the ranging, the wall-following state
     and the parked robots).  A world past its cycles just stands.  Returns the contact events
     per world (robot pairs and static) and the least robot gap per world (m); ``static`` (W,),
-    if given, accumulates the static ones alone; ``overrides`` (2,), if given, the decisions
+    if given, accumulates the static ones alone; ``overrides`` (W, 2), if given, per world the decisions
     taken with a reception and those of them whose behaviour the rules changed; ``rows_seen``, if
     given, records the rows each world looked up.
     """
@@ -232,9 +232,9 @@ def greedy_rollout(
         )
         if overrides is not None:
             received = (inputs[2] >= 0).any(axis=1)
-            overrides[0] += int(received.sum())
+            overrides[:, 0] += np.bincount(idx[0][received], minlength=n)
             if fwd.tables is not None:
-                overrides[1] += int((received & (fwd.tables != fwd.behaviour)).sum())
+                overrides[:, 1] += np.bincount(idx[0][received & (fwd.tables != fwd.behaviour)], minlength=n)
         behaviour[idx] = fwd.behaviour
         if rows_seen is not None:
             rows_seen.add(idx[0], fwd)

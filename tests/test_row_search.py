@@ -147,3 +147,18 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     assert "--count, --alternatives and --passes must be >= 1" in err and "--min-gain must be a finite" in err
     assert "truncated table file" in err
     assert not (tmp_path / "x.lcrt").exists()
+
+
+def test_each_run_counts_its_overrides_and_the_value_can_charge_them():
+    tables = load_tables(default_tables())
+    scens = [random_instance(s) for s in range(3)]
+    total = np.zeros(2, dtype=np.int64)
+    outs = run_batched(tables, scens, DeploymentRules(), overrides=total)
+    assert total[1] > 0  # the rules act on these
+    assert sum(o.received_decisions for o in outs) == total[0]
+    assert sum(o.overridden_decisions for o in outs) == total[1]
+    o = max(outs, key=lambda o: o.overridden_decisions)
+    assert run_value(o, 0.5) == pytest.approx(run_value(o) - 0.5 * o.overridden_decisions)
+    assert all(o.overridden_decisions == 0 for o in run_batched(tables, scens, ALONE))
+    with pytest.raises(ValueError, match="override_cost"):
+        SearchConfig(override_cost=-1.0)

@@ -38,6 +38,12 @@ def add_parser(tsub: Any) -> None:
     )
     ts.add_argument("--min-gain", type=float, default=d.min_gain, help="run value a change must add to be kept")
     ts.add_argument(
+        "--override-cost",
+        type=float,
+        default=d.override_cost,
+        help="run value lost per decision the rules changed (with --judge rules or both)",
+    )
+    ts.add_argument(
         "--judge",
         choices=("alone", "rules", "both"),
         default="alone",
@@ -58,7 +64,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--count, --alternatives and --passes must be >= 1, --rows >= 0")
     if not 0.0 <= args.min_gain < float("inf"):
         raise UsageError(f"--min-gain must be a finite number >= 0, got {args.min_gain}")
-    cfg = SearchConfig(rows=args.rows, alternatives=args.alternatives, min_gain=args.min_gain, passes=args.passes)
+    try:
+        cfg = SearchConfig(
+            rows=args.rows,
+            alternatives=args.alternatives,
+            min_gain=args.min_gain,
+            passes=args.passes,
+            override_cost=args.override_cost,
+        )
+    except ValueError as exc:
+        raise UsageError(f"--override-cost: {exc}") from None
     groups = training_scenarios(args.seed0, args.count)
     try:
         tables = load_tables(args.path, check=())
@@ -82,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
             "alternatives": cfg.alternatives,
             "passes": cfg.passes,
             "min_gain": cfg.min_gain,
+            "override_cost": cfg.override_cost,
             "judge": args.judge,
             "changes": [list(c) for c in res.changes],
             "clean": [res.clean_before, res.clean_after, n],

@@ -34,10 +34,11 @@ from ..tables.scores import N_SITUATIONS, ScoreTables
 from .config import CLEAN_VALUE, CONTACT_COST, TRAINING_SEED0, SearchConfig
 
 
-def run_value(o: BatchOutcome) -> float:
+def run_value(o: BatchOutcome, override_cost: float = 0.0) -> float:
     """A run's worth to the search: ``CLEAN_VALUE`` for a clean success, one per robot that
-    arrived, ``CONTACT_COST`` off per contact event."""
-    return CLEAN_VALUE * o.clean + o.reached - CONTACT_COST * o.collisions
+    arrived, ``CONTACT_COST`` off per contact event, ``override_cost`` off per decision the
+    rules changed."""
+    return CLEAN_VALUE * o.clean + o.reached - CONTACT_COST * o.collisions - override_cost * o.overridden_decisions
 
 
 @dataclass
@@ -84,7 +85,10 @@ class _Runs:
     """The training runs' current outcomes and the rows each looked up: every group of scenarios
     behind every rule setting is a set of runs of its own."""
 
-    def __init__(self, groups: list[list[Scenario]], rules: Sequence[DeploymentRules]) -> None:
+    def __init__(
+        self, groups: list[list[Scenario]], rules: Sequence[DeploymentRules], override_cost: float = 0.0
+    ) -> None:
+        self.override_cost = override_cost
         self.groups = [g for _ in rules for g in groups]
         self.rules = [r for r in rules for _ in groups]
         self.outcomes: list[list[BatchOutcome]] = [[] for _ in self.groups]
@@ -97,7 +101,7 @@ class _Runs:
         return sum(len(g) for g in self.groups)
 
     def value(self) -> float:
-        return sum(run_value(o) for out in self.outcomes for o in out)
+        return sum(run_value(o, self.override_cost) for out in self.outcomes for o in out)
 
     def clean(self) -> int:
         return sum(o.clean for out in self.outcomes for o in out)
@@ -164,14 +168,14 @@ def _best_choice(
 ) -> tuple[float, int] | None:
     """(gain, behaviour) of the best of ``row``'s next best behaviours after its choice ``old``
     that passes (module doc), judged on the ``affected`` runs; None if none does."""
-    before = sum(run_value(runs.outcomes[g][w]) for g, w in affected)
+    before = sum(run_value(runs.outcomes[g][w], cfg.override_cost) for g, w in affected)
     clean = sum(runs.outcomes[g][w].clean for g, w in affected)
     order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
     best: tuple[float, int] | None = None
     for b in order[: cfg.alternatives]:
         res.tried += 1
         outs = runs.run(with_choice(current, row, b), affected, record=False)
-        gain = sum(run_value(o) for o in outs.values()) - before
+        gain = sum(run_value(o, cfg.override_cost) for o in outs.values()) - before
         kept = sum(o.clean for o in outs.values()) >= clean
         if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
             best = (gain, b)
@@ -194,7 +198,7 @@ def search_rows(
     settings = [rules] if isinstance(rules, DeploymentRules) else list(rules)
     t0 = time.perf_counter()
     current = tables.quantised()
-    runs = _Runs(groups, settings)
+    runs = _Runs(groups, settings, cfg.override_cost)
     runs.start(current)
     res = SearchResult(current, value_before=runs.value(), clean_before=runs.clean())
     judged: dict[int, tuple] = {}  # row -> the runs (and their versions) it was last judged on
