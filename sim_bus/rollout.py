@@ -62,6 +62,7 @@ def ring_view(
     deciding: np.ndarray,
     held=None,
     polar: tuple[np.ndarray, np.ndarray] | None = None,
+    moving_tracks: bool = False,
 ) -> RingView:
     """Update the ranging of the deciding robots ``idx`` of a batch (rows w * R + i) and view them.
 
@@ -70,7 +71,9 @@ def ring_view(
     and, per physical channel, the robot received (sender index as slot), its speed and its
     motion direction.  The view (what the shield judges) holds ``held`` receptions (kind,
     sender, code, speed; (W, R, 8) each; :func:`locirl_hw.controllers.shield.held_receptions`)
-    if given.  ``idx`` must be the robots of ``deciding``: only their rows are updated.
+    if given; ``moving_tracks``: the shield may judge moving robots by their tracks (a fleet of
+    one heading, ``DeploymentRules.common_heading``).  ``idx`` must be the robots of
+    ``deciding``: only their rows are updated.
     """
     n_rows = world.n_worlds * world.n_robots
     rows = idx[0] * world.n_robots + idx[1]
@@ -88,7 +91,9 @@ def ring_view(
         h_robot = h_kind == Reception.ROBOT
         sender = np.where(h_robot, h_sender, -1).reshape(n_rows, enc.N_DIRECTIONS)
         speed = np.where(h_robot, h_speed, 0).reshape(n_rows, enc.N_DIRECTIONS)
-    return RingView(state, rows, pos[rows], sender[rows], speed[rows], world.motion_dir[idx], world.params)
+    return RingView(
+        state, rows, pos[rows], sender[rows], speed[rows], world.motion_dir[idx], world.params, moving_tracks
+    )
 
 
 def layout_ranges(sensing, idx, view: RingView) -> np.ndarray:
@@ -117,9 +122,9 @@ def ranged_inputs(
     (None unless ``policy.rules.ranging``) and the object codes the rules judge (``held``
     receptions, Table 1's codes whatever the layout).  ``policy.layout`` says whether the
     tables' object codes carry the standing robots' ranges; ``held_goal``: as :func:`decision_inputs`."""
-    view = ring_view(world, sensing, idx, state, deciding, held, polar) if state is not None else None
-    if view is not None:  # the shield judges moving robots by their tracks only in a fleet of one heading
-        view.moving_tracks = policy.rules.common_heading
+    view = None
+    if state is not None:
+        view = ring_view(world, sensing, idx, state, deciding, held, polar, policy.rules.common_heading)
     ranges = layout_ranges(sensing, idx, view) if view is not None and policy.layout == enc.STANDING_RANGE else None
     shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
     inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges, held_goal)

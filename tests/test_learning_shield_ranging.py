@@ -57,8 +57,8 @@ def _overrides_and_views(monkeypatch, shield_ranging: bool, layer: int = 2, step
         counted["decisions"] += int(chosen.size)
         penalise(scores, rows, chosen, executed, penalty)
 
-    def recording_view(world, sensing, idx, state, deciding, held=None, polar=None):
-        view = view_of(world, sensing, idx, state, deciding, held, polar)
+    def recording_view(world, sensing, idx, state, deciding, *rest):
+        view = view_of(world, sensing, idx, state, deciding, *rest)
         if not states or states[-1] is not state:
             states.append(state)
         views.append(int(state.tracked.sum()))  # tracks after this cycle's update

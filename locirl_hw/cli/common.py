@@ -110,13 +110,17 @@ def physical_overrides(pairs: list[str]) -> Any:
         raise UsageError(f"--param: {exc}") from None
 
 
+#: the rules with a ``--no-RULE`` flag
+_OFF_FLAGS = ("shield", "ranging", "sidestep", "wall_follow")
+
+
 def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
     """The deployment rules' switches given on the command line, by the names the robot config
     uses; absent ones keep their defaults (``--tables-only``: every rule off)."""
     if getattr(args, "tables_only", False):
         if (
             getattr(args, "unstick_after", None) is not None
-            or any(getattr(args, f"no_{r}", False) for r in ("shield", "ranging", "sidestep", "wall_follow"))
+            or any(getattr(args, f"no_{r}", False) for r in _OFF_FLAGS)
             or getattr(args, "common_heading", False)
         ):
             raise UsageError("--tables-only turns every deployment rule off: give no other rule switch")
@@ -126,7 +130,7 @@ def rule_switches(args: argparse.Namespace) -> dict[str, Any]:
         if args.unstick_after < 0:
             raise UsageError(f"--unstick-after must be >= 0 (0: never), got {args.unstick_after}")
         switches["unstick_after"] = args.unstick_after
-    for rule in ("shield", "ranging", "sidestep", "wall_follow"):
+    for rule in _OFF_FLAGS:
         if getattr(args, f"no_{rule}", False):
             switches[rule] = False
     if getattr(args, "common_heading", False):

@@ -42,11 +42,11 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--ablation compares the layered tables with and without their rules")
         if args.tables_only:
             raise UsageError("--ablation runs the tables alone itself: rule switches set its columns behind the rules")
-        rules = rules_from_args(args)  # the columns behind the rules: the default ones, or as switched
+        behind = rules_from_args(args)  # the columns behind the rules: the default ones, or as switched
         variants = {
             "tables alone": (DeploymentRules.tables_only(), 4),
-            "layer 1 + rules": (rules, 1),
-            "default" if rules == DeploymentRules() else "tables + these rules": (rules, 4),
+            "layer 1 + rules": (behind, 1),
+            "default" if behind == DeploymentRules() else "tables + these rules": (behind, 4),
         }
         results = {}
         for label, (rules, layers) in variants.items():
