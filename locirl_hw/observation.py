@@ -124,6 +124,14 @@ def body_bearing(dx: float, dy: float, heading: float) -> float:
     return math.atan2(dy, dx) - heading
 
 
+def without_far(objs: np.ndarray, far: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
+    """Object codes (N, 8) by sensor number with the robots beyond the tables' reach (``far``
+    (N, 8) by physical channel, :func:`locirl_hw.controllers.ranging.beyond_reach`) received as
+    nothing."""
+    k = enc.channel_of_sensor(np.arange(enc.N_DIRECTIONS), motion_dir[:, None])
+    return np.where(np.take_along_axis(far, k, axis=1), enc.NO_OBJECT, objs)
+
+
 def with_standing_ranges(objs: np.ndarray, ranges: np.ndarray, motion_dir: np.ndarray) -> np.ndarray:
     """Object codes (N, 8) by sensor number in layout ``standing-range``: each standing robot's
     object code carries its code (``ranges`` (N, 8) by physical channel: coarse range and way

@@ -11,14 +11,29 @@ from __future__ import annotations
 import numpy as np
 
 from locirl_hw import encoding as enc
-from locirl_hw.controllers.ranging import RangingState, RingView, own_position, sender_motion, standing_ranges
+from locirl_hw.controllers.ranging import (
+    RangingState,
+    RingView,
+    beyond_reach,
+    own_position,
+    sender_motion,
+    standing_ranges,
+)
 from locirl_hw.controllers.ranging import update as update_ranging
 from locirl_hw.controllers.shield import held_receptions
 from locirl_hw.controllers.unstick import stalled_batch
 from locirl_hw.controllers.wall_follow import Following, parked_sensors, standing_counts
-from locirl_hw.observation import HeldGoal, Reception, goal_sectors_batch, sensor_objects_batch, with_standing_ranges
+from locirl_hw.observation import (
+    HeldGoal,
+    Reception,
+    goal_sectors_batch,
+    sensor_objects_batch,
+    with_standing_ranges,
+    without_far,
+)
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.policy_kernels import sensor_objects_rows
+from locirl_hw.tables.scores import hides_beyond
 
 
 def goal_polar(world, idx) -> tuple[np.ndarray, np.ndarray]:
@@ -121,13 +136,17 @@ def ranged_inputs(
     the ranging kept in ``state`` (None: none) updated first; with the view the shield judges
     (None unless ``policy.rules.ranging``) and the object codes the rules judge (``held``
     receptions, Table 1's codes whatever the layout).  ``policy.layout`` says whether the
-    tables' object codes carry the standing robots' ranges; ``held_goal``: as :func:`decision_inputs`."""
+    tables' object codes carry the standing robots' ranges, ``policy.learned_range`` whether
+    they are shown only the robots within it; ``held_goal``: as :func:`decision_inputs`."""
     view = None
     if state is not None:
         view = ring_view(world, sensing, idx, state, deciding, held, polar, policy.rules.common_heading)
     ranges = layout_ranges(sensing, idx, view) if view is not None and policy.layout == enc.STANDING_RANGE else None
     shield_objs = sensor_objects_batch(held[0], held[2], held[3], world.motion_dir)[idx]
     inputs = decision_inputs(world, sensing, idx, polar, policy.compiled, ranges, held_goal)
+    if view is not None and hides_beyond(policy.learned_range, world.params.comm_range):
+        far = beyond_reach(view.state, view.rows, view.pos, view.sender, policy.learned_range)
+        inputs = (inputs[0], inputs[1], without_far(inputs[2], far, world.motion_dir[idx]))
     return inputs, view if policy.rules.ranging else None, shield_objs
 
 
@@ -190,7 +209,9 @@ def greedy_rollout(
     behaviour = np.zeros((n, world.n_robots), dtype=np.int64)
     ranged_layout = policy.layout == enc.STANDING_RANGE
     # the ranging serves the shield (``rules.ranging``) and a layout that ranges standing robots
-    state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging or ranged_layout else None
+    # and tables learned for a shorter ring range, which see only the robots it places within it
+    hiding = hides_beyond(policy.learned_range, world.params.comm_range)
+    state = RangingState.empty(n * world.n_robots, world.n_robots) if ranging or ranged_layout or hiding else None
     prev = None  # last cycle's receptions (kind, sender index, code, speed), for the shield
     held_goal = HeldGoal.empty(n * world.n_robots, policy.goal_hysteresis) if policy.goal_hysteresis else None
     follow = Following.none(n * world.n_robots) if wall_follow else None

@@ -214,17 +214,27 @@ def test_the_trace_says_what_the_tables_chose_and_which_rules_changed_it() -> No
 
 
 @pytest.mark.parametrize(
-    ("layout", "hysteresis", "seed0"),
-    [(enc.STANDING_RANGE, 0.0, 920), (enc.TABLE1, 20.0, 940), (enc.STANDING_RANGE, 20.0, 944)],
+    ("layout", "hysteresis", "seed0", "learned_range"),
+    [
+        (enc.STANDING_RANGE, 0.0, 920, 0.0),
+        (enc.TABLE1, 20.0, 940, 0.0),
+        (enc.STANDING_RANGE, 20.0, 944, 0.0),
+        (enc.TABLE1, 0.0, 960, 0.8),
+        (enc.STANDING_RANGE, 20.0, 964, 0.8),
+    ],
 )
-def test_the_batched_rollout_and_the_runtime_give_the_same_runs(layout, hysteresis, seed0) -> None:
+def test_the_batched_rollout_and_the_runtime_give_the_same_runs(layout, hysteresis, seed0, learned_range) -> None:
     from sim_bus.batch_eval import run_batched
     from sim_bus.families import random_instance
     from sim_bus.runner import run_direct
 
     shipped = load_tables(default_tables())
-    tables = ScoreTables(shipped.scores, shipped.visited, layout, hysteresis)
+    tables = ScoreTables(shipped.scores, shipped.visited, layout, hysteresis, learned_range)
     scens = [random_instance(s) for s in range(seed0, seed0 + 5)]
+    if learned_range:  # the tables are shown fewer robots than the ring receives
+        full = ScoreTables(shipped.scores, shipped.visited, layout, hysteresis)
+        seen = [sum(b.received_decisions for b in run_batched(t, scens)) for t in (tables, full)]
+        assert seen[0] < seen[1], seen
     for rules in (DeploymentRules.tables_only(), DeploymentRules(unstick_after=0)):
         batched = run_batched(tables, scens, rules=rules)
         for s, b in zip(scens, batched):

@@ -491,3 +491,31 @@ def test_only_a_fleet_of_one_heading_judges_moving_robots_by_their_tracks():
     assert not DeploymentRules().common_heading
     args = build_parser().parse_args(["eval", "--common-heading"])
     assert rules_from_args(args).common_heading
+
+
+def test_a_robot_is_beyond_a_shorter_reach_only_while_every_candidate_of_its_track_is():
+    reach = 0.8
+    world = World(PHYS, 1, 2, seed=0)
+    world.pos[0, 0], world.goal[0, 0] = (0.0, 0.0), (5.0, 0.0)
+    world.pos[0, 1], world.goal[0, 1] = (2.0, 0.35), (9.0, 9.0)
+    world.reset_contacts(np.ones(1, bool))
+    state = rg.RangingState.empty(2, 2)
+    deciding = np.array([[True, False]])
+    seen = []
+    for _ in range(30):
+        sensing = world.sense()
+        view = ring_view(world, sensing, np.nonzero(deciding), state, deciding)
+        if (view.sender[0] >= 0).any():
+            far = rg.beyond_reach(view.state, view.rows, view.pos, view.sender, reach)[0]
+            seen.append((float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0]))), bool(far.any())))
+        world.step(np.array([[FULL_AHEAD, enc.STOP]]))
+    assert seen and seen[0][0] > reach + 0.3
+    # ranged from the moment it came into range: hidden while it is beyond the reach (give or
+    # take the grid's spacing), shown from then on
+    assert all(far for d, far in seen if d > reach + 0.1)
+    assert not any(far for d, far in seen if d < reach)
+    # a robot of unknown place is never beyond reach
+    untracked = _moving_view((1.1, 0.0), (0.0, 0.0), tracked=False)
+    assert not rg.beyond_reach(untracked.state, untracked.rows, untracked.pos, untracked.sender, reach).any()
+    tracked = _moving_view((1.1, 0.0), (0.0, 0.0))
+    assert rg.beyond_reach(tracked.state, tracked.rows, tracked.pos, tracked.sender, reach).any()

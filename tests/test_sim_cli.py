@@ -121,21 +121,28 @@ def test_sim_refuses_tables_learned_for_another_robot(tmp_path, capsys):
 def test_the_direct_simulator_runs_tables_learned_for_another_ring_range_with_a_warning(tmp_path, capsys):
     from locirl_hw.cli import main
 
-    sc = tmp_path / "far.toml"
-    sc.write_text(
-        'name = "far"\nduration = 30.0\n[params]\ncomm_range = 1.5\n'
-        "[[robots]]\nid = 1\nstart = [0.0, 0.0]\ngoal = [3.0, 0.0]\n"
-        "[[robots]]\nid = 2\nstart = [3.0, 0.0]\ngoal = [0.0, 0.0]\n"
-    )
-    assert main(["sim", str(sc), "--json"]) == 0
+    def scenario(comm_range: float):
+        sc = tmp_path / f"ring{comm_range}.toml"
+        sc.write_text(
+            f'name = "ring"\nduration = 30.0\n[params]\ncomm_range = {comm_range}\n'
+            "[[robots]]\nid = 1\nstart = [0.0, 0.0]\ngoal = [3.0, 0.0]\n"
+            "[[robots]]\nid = 2\nstart = [3.0, 0.0]\ngoal = [0.0, 0.0]\n"
+        )
+        return str(sc)
+
+    near = scenario(1.0)  # a ring shorter than the tables learned for
+    assert main(["sim", near, "--json"]) == 0
     captured = capsys.readouterr()
-    assert "warning:" in captured.err and "learned for comm_range=1.2, the scenario has comm_range=1.5" in captured.err
+    assert "warning:" in captured.err and "learned for comm_range=1.2, the scenario has comm_range=1.0" in captured.err
     summary = json.loads(captured.out.strip().splitlines()[-1])
     assert summary["robots"] == 2
     # a robot's daemon refuses them: the CAN runner says so, and where they would run
-    assert main(["sim", str(sc), "--bus", "virtual"]) == 2
+    assert main(["sim", near, "--bus", "virtual"]) == 2
     err = capsys.readouterr().err
     assert "learned for comm_range=1.2" in err and "without --bus" in err
+    # a ring that reaches farther: the tables are shown the robots within their 1.2 m, no warning
+    assert main(["sim", scenario(1.5), "--json"]) == 0
+    assert "warning" not in capsys.readouterr().err
 
 
 def test_wall_following_is_switched_on_both_runners(tmp_path, capsys):

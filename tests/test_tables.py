@@ -12,7 +12,7 @@ from locirl_hw.params import PhysicalParams
 from locirl_hw.pipeline import DeploymentRules
 from locirl_hw.tables.format import TableFileError, TableMeta, load_tables, save_tables
 from locirl_hw.tables.policy import roulette
-from locirl_hw.tables.scores import N_SITUATIONS, ScoreTables, initial_scores
+from locirl_hw.tables.scores import N_SITUATIONS, ScoreTables, hides_beyond, initial_scores
 
 
 def random_tables(seed=0, visited_fraction=0.7):
@@ -78,8 +78,20 @@ def test_corrupt_file_is_refused(tmp_path):
 
 def test_incompatible_parameters_are_refused(tmp_path):
     p = save_tables(tmp_path / "t.lcrt", random_tables(), meta())
-    with pytest.raises(TableFileError, match="comm_range"):
-        load_tables(p, PhysicalParams(comm_range=2.0))
+    with pytest.raises(TableFileError, match="learned for comm_range=1.2, runtime has comm_range=1.0"):
+        load_tables(p, PhysicalParams(comm_range=1.0))  # a ring shorter than the tables learned for
+    with pytest.raises(TableFileError, match="obstacle_range"):
+        load_tables(p, PhysicalParams(obstacle_range=0.8))
+
+
+def test_tables_learned_for_a_shorter_ring_range_load_with_it_as_their_range(tmp_path):
+    p = save_tables(tmp_path / "t.lcrt", random_tables(), meta())
+    assert load_tables(p).learned_range == pytest.approx(1.2)
+    farther = load_tables(p, PhysicalParams(comm_range=2.0))  # they will be shown robots within 1.2 m
+    assert farther.learned_range == pytest.approx(1.2)
+    assert hides_beyond(farther.learned_range, 2.0) and not hides_beyond(farther.learned_range, 1.2)
+    assert farther.quantised().learned_range == farther.only_layers(1).learned_range == pytest.approx(1.2)
+    assert not hides_beyond(ScoreTables.fresh().learned_range, 1.2)  # learning: any range
     with pytest.raises(TableFileError, match="cannot read"):
         load_tables(tmp_path / "missing.lcrt")
     (tmp_path / "x.lcrt").write_bytes(b"hello world, not a table")

@@ -44,9 +44,9 @@ from ..pipeline.config import DeploymentRules
 from ..pipeline.stages import SHIELD_STAGES, SIDESTEP_STAGE, active_stages, changed_by, span, walk_one
 from ..pipeline.steps import OneRobotStep
 from ..pipeline.trace import Trace
-from ..tables.scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, single_row
+from ..tables.scores import UNSTICK_CHOICES, ScoreTables, final_row, goal_row, group_row, hides_beyond, single_row
 from .base import Decision, goal_behaviour
-from .ranging import NEVER, RangingState, RingView, own_position, standing_ranges
+from .ranging import NEVER, RangingState, RingView, beyond_reach, own_position, standing_ranges
 from .ranging import estimates as ranging_estimates
 from .ranging import sender_motion as sender_motion_of
 from .ranging import update as update_ranging
@@ -94,6 +94,9 @@ class LayeredController:
         self.greedy = greedy
         #: how the tables encode the objects: ``standing-range`` needs the ranging every cycle
         self.layout = tables.layout
+        #: the ring range the tables were learned for: on a ring that reaches farther they are
+        #: shown only the robots the ranging places within it
+        self.learned_range = tables.learned_range
         #: the tables' goal hysteresis (radians) and the goal's body sector held by it (-1: none)
         self._goal_margin = math.radians(tables.goal_hysteresis) if tables.goal_hysteresis else None
         self._goal_body = -1
@@ -332,13 +335,16 @@ class LayeredController:
         # layout that ranges standing robots
         ranged_rules = rules.ranging and (rules.shield or rules.unstick_after > 0)
         ranged_layout = self.layout == enc.STANDING_RANGE
-        view = self._ring_view(obs, held) if ranged_rules or ranged_layout else None
+        hiding = hides_beyond(self.learned_range, self.physical.comm_range)
+        view = self._ring_view(obs, held) if ranged_rules or ranged_layout or hiding else None
         if not ranged_rules:
             view = None
         if not self.put_off_ranging:
             self.settle()
         if ranged_layout:
             objs = self._with_ranges(obs, objs)
+        if hiding:
+            objs = self._without_far(obs, objs)
         final, layers = self._compose(obs, objs, st)
         if not self._stages:  # the tables alone
             return Decision(
@@ -410,6 +416,25 @@ class LayeredController:
         out = list(objs)
         for k, _ in standing:
             out[enc.sensor_number(k, obs.motion_dir)] = enc.standing_object(ranges[k])
+        return out
+
+    def _without_far(self, obs: Observation, objs: list[int]) -> list[int]:
+        """Tables learned for a shorter ring range: the object codes with the robots the ranging
+        places beyond it (:func:`locirl_hw.controllers.ranging.beyond_reach`) received as
+        nothing; the ranging is brought up to date first when a robot is received."""
+        robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
+        if not robots:
+            return objs
+        self.settle()
+        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
+        for k, r in robots:
+            sender[0, k] = self._slots[r.sender_id]
+        pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+        far = beyond_reach(self._ranging, np.zeros(1, dtype=np.int64), pos, sender, self.learned_range)[0]
+        out = list(objs)
+        for k, _ in robots:
+            if far[k]:
+                out[enc.sensor_number(k, obs.motion_dir)] = enc.NO_OBJECT
         return out
 
     def _redraw(self) -> tuple[int, dict[str, Any]]:

@@ -366,6 +366,25 @@ def standing_ranges(
     return out
 
 
+def beyond_reach(
+    state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, reach: float
+) -> np.ndarray:
+    """(N, 8) per physical channel: the robot received there (``sender`` slot, -1: none) has a
+    track whose every candidate lies farther than ``reach`` (m, centre to centre) from ``pos``
+    (N, 2, goal frame) of the N robots at ``rows`` of ``state``.  A robot of unknown place (no
+    track) is never beyond reach."""
+    out = np.zeros(sender.shape, dtype=bool)
+    r_i, k_i = np.nonzero(sender >= 0)
+    if r_i.size == 0:
+        return out
+    b, j = rows[r_i], sender[r_i, k_i]
+    cand, valid = state.cand[b, j], state.valid[b, j]
+    rel = cand - pos[r_i][:, None, :]
+    nearest = np.where(valid, np.hypot(rel[..., 0], rel[..., 1]), np.inf).min(axis=1)
+    out[r_i, k_i] = state.tracked[b, j] & valid.any(axis=1) & (nearest > reach)
+    return out
+
+
 def sender_change(phys: PhysicalParams) -> float:
     """How far (m) a moving sender's move this cycle may lie from the one it reported: it
     decides anew each cycle, at most reversing a move at top speed."""

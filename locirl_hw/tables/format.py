@@ -45,7 +45,9 @@ from .scores import N_SITUATIONS, ScoreTables
 MAGIC = b"LOCIRLT\x00"
 FORMAT_VERSION = 1
 ENCODING = "b=4*offset+speed; rows goal|single(8)|group(3)|final"
-#: physical parameters a table is only valid for (sensing and motion geometry)
+#: physical parameters a table is only valid for (sensing and motion geometry); a file learned
+#: for a shorter ``comm_range`` than the ring's is valid too: it sees as far as
+#: it learned (:attr:`ScoreTables.learned_range`)
 COMPATIBILITY_KEYS = ("cycle", "robot_radius", "comm_range", "obstacle_range")
 #: of those, the sensing ranges: the situations' encoding does not depend on them (sectors and
 #: codes only), so a simulation may run tables learned for other ranges, with a warning
@@ -176,7 +178,11 @@ def _mismatches(physical: dict, params: PhysicalParams, keys: tuple[str, ...]) -
     for key in keys:
         want = getattr(params, key)
         have = physical.get(key)
-        if not isinstance(have, (int, float)) or abs(float(have) - want) > 1e-9:
+        if not isinstance(have, (int, float)) or isinstance(have, bool) or not have > 0:
+            out[key] = (have, want)
+        elif key == "comm_range" and have < want:
+            continue  # learned for a shorter range: the tables are shown only the robots within it
+        elif abs(float(have) - want) > 1e-9:
             out[key] = (have, want)
     return out
 
@@ -237,7 +243,10 @@ def load_tables(
         raise TableParamsError(f"{p}: learned for {key}={have!r}, runtime has {key}={want!r}")
     scores = np.frombuffer(payload, dtype=np.uint8, count=n_scores).reshape(N_SITUATIONS, enc.N_BEHAVIOURS)
     visited = np.unpackbits(np.frombuffer(payload, dtype=np.uint8, offset=n_scores), count=N_SITUATIONS).astype(bool)
-    return ScoreTables(scores.copy(), visited, layout, float(hysteresis))
+    learned = header.get("physical", {}).get("comm_range", 0.0)
+    if isinstance(learned, bool) or not isinstance(learned, int | float) or not learned > 0:
+        learned = 0.0  # the comm_range check refused such a file unless told not to check it
+    return ScoreTables(scores.copy(), visited, layout, float(hysteresis), float(learned))
 
 
 def learned_behind(header: dict[str, Any]) -> frozenset[str]:

@@ -110,7 +110,8 @@ class BatchPolicy:
     with probability ``epsilon`` picks a behaviour uniformly instead.  ``rules``: the
     deployment rules behind the tables (default: none, the trainer's pass).  ``layout``: the
     tables' layout, which says how the callers encode the objects; ``goal_hysteresis``: the
-    tables' (degrees), by which the callers hold the goal sectors.
+    tables' (degrees), by which the callers hold the goal sectors; ``learned_range``: the ring range
+    the tables were learned for (m, 0: any), beyond which the callers hide robots from them.
     """
 
     def __init__(
@@ -124,6 +125,7 @@ class BatchPolicy:
         compiled: bool = True,
         layout: str = enc.TABLE1,
         goal_hysteresis: float = 0.0,
+        learned_range: float = 0.0,
     ) -> None:
         if layout not in enc.LAYOUTS:
             raise ValueError(f"unknown table layout {layout!r} (known: {', '.join(enc.LAYOUTS)})")
@@ -133,6 +135,9 @@ class BatchPolicy:
         #: the tables' goal hysteresis (degrees): the callers hold each robot's goal sector
         #: (:class:`locirl_hw.observation.HeldGoal`) when it is not 0
         self.goal_hysteresis = goal_hysteresis
+        #: the ring range the tables were learned for (``ScoreTables.learned_range``): on a ring
+        #: that reaches farther the callers hide the robots the ranging places beyond it
+        self.learned_range = learned_range
         #: robots that have not stalled go through the compiled pass
         #: (:mod:`locirl_hw.tables.policy_kernels`; the same results, tested); False: numpy only
         self.compiled = compiled
@@ -159,6 +164,7 @@ class BatchPolicy:
             rules=rules or DeploymentRules(),
             layout=q.layout,
             goal_hysteresis=q.goal_hysteresis,
+            learned_range=q.learned_range,
         )
 
     def _draw_moving(self, rows: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -72,6 +72,12 @@ def initial_scores() -> np.ndarray:
     return (INITIAL_SCORE * (s + 1)).astype(np.float32)
 
 
+def hides_beyond(learned_range: float, comm_range: float) -> bool:
+    """Tables learned for a ring range of ``learned_range`` (0: any) on a ring of ``comm_range``
+    are shown only the robots within their own range."""
+    return 0.0 < learned_range < comm_range - 1e-9
+
+
 @dataclass
 class ScoreTables:
     """All scores and visited flags; float32 while training, uint8 when deployed."""
@@ -83,6 +89,10 @@ class ScoreTables:
     #: degrees beyond a sector boundary the goal's bearing must go before layer 1's goal sector
     #: changes (:class:`locirl_hw.observation.HeldGoal`; 0: none, the paper's sectors)
     goal_hysteresis: float = 0.0
+    #: the ring range (m) the tables were learned for (the file's ``comm_range``; 0: any).  On a
+    #: ring that reaches farther, the robots the ranging places beyond it are hidden from the
+    #: tables (:func:`locirl_hw.controllers.ranging.beyond_reach`); the rules still see them
+    learned_range: float = 0.0
 
     @classmethod
     def fresh(cls, layout: str = enc.TABLE1, goal_hysteresis: float = 0.0) -> ScoreTables:
@@ -91,8 +101,8 @@ class ScoreTables:
         return cls(scores, np.zeros(N_SITUATIONS, dtype=bool), layout, goal_hysteresis)
 
     def with_arrays(self, scores: np.ndarray, visited: np.ndarray) -> ScoreTables:
-        """Other scores and visited flags with this table's encoding (layout, goal hysteresis)."""
-        return ScoreTables(scores, visited, self.layout, self.goal_hysteresis)
+        """Other scores and visited flags with this table's encoding (layout, goal hysteresis, learned range)."""
+        return ScoreTables(scores, visited, self.layout, self.goal_hysteresis, self.learned_range)
 
     def layer(self, name: str) -> np.ndarray:
         """The rows of one layer (a view)."""
