@@ -20,6 +20,7 @@ from locirl_hw.pipeline.config import DeploymentRules
 from locirl_hw.tables.policy import BatchPolicy
 from locirl_hw.tables.scores import ScoreTables
 
+from .metrics import robot_efficiency
 from .rollout import RowsSeen, greedy_rollout
 from .runner import load_scenario_into
 from .scenario import Scenario
@@ -30,7 +31,7 @@ from .world import World
 class BatchOutcome:
     """One scenario's outcome: ``success`` (every robot reached its goal before
     ``duration``), contact events, least gap (m); ``clean`` is success without any contact;
-    the decisions taken with a reception and those of them the rules changed."""
+    the decisions taken with a reception and those of them the rules changed; efficiency."""
 
     scenario: str
     success: bool
@@ -40,6 +41,8 @@ class BatchOutcome:
     min_separation: float
     received_decisions: int = 0
     overridden_decisions: int = 0
+    #: SPEC's efficiency (the mean over robots of straight-line time at full speed / arrival time)
+    efficiency: float = 0.0
 
     @property
     def clean(self) -> bool:
@@ -82,8 +85,9 @@ def run_batched(
     # every world runs to its own scenario's duration (a finished world just stands)
     limit = np.array([int(math.ceil(s.duration / s.params.cycle - 1e-9)) for s in scenarios])
     per_world = np.zeros((n, 2), dtype=np.int64)
+    arrival = np.full((n, n_rob), np.nan)
     collisions, gap = greedy_rollout(
-        world, policy, limit, np.random.default_rng(seed), overrides=per_world, rows_seen=rows_seen
+        world, policy, limit, np.random.default_rng(seed), overrides=per_world, rows_seen=rows_seen, arrival=arrival
     )
     if overrides is not None:
         overrides += per_world.sum(axis=0)
@@ -98,6 +102,14 @@ def run_batched(
             float(gap[w]),
             int(per_world[w, 0]),
             int(per_world[w, 1]),
+            float(
+                np.mean(
+                    [
+                        robot_efficiency(r.start, r.goal, None if np.isnan(t) else float(t), s.params)
+                        for r, t in zip(s.robots, arrival[w])
+                    ]
+                )
+            ),
         )
         for w, s in enumerate(scenarios)
     ]
@@ -105,7 +117,7 @@ def run_batched(
 
 def summarise(outcomes: list[BatchOutcome]) -> dict:
     """Success rate (every robot arrived before the duration), share of clean successes, collision
-    events and instances with any."""
+    events and instances with any, mean efficiency."""
     n = max(len(outcomes), 1)
     return {
         "scenarios": len(outcomes),
@@ -113,4 +125,5 @@ def summarise(outcomes: list[BatchOutcome]) -> dict:
         "clean_rate": sum(o.clean for o in outcomes) / n,
         "collisions": sum(o.collisions for o in outcomes),
         "instances_with_collisions": sum(o.collisions > 0 for o in outcomes),
+        "efficiency": sum(o.efficiency for o in outcomes) / n,
     }

@@ -11,7 +11,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from locirl_hw.params import PhysicalParams
+
 from .scenario import Scenario
+
+
+def robot_efficiency(
+    start: tuple[float, float], goal: tuple[float, float], arrival: float | None, params: PhysicalParams
+) -> float:
+    """SPEC's efficiency of one robot: the straight-line time at full speed over its arrival
+    time (s; None: it never arrived, 0)."""
+    if arrival is None or not arrival > 0:
+        return 0.0
+    # the robot has arrived once within goal_tolerance: the ideal path is that much shorter
+    straight = max(math.dist(start, goal) - params.goal_tolerance, 0.0) / params.max_speed
+    return min(1.0, straight / arrival)
 
 
 @dataclass
@@ -64,13 +78,7 @@ class RunMetrics:
     def summary(self, wall_time: float) -> dict:
         """The summary object of a run (``locirl sim --json``, ``summary.json``)."""
         sc = self.scenario
-        vmax = sc.params.max_speed
-        eff = []
-        for r in sc.robots:
-            t = self.reach_time.get(r.id)
-            # the robot has arrived once within goal_tolerance: the ideal path is that much shorter
-            straight = max(math.dist(r.start, r.goal) - sc.params.goal_tolerance, 0.0) / vmax
-            eff.append(0.0 if t is None or t <= 0 else min(1.0, straight / t))
+        eff = [robot_efficiency(r.start, r.goal, self.reach_time.get(r.id), sc.params) for r in sc.robots]
         times = list(self.reach_time.values())
         return {
             "scenario": sc.name,

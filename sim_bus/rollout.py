@@ -188,6 +188,7 @@ def greedy_rollout(
     static: np.ndarray | None = None,
     overrides: np.ndarray | None = None,
     rows_seen: RowsSeen | None = None,
+    arrival: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Step every world of a batch with ``policy`` for up to ``cycles[w]`` control cycles.
 
@@ -198,7 +199,8 @@ def greedy_rollout(
     per world (robot pairs and static) and the least robot gap per world (m); ``static`` (W,),
     if given, accumulates the static ones alone; ``overrides`` (W, 2), if given, per world the decisions
     taken with a reception and those of them whose behaviour the rules changed; ``rows_seen``, if
-    given, records the rows each world looked up.
+    given, records the rows each world looked up; ``arrival`` (W, R), if given, gets each robot's
+    arrival time (s, the world's clock; left as it was for robots that do not arrive).
     """
     rules = policy.rules
     ranging, wall_follow = rules.ranging, rules.wall_follow
@@ -268,6 +270,8 @@ def greedy_rollout(
             assert fwd.follow is not None  # the wall-following stage ran (rules.wall_follow) and set it
             follow.assign(rows, fwd.follow)
         res = world.step(behaviour)
+        if arrival is not None:
+            arrival[:] = np.where(res.reached_now & running[:, None], world.time[:, None], arrival)
         with_statics = res.new_static_contacts.sum(axis=1)
         events = np.triu(res.new_robot_contacts, 1).sum(axis=(1, 2)) + with_statics
         collisions += np.where(running, events, 0)

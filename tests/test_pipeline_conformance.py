@@ -242,3 +242,4 @@ def test_the_batched_rollout_and_the_runtime_give_the_same_runs(layout, hysteres
                 s, lambda spec, rules=rules: LayeredController(tables, seed=0, rules=rules), "layered", record=False
             ).summary
             assert (b.success, b.reached, b.collisions) == (d["success"], d["reached"], d["collisions"]), s.name
+            assert b.efficiency == pytest.approx(d["efficiency"], abs=1e-12), s.name
