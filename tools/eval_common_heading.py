@@ -72,14 +72,33 @@ def cell(tables, groups: list[list[Scenario]], rules: DeploymentRules) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("tables", nargs="+")
+    add_set_options(ap)
+    args = ap.parse_args()
+    sets = held_out_sets(args)
+    print("Each cell: success / instances with a contact / overrides (batched, greedy, behind the rules).")
+    print()
+    print("| tables | set | " + " | ".join(SETTINGS) + " |")
+    print("|---|---|" + "---|" * len(SETTINGS))
+    for path in args.tables:
+        tables = load_tables(path)
+        for name, groups in sets.items():
+            cells = [cell(tables, groups, rules) for rules in SETTINGS.values()]
+            print(f"| {path} | {name} | " + " | ".join(cells) + " |", flush=True)
+
+
+def add_set_options(ap: argparse.ArgumentParser) -> None:
+    """The options of :func:`held_out_sets`."""
     ap.add_argument("--count", type=int, default=500, help="random six-robot instances of the family")
     ap.add_argument("--seed0", type=int, default=300_000)
     ap.add_argument("--seed1", type=int, default=600_000, help="first seed of the search's kinds of scenario")
     ap.add_argument("--seed2", type=int, default=700_000, help="first seed of the instances with orientations")
     ap.add_argument("--oriented", type=int, default=200, help="instances of each orientation setting")
-    args = ap.parse_args()
+
+
+def held_out_sets(args: argparse.Namespace) -> dict[str, list[list[Scenario]]]:
+    """The sets, by name, each as groups of one robot count (see the module's docstring)."""
     kinds = training_scenarios(args.seed1, 300)
-    sets = {
+    return {
         f"random6, seeds {args.seed0}-{args.seed0 + args.count - 1}": [
             [random_instance(s) for s in range(args.seed0, args.seed0 + args.count)]
         ],
@@ -90,15 +109,6 @@ def main() -> None:
         f"random6, one common orientation, seeds from {args.seed2}": [oriented(args.seed2, args.oriented, False)],
         f"random6, each its own orientation, seeds from {args.seed2}": [oriented(args.seed2, args.oriented, True)],
     }
-    print("Each cell: success / instances with a contact / overrides (batched, greedy, behind the rules).")
-    print()
-    print("| tables | set | " + " | ".join(SETTINGS) + " |")
-    print("|---|---|" + "---|" * len(SETTINGS))
-    for path in args.tables:
-        tables = load_tables(path)
-        for name, groups in sets.items():
-            cells = [cell(tables, groups, rules) for rules in SETTINGS.values()]
-            print(f"| {path} | {name} | " + " | ".join(cells) + " |", flush=True)
 
 
 if __name__ == "__main__":

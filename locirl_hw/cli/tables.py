@@ -57,6 +57,8 @@ def format_table1(info: dict[str, Any]) -> str:
         f"format version {h.get('format_version')}, layout {header_layout(h)}, "
         f"goal hysteresis {h.get('goal_hysteresis', 0)} deg, created {h.get('created')}, "
         f"seed {h.get('seed')}, steps per layer {h.get('steps_per_layer')}",
+        f"learned for a ring range (comm_range) of {h.get('physical', {}).get('comm_range')} m: on a ring that "
+        "reaches farther the tables are shown only the robots the ranging places within it",
         f"visited situations: {info['visited']:,} of {total_sit:,}; deployed in memory: "
         f"{info['bytes_in_memory']:,} bytes (a byte per score, a bit per situation)",
         f"sha256 {h.get('sha256')}",
