@@ -205,3 +205,11 @@ def test_the_shipped_standing_range_tables_are_the_trained_ones_after_the_row_se
     assert set(changed.tolist()) == set(last) and len(last) > 0
     assert np.array_equal(trained.visited, searched.visited)
     assert all(np.argmax(searched.scores[row]) == new for row, new in last.items())
+
+
+def test_the_near_range_file_is_standing_range_learned_for_a_shorter_ring():
+    from locirl_hw.tables.scores import hides_beyond
+
+    near = load_tables(Path(__file__).resolve().parent.parent / "tables" / "near_range.lcrt")
+    assert near.layout == enc.STANDING_RANGE and near.goal_hysteresis == 20.0
+    assert near.learned_range == 0.8 and hides_beyond(near.learned_range, PhysicalParams().comm_range)
