@@ -58,15 +58,18 @@ def oriented(seed0: int, count: int, each: bool) -> list[Scenario]:
     return out
 
 
-def cell(tables, groups: list[list[Scenario]], rules: DeploymentRules) -> str:
-    """'success % / instances with a contact / overrides %' over ``groups`` (one robot count each)."""
-    ov = np.zeros(2, dtype=np.int64)
-    outs = [o for g in groups for o in run_batched(tables, g, rules, overrides=ov)]
+def cell(tables, groups: list[list[Scenario]], rules: DeploymentRules, efficiency: bool = False) -> str:
+    """'success % / instances with a contact / overrides %' over ``groups`` (one robot count
+    each), and ' / ' the mean efficiency if ``efficiency``."""
+    outs = [o for g in groups for o in run_batched(tables, g, rules)]
     n = len(outs)
-    return (
+    received = sum(o.received_decisions for o in outs)
+    overridden = sum(o.overridden_decisions for o in outs)
+    text = (
         f"{100 * sum(o.success for o in outs) / n:.1f} % / {sum(o.collisions > 0 for o in outs)} / "
-        f"{100 * ov[1] / max(ov[0], 1):.1f} %"
+        f"{100 * overridden / max(received, 1):.1f} %"
     )
+    return text + (f" / {np.mean([o.efficiency for o in outs]):.3f}" if efficiency else "")
 
 
 def main() -> None:

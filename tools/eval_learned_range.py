@@ -20,36 +20,20 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
-from eval_common_heading import add_set_options, held_out_sets  # noqa: E402
+from eval_common_heading import add_set_options, cell, held_out_sets  # noqa: E402
 
 from locirl_hw.pipeline import DeploymentRules  # noqa: E402
 from locirl_hw.tables.format import load_tables  # noqa: E402
-from sim_bus.batch_eval import run_batched  # noqa: E402
-from sim_bus.scenario import Scenario  # noqa: E402
 
 SETTINGS = {
     "tables alone": DeploymentRules.tables_only(),
     "default rules": DeploymentRules(),
     "common_heading, no sidestep": DeploymentRules(common_heading=True, sidestep=False),
 }
-
-
-def cell(tables, groups: list[list[Scenario]], rules: DeploymentRules) -> str:
-    """'success % / instances with a contact / overrides % / efficiency' over ``groups``."""
-    outs = [o for g in groups for o in run_batched(tables, g, rules)]
-    n = len(outs)
-    received = sum(o.received_decisions for o in outs)
-    overridden = sum(o.overridden_decisions for o in outs)
-    return (
-        f"{100 * sum(o.success for o in outs) / n:.1f} % / {sum(o.collisions > 0 for o in outs)} / "
-        f"{100 * overridden / max(received, 1):.1f} % / {np.mean([o.efficiency for o in outs]):.3f}"
-    )
 
 
 def main() -> None:
@@ -69,7 +53,7 @@ def main() -> None:
     for path in args.tables:
         tables = load_tables(path)
         for name, groups in sets.items():
-            cells = [cell(tables, groups, rules) for rules in SETTINGS.values()]
+            cells = [cell(tables, groups, rules, efficiency=True) for rules in SETTINGS.values()]
             print(f"| {path} | {tables.learned_range:g} m | {name} | " + " | ".join(cells) + " |", flush=True)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
 

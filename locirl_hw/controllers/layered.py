@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .. import encoding as enc
-from ..observation import Observation, Reception, sensor_objects
+from ..observation import ChannelReport, Observation, Reception, sensor_objects
 from ..params import PhysicalParams
 from ..pipeline.config import DeploymentRules
 from ..pipeline.stages import SHIELD_STAGES, SIDESTEP_STAGE, active_stages, changed_by, span, walk_one
@@ -398,6 +398,15 @@ class LayeredController:
             ),
         )
 
+    def _ranged(self, obs: Observation, robots: list[tuple[int, ChannelReport]]) -> tuple[np.ndarray, np.ndarray]:
+        """The ranging brought up to date, and its inputs for the robots received on some
+        channels: (1, 8) sender slot per channel (-1: none) and (1, 2) own position, goal frame."""
+        self.settle()
+        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
+        for k, r in robots:
+            sender[0, k] = self._slots[r.sender_id]
+        return sender, own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+
     def _with_ranges(self, obs: Observation, objs: list[int]) -> list[int]:
         """Layout ``standing-range``: the object codes with each standing robot's code (its coarse
         range, and whether the way to the goal passes it:
@@ -406,11 +415,7 @@ class LayeredController:
         standing = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT and r.speed == 0]
         if not standing:
             return objs
-        self.settle()
-        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
-        for k, r in standing:
-            sender[0, k] = self._slots[r.sender_id]
-        pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+        sender, pos = self._ranged(obs, standing)
         rows = np.zeros(1, dtype=np.int64)
         ranges = standing_ranges(self._ranging, rows, pos, sender, np.zeros_like(sender), self.physical)[0].tolist()
         out = list(objs)
@@ -425,11 +430,7 @@ class LayeredController:
         robots = [(k, r) for k, r in enumerate(obs.channels) if r.kind == Reception.ROBOT]
         if not robots:
             return objs
-        self.settle()
-        sender = np.full((1, enc.N_DIRECTIONS), -1, dtype=np.int64)
-        for k, r in robots:
-            sender[0, k] = self._slots[r.sender_id]
-        pos = own_position(np.array([obs.goal_bearing]), np.array([obs.goal_distance]))
+        sender, pos = self._ranged(obs, robots)
         far = beyond_reach(self._ranging, np.zeros(1, dtype=np.int64), pos, sender, self.learned_range)[0]
         out = list(objs)
         for k, _ in robots:
