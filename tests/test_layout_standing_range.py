@@ -85,7 +85,8 @@ def test_an_unranged_standing_robot_has_range_zero_and_moving_robots_keep_their_
 
 def test_the_layout_changes_decisions_only_beside_standing_robots():
     """The same scores read as Table 1 and as standing-range, fed the same observations: the
-    decisions differ only where a standing robot is received."""
+    decisions differ first where a standing robot is received (after that, a pair's internal
+    states, its draws and counts, may differ, so a pair is compared up to its first difference)."""
     from sim_bus.families import random_instance
     from sim_bus.runner import world_from_scenario
 
@@ -99,6 +100,7 @@ def test_the_layout_changes_decisions_only_beside_standing_robots():
             for c in (a, b):
                 c.configure(scen.params)
         behaviour = np.zeros((1, len(scen.robots)), dtype=np.int64)
+        alike = [True] * len(pairs)
         for _ in range(150):
             sensing = world.sense()
             for i, (a, b) in enumerate(pairs):
@@ -109,8 +111,9 @@ def test_the_layout_changes_decisions_only_beside_standing_robots():
                 da, db = a.decide(obs), b.decide(obs)
                 standing = any(r.kind == 2 and r.speed == 0 for r in obs.channels)
                 differ["standing_cycles"] += standing
-                if da.behaviour != db.behaviour:
+                if alike[i] and da.behaviour != db.behaviour:
                     differ["standing" if standing else "other"] += 1
+                    alike[i] = False
                 behaviour[0, i] = da.behaviour
             world.step(behaviour)
     assert differ["other"] == 0

@@ -519,3 +519,20 @@ def test_a_robot_is_beyond_a_shorter_reach_only_while_every_candidate_of_its_tra
     assert not rg.beyond_reach(untracked.state, untracked.rows, untracked.pos, untracked.sender, reach).any()
     tracked = _moving_view((1.1, 0.0), (0.0, 0.0))
     assert rg.beyond_reach(tracked.state, tracked.rows, tracked.pos, tracked.sender, reach).any()
+
+
+def test_a_standing_robot_that_comes_back_moving_after_going_unseen_is_ranged_again():
+    def after(back_speed):
+        state = rg.RangingState.empty(1, 1)
+        _update(state, (0.0, 0.0))
+        _update(state, (0.06, 0.0), sender_slot=0, speed=0, channel=0)  # just came within range
+        ranged = _spread(state, 0, (0.06, 0.0))
+        _update(state, (0.12, 0.0))  # hidden for a cycle: a standing robot's track is kept
+        _update(state, (0.18, 0.0), sender_slot=0, speed=back_speed, channel=0, direction=4)
+        return ranged, _spread(state, 0, (0.18, 0.0))
+
+    ranged, still_standing = after(0)
+    assert ranged < 0.1 and still_standing < 0.1
+    # it may have moved in the cycle it went unseen: the whole sector again
+    _, came_back_moving = after(3)
+    assert came_back_moving > 0.5

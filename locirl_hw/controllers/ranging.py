@@ -206,6 +206,9 @@ def update(
         velocity[f, 0] = step * np.cos(ang)
         velocity[f, 1] = step * np.sin(ang)
         old = tracked[f]
+        # a standing sender kept while hidden that comes back moving may have moved in any of
+        # the cycles it went unseen: its track starts again
+        old &= ~((state.unseen.reshape(-1)[f] > 0) & (speed[b_i, k_i] > 0))
         if old.any():
             fo = f[old]
             moved_cand = cand[fo] + velocity[fo][:, None, :]
