@@ -17,8 +17,9 @@ PHYS = PhysicalParams()
 FULL_AHEAD = enc.behaviour_index(0, 3)
 
 
-def _track_past(standing_at, steps=30):
-    """Robot 0 drives along +x at full speed past robot 1 standing at ``standing_at``."""
+def _drive_past(standing_at, steps=30):
+    """Robot 0 drives along +x at full speed past robot 1 standing at ``standing_at``: each
+    cycle's (world, robot 0's view, the ranging state) before the step."""
     world = World(PHYS, 1, 2, seed=0)
     world.pos[0, 0] = (0.0, 0.0)
     world.goal[0, 0] = (5.0, 0.0)
@@ -27,10 +28,16 @@ def _track_past(standing_at, steps=30):
     world.reset_contacts(np.ones(1, bool))
     state = rg.RangingState.empty(2, 2)
     deciding = np.array([[True, False]])
-    out = []
     for _ in range(steps):
         sensing = world.sense()
-        view = ring_view(world, sensing, np.nonzero(deciding), state, deciding)
+        yield world, ring_view(world, sensing, np.nonzero(deciding), state, deciding), state
+        world.step(np.array([[FULL_AHEAD, enc.STOP]]))
+
+
+def _track_past(standing_at, steps=30):
+    """(distance, the track's error, blocked) each cycle robot 1 is tracked (:func:`_drive_past`)."""
+    out = []
+    for world, view, state in _drive_past(standing_at, steps):
         if state.tracked[0, 1]:
             cand = state.cand[0, 1][state.valid[0, 1]]
             truth = world.pos[0, 1] - world.goal[0, 0]
@@ -38,7 +45,6 @@ def _track_past(standing_at, steps=30):
             hazard = bool(rg.standing_hazard(view, np.array([0]), np.array([3]), strict=False)[0])
             dist = float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0])))
             out.append((dist, error, hazard))
-        world.step(np.array([[FULL_AHEAD, enc.STOP]]))
     return out
 
 
@@ -495,20 +501,11 @@ def test_only_a_fleet_of_one_heading_judges_moving_robots_by_their_tracks():
 
 def test_a_robot_is_beyond_a_shorter_reach_only_while_every_candidate_of_its_track_is():
     reach = 0.8
-    world = World(PHYS, 1, 2, seed=0)
-    world.pos[0, 0], world.goal[0, 0] = (0.0, 0.0), (5.0, 0.0)
-    world.pos[0, 1], world.goal[0, 1] = (2.0, 0.35), (9.0, 9.0)
-    world.reset_contacts(np.ones(1, bool))
-    state = rg.RangingState.empty(2, 2)
-    deciding = np.array([[True, False]])
     seen = []
-    for _ in range(30):
-        sensing = world.sense()
-        view = ring_view(world, sensing, np.nonzero(deciding), state, deciding)
+    for world, view, _ in _drive_past((2.0, 0.35)):
         if (view.sender[0] >= 0).any():
             far = rg.beyond_reach(view.state, view.rows, view.pos, view.sender, reach)[0]
             seen.append((float(np.hypot(*(world.pos[0, 1] - world.pos[0, 0]))), bool(far.any())))
-        world.step(np.array([[FULL_AHEAD, enc.STOP]]))
     assert seen and seen[0][0] > reach + 0.3
     # ranged from the moment it came into range: hidden while it is beyond the reach (give or
     # take the grid's spacing), shown from then on

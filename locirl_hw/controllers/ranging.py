@@ -335,6 +335,18 @@ class RingView:
         )
 
 
+def _tracks_seen(
+    state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, r_i: np.ndarray, k_i: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """For robots ``r_i`` (at ``rows`` of ``state``, own positions ``pos``) and the senders on
+    their channels ``k_i`` (``sender`` slots): the tracks' indices (b, j), their candidates and
+    validity, and the candidates' distances from the robots."""
+    b, j = rows[r_i], sender[r_i, k_i]
+    cand, valid = state.cand[b, j], state.valid[b, j]
+    rel = cand - pos[r_i][:, None, :]
+    return b, j, cand, valid, np.hypot(rel[..., 0], rel[..., 1])
+
+
 def standing_ranges(
     state: RangingState, rows: np.ndarray, pos: np.ndarray, sender: np.ndarray, speed: np.ndarray, phys: PhysicalParams
 ) -> np.ndarray:
@@ -352,11 +364,8 @@ def standing_ranges(
     r_i, k_i = np.nonzero((sender >= 0) & (speed == 0))
     if r_i.size == 0:
         return out
-    b, j = rows[r_i], sender[r_i, k_i]
-    cand, valid = state.cand[b, j], state.valid[b, j]
+    b, j, cand, valid, dist = _tracks_seen(state, rows, pos, sender, r_i, k_i)
     here = pos[r_i]
-    rel = cand - here[:, None, :]
-    dist = np.hypot(rel[..., 0], rel[..., 1])
     spread = range_spread(cand, valid, here, dist)
     known = state.tracked[b, j] & valid.any(axis=1)
     ranged = known & (spread <= RANGED_SPREAD)
@@ -380,10 +389,8 @@ def beyond_reach(
     r_i, k_i = np.nonzero(sender >= 0)
     if r_i.size == 0:
         return out
-    b, j = rows[r_i], sender[r_i, k_i]
-    cand, valid = state.cand[b, j], state.valid[b, j]
-    rel = cand - pos[r_i][:, None, :]
-    nearest = np.where(valid, np.hypot(rel[..., 0], rel[..., 1]), np.inf).min(axis=1)
+    b, j, _, valid, dist = _tracks_seen(state, rows, pos, sender, r_i, k_i)
+    nearest = np.where(valid, dist, np.inf).min(axis=1)
     out[r_i, k_i] = state.tracked[b, j] & valid.any(axis=1) & (nearest > reach)
     return out
 
@@ -400,14 +407,11 @@ def _sweep(
     """For deciding robots ``r_i`` and the senders on their channels ``k_i``: the senders' track
     indices (b, j), the robots' moves over ``LOOKAHEAD`` cycles (M, 2) in direction ``move_dir``
     at ``speed`` (by robot), the tracks' candidates and validity, and the candidates' distances."""
-    st = view.state
-    b, j = view.rows[r_i], view.sender[r_i, k_i]
+    b, j, cand, valid, dist = _tracks_seen(view.state, view.rows, view.pos, view.sender, r_i, k_i)
     length = _SPEED_MPS[speed[r_i]] * view.phys.cycle * LOOKAHEAD
     ang = move_dir[r_i] * enc.SECTOR
     ab = np.stack([length * np.cos(ang), length * np.sin(ang)], axis=1)
-    cand, valid = st.cand[b, j], st.valid[b, j]
-    rel = cand - view.pos[r_i][:, None, :]
-    return b, j, ab, cand, valid, np.hypot(rel[..., 0], rel[..., 1])
+    return b, j, ab, cand, valid, dist
 
 
 def moving_hazard(view: RingView, offset: np.ndarray, speed: np.ndarray) -> np.ndarray:
