@@ -24,6 +24,11 @@ later, and then the whole training stream.  So:
 * sums run in numpy's order (slab by slab over a non-contiguous axis; numpy's
   pairwise blocks over a contiguous one, :func:`_pairwise8`);
 * numba compiles without ``fastmath``, so LLVM contracts nothing else into FMAs.
+* a distance that no threshold and no minimum can need is not computed: the motion takes a
+  robot pair's distances only at its nearest trajectory point (unless some pair can come within
+  touching distance), and a static object's clearances only if it can be the nearest or be
+  touched along the trajectory; each decided from squared distances or the distance travelled,
+  with margins far above rounding.
 
 The equality is tested (``tests/test_compiled_world.py``) on random batches with
 walls, discs, contacts, arrivals, inactive and silent robots, and on whole
@@ -584,50 +589,58 @@ def exp_matches_numpy(n: int = 1 << 16, seed: int = 0) -> bool:
 
 
 @njit(cache=True, inline="always")
-def _clearances(zr, zi, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w, out):
-    """Distances from one centre to every wall and disc edge (+ the 0/inf mask), into ``out``."""
-    for n in range(NW):
-        if add[i, n, w] != 0.0:  # inf (masked or robot inactive): a finite distance + inf
-            out[n] = add[i, n, w]
-            continue
-        ar = wall_a[n, w].real - zr
-        ai = wall_a[n, w].imag - zi
-        abr, abi = wall_ab[n, w].real, wall_ab[n, w].imag
-        t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[n, w]
+def _clearance(zr, zi, s, NW, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w):
+    """Distance from one centre to static object ``s`` (walls first, then discs) plus its 0/inf mask."""
+    if add[i, s, w] != 0.0:  # inf (masked or robot inactive): a finite distance + inf
+        return add[i, s, w]
+    if s < NW:
+        ar = wall_a[s, w].real - zr
+        ai = wall_a[s, w].imag - zi
+        abr, abi = wall_ab[s, w].real, wall_ab[s, w].imag
+        t = cmul_re(ar, ai, abr, -abi) * -wall_inv_l2[s, w]
         t = _npmin(_npmax(t, 0.0), 1.0)
-        out[n] = cabs(t * abr + ar, t * abi + ai) + add[i, n, w]
-    for o in range(NO):
-        if add[i, NW + o, w] != 0.0:
-            out[NW + o] = add[i, NW + o, w]
-            continue
-        c = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi)
-        c -= obst_radius[o, w]
-        out[NW + o] = c + add[i, NW + o, w]
+        return cabs(t * abr + ar, t * abi + ai) + add[i, s, w]
+    o = s - NW
+    c = cabs(obst_z[o, w].real - zr, obst_z[o, w].imag - zi)
+    c -= obst_radius[o, w]
+    return c + add[i, s, w]
 
 
 @njit(cache=True, inline="always")
-def _robot_clearances(zs, i, still, S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, w, c):
-    """Clearances of robot ``i`` at every point of its trajectory into ``c`` (S+1, R, NS)."""
-    for n in range(S + 1):
-        if n > 0 and still:
-            for s in range(NW + NO):
+def _robot_clearances(zs, i, still, S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, w, radius, c):
+    """Clearances of robot ``i`` at every point of its trajectory into ``c`` (S+1, R, NS).
+
+    At the later points only the objects that can matter are measured, the others are inf: a
+    clearance changes by at most the distance travelled, so an object farther at the start than
+    the nearest one by more than twice that, and than the robot's radius by more than that, can
+    neither be the nearest nor be touched on the way (with a margin far above rounding)."""
+    NS = NW + NO
+    for s in range(NS):
+        c[0, i, s] = _clearance(
+            zs[0, i].real, zs[0, i].imag, s, NW, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w
+        )
+    if still:
+        for n in range(1, S + 1):
+            for s in range(NS):
                 c[n, i, s] = c[0, i, s]
-        else:
-            _clearances(
-                zs[n, i].real,
-                zs[n, i].imag,
-                NW,
-                NO,
-                wall_a,
-                wall_ab,
-                wall_inv_l2,
-                obst_z,
-                obst_radius,
-                add,
-                i,
-                w,
-                c[n, i],
-            )
+        return
+    near = c[0, i, 0]
+    for s in range(1, NS):
+        near = _npmin(near, c[0, i, s])
+    travel = 0.0
+    for n in range(1, S + 1):
+        travel = max(travel, cabs(zs[n, i].real - zs[0, i].real, zs[n, i].imag - zs[0, i].imag))
+    travel = travel * (1.0 + 1e-9)
+    reach = max(near + 2.0 * travel, radius + travel) + 1e-9
+    for s in range(NS):
+        measure = not c[0, i, s] > reach
+        for n in range(1, S + 1):
+            if measure:
+                c[n, i, s] = _clearance(
+                    zs[n, i].real, zs[n, i].imag, s, NW, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, add, i, w
+                )
+            else:
+                c[n, i, s] = _INF
 
 
 @njit(cache=True, inline="always")
@@ -814,7 +827,7 @@ def _integrate_world(
     if NS:
         for i in range(R):
             _robot_clearances(
-                zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, static_add, w, c
+                zs, i, still[i], S, NW, NO, wall_a, wall_ab, wall_inv_l2, obst_z, obst_radius, static_add, w, radius, c
             )
         blocked_any = False
         for i in range(R):
@@ -850,6 +863,7 @@ def _integrate_world(
                         obst_radius,
                         static_add,
                         w,
+                        radius,
                         c,
                     )
         for n in range(S + 1):
@@ -858,43 +872,49 @@ def _integrate_world(
                 for s in range(1, NS):
                     m = _npmin(m, c[n, i, s])
                 cm[n, i] = m
-    # robot pairs along the capped trajectories
-    for i in range(R):
-        for n in range(S + 1):
-            d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
-        for j in range(i + 1, R):
-            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
-                for n in range(S + 1):
-                    d[n, i, j] = d[n, j, i] = pair_add[i, j, w]
-                continue
-            for n in range(S + 1):
-                if n > 0 and still[i] and still[j]:
-                    d[n, i, j] = d[0, i, j]
-                    d[n, j, i] = d[0, j, i]
-                    continue
-                # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
-                dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
-                d[n, i, j] = dd + pair_add[i, j, w]
-                d[n, j, i] = dd + pair_add[j, i, w]
+    # robot pairs along the capped trajectories.  Unless some pair can come within 2r (a few
+    # cycles in a thousand), only each pair's nearest point needs its exact distance: the squared
+    # distances (no division, no root) tell which points can be within 2r and which can be the
+    # nearest, with a margin far above rounding.  Otherwise every distance is taken.
     s0 = -1
-    for s in range(S):
-        for i in range(R):
-            for j in range(R):
-                if d[s + 1, i, j] < _npmin(d[s, i, j], two_r):
-                    s0 = s
-                    break
-            if s0 >= 0:
-                break
-        if s0 >= 0:
-            break
+    touch = not fast_path
     for i in range(R):
-        for j in range(R):
-            m = d[0, i, j]
-            for n in range(1, S + 1):
-                m = _npmin(m, d[n, i, j])
-            dmin[i, j] = m
+        dmin[i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+        for j in range(i + 1, R):
+            if touch:
+                break
+            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
+                dmin[i, j] = dmin[j, i] = pair_add[i, j, w]
+                continue
+            last = 0 if still[i] and still[j] else S  # one point: the same distance throughout
+            qmin = _INF
+            for n in range(last + 1):
+                dx = zs[n, j].real - zs[n, i].real
+                dy = zs[n, j].imag - zs[n, i].imag
+                if not _beyond(dx, dy, two_r):
+                    touch = True
+                    break
+                q = dx * dx + dy * dy
+                qmin = q if q < qmin else qmin
+            if touch:
+                break
+            # a point whose squared distance exceeds the least by more than rounding is farther
+            lim = qmin * (1.0 + 1e-12) + 1e-300
+            m = _INF
+            for n in range(last + 1):
+                dx = zs[n, j].real - zs[n, i].real
+                dy = zs[n, j].imag - zs[n, i].imag
+                if dx * dx + dy * dy <= lim:
+                    m = _npmin(m, cabs(dx, dy) + pair_add[i, j, w])
+            dmin[i, j] = dmin[j, i] = m
+    if touch:
+        s0 = _pair_distances(zs, still, pair_add, w, S, two_r, d, dmin)
     att_p[:] = False
-    if fast_path and s0 < 0:
+    if not touch:  # free motion is the answer (fast path): d_end is taken where a contact needs it
+        att_s = sblock  # read only from here on, as is cap
+        cnt = cap
+        d_end = d[S]
+    elif fast_path and s0 < 0:
         att_s = sblock  # read only from here on, as are cap and d
         cnt = cap
         d_end = d[S]
@@ -912,6 +932,8 @@ def _integrate_world(
             t = att_p[i, j] or dmin[i, j] < two_r
             new_p[w, i, j] = t and not contact_pair[i, j, w]
             t = t or contact_pair[i, j, w]
+            if t and not touch:
+                d_end[i, j] = cabs(zs[S, j].real - zs[S, i].real, zs[S, j].imag - zs[S, i].imag) + pair_add[i, j, w]
             contact_pair[i, j, w] = t and d_end[i, j] < two_r + release
     g = dmin[0, 0]
     for i in range(R):
@@ -946,6 +968,49 @@ def _integrate_world(
             touch = touch or contact_pair[i, j, w]
         collided[w, i] = hit
         in_contact[w, i] = touch
+
+
+@njit(cache=True, inline="always")
+def _pair_distances(zs, still, pair_add, w, S, two_r, d, dmin):
+    """Every pair distance of world ``w`` at every trajectory point into ``d`` (S+1, R, R) and their
+    minimum over the points into ``dmin``; returns the first substep s at which some distance falls
+    below both 2r and its value at s (-1: none)."""
+    R = zs.shape[1]
+    for i in range(R):
+        for n in range(S + 1):
+            d[n, i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+        for j in range(i + 1, R):
+            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
+                for n in range(S + 1):
+                    d[n, i, j] = d[n, j, i] = pair_add[i, j, w]
+                continue
+            for n in range(S + 1):
+                if n > 0 and still[i] and still[j]:
+                    d[n, i, j] = d[0, i, j]
+                    d[n, j, i] = d[0, j, i]
+                    continue
+                # |z_j - z_i| = |z_i - z_j| bit for bit (negation is exact): computed once
+                dd = cabs(zs[n, j].real - zs[n, i].real, zs[n, j].imag - zs[n, i].imag)
+                d[n, i, j] = dd + pair_add[i, j, w]
+                d[n, j, i] = dd + pair_add[j, i, w]
+    s0 = -1
+    for s in range(S):
+        for i in range(R):
+            for j in range(R):
+                if d[s + 1, i, j] < _npmin(d[s, i, j], two_r):
+                    s0 = s
+                    break
+            if s0 >= 0:
+                break
+        if s0 >= 0:
+            break
+    for i in range(R):
+        for j in range(R):
+            m = d[0, i, j]
+            for n in range(1, S + 1):
+                m = _npmin(m, d[n, i, j])
+            dmin[i, j] = m
+    return s0
 
 
 @njit(cache=True)

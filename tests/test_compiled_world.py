@@ -433,3 +433,35 @@ def test_trainer_falls_back_to_numpy_where_the_kernels_differ(monkeypatch):
     monkeypatch.setattr(learn, "_kernels_match_numpy", lambda: True)
     assert learn.compiled_here(TrainConfig()) and not learn.compiled_here(TrainConfig(compiled=False))
     assert "compiled" not in TrainConfig().options()  # the speed, not the tables: not in the metadata
+
+
+def test_a_held_contact_releases_as_numpy():
+    """Two robots pushed into each other, then one backs off slowly: while their centres are within
+    ``2r + contact_release`` the contact is held, beyond it released.  The compiled motion takes
+    the end distance of a pair only where a held contact needs it: both must agree throughout."""
+    worlds = []
+    for cls in (ReferenceWorld, World):
+        w = cls(P, 3, 2, seed=0)
+        w.pos[:] = [[0.0, 0.0], [2 * P.robot_radius + 0.005, 0.0]]
+        w.goal[:] = [[-5.0, 0.0], [5.0, 0.0]]
+        w.motion_dir[:] = 0
+        w.heading[:] = 0.0
+        worlds.append(w)
+    a, b = worlds
+
+    def both(b0, b1):  # a behaviour's turn is relative to the robot's motion direction
+        return np.array([[enc.behaviour_index(*b0), enc.behaviour_index(*b1)]] * 3)
+
+    toward, push = both((0, 3), (4, 3)), both((0, 3), (0, 3))
+    turn_back, back_off = both((4, 1), (0, 0)), both((0, 1), (0, 0))
+    seen = []  # (gap at the cycle's end, contact held)
+    for beh in [toward, push, turn_back, back_off, back_off, back_off]:
+        ra, rb = a.step(beh), b.step(beh)
+        for f in STEP:
+            assert _same(getattr(ra, f), getattr(rb, f)), f
+        assert _same(a.pos, b.pos)
+        gap = float(np.hypot(*(b.pos[0, 1] - b.pos[0, 0]))) - 2 * P.robot_radius
+        seen.append((gap, bool(rb.in_contact[0, 0])))
+    assert seen[1][1]  # pushed into each other
+    assert any(g > 0 and held for g, held in seen[2:])  # apart, the contact held (release band)
+    assert not seen[-1][1]  # released
