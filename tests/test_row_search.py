@@ -130,6 +130,7 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     (search,) = header["trainer"]["row_searches"]
     assert search["payload_sha256"] == read_header(STANDING_RANGE)[0]["sha256"]
     assert search["rows"] == 2 and search["judge"] == "both" and search["clean"][2] == 12  # 6 runs alone, 6 behind
+    assert search["efficiency_weight"] == 0.0 and search["max_share"] == SearchConfig().max_share
     assert header["layout"] == enc.STANDING_RANGE and header["goal_hysteresis"] == 20.0
     assert "rows changed" in capsys.readouterr().out
     # a second search adds its record to the first's
@@ -140,11 +141,19 @@ def test_the_cli_writes_the_searched_tables_and_records_the_search(tmp_path, cap
     # bad input: one message, nothing written
     bad = tmp_path / "cut.lcrt"
     bad.write_bytes(STANDING_RANGE.read_bytes()[:1000])
-    for argv in (["--count", "0"], ["--passes", "0"], ["--rows", "-1"], ["--min-gain", "nan"]):
+    for argv in (
+        ["--count", "0"],
+        ["--passes", "0"],
+        ["--rows", "-1"],
+        ["--min-gain", "nan"],
+        ["--efficiency-weight", "-1"],
+        ["--max-share", "0"],
+    ):
         assert main([*args[:3], "--out", str(tmp_path / "x.lcrt"), *argv]) == 2
     assert main(["tables", "search", str(bad), "--out", str(tmp_path / "x.lcrt")]) == 2
     err = capsys.readouterr().err
     assert "--count, --alternatives and --passes must be >= 1" in err and "--min-gain must be a finite" in err
+    assert "efficiency_weight must be a finite number >= 0" in err and "max_share in (0, 1]" in err
     assert "truncated table file" in err
     assert not (tmp_path / "x.lcrt").exists()
 
@@ -162,3 +171,29 @@ def test_each_run_counts_its_overrides_and_the_value_can_charge_them():
     assert all(o.overridden_decisions == 0 for o in run_batched(tables, scens, ALONE))
     with pytest.raises(ValueError, match="override_cost"):
         SearchConfig(override_cost=-1.0)
+
+
+def test_with_an_efficiency_weight_the_search_makes_slow_clean_runs_brisker():
+    """Lone robots, and the layer-1 row of a goal straight ahead at full speed turned into a crawl:
+    every run still comes home cleanly, only slower.  Without an efficiency weight nothing failed
+    and the search leaves the tables alone; with it the row moves briskly again."""
+    t = load_tables(default_tables())
+    scens = [random_instance(s, n=1) for s in range(740, 752)]
+    row = goal_row(0, enc.N_SPEEDS - 1)
+    slow = with_choice(t, row, enc.behaviour_index(0, 1))
+    before = run_batched(slow, scens, ALONE)
+    assert all(o.clean for o in before)
+    assert np.mean([o.efficiency for o in before]) < np.mean([o.efficiency for o in run_batched(t, scens, ALONE)])
+    cfg = dict(rows=5, alternatives=2, first_row=0, max_share=1.0)
+    assert search_rows(slow, [scens], ALONE, SearchConfig(**cfg)).changes == []
+    res = search_rows(slow, [scens], ALONE, SearchConfig(**cfg, efficiency_weight=10.0))
+    assert row in [r for r, *_ in res.changes]
+    assert enc.behaviour_speed(int(np.argmax(res.tables.scores[row]))) > 1
+    after = run_batched(res.tables, scens, ALONE)
+    assert all(o.clean for o in after)
+    assert np.mean([o.efficiency for o in after]) > np.mean([o.efficiency for o in before])
+    assert sum(run_value(o, 0.0, 10.0) for o in after) == pytest.approx(res.value_after)
+    o = after[0]
+    assert run_value(o, 0.0, 2.0) == pytest.approx(run_value(o) + 2.0 * o.robots * o.efficiency)
+    with pytest.raises(ValueError, match="efficiency_weight"):
+        SearchConfig(efficiency_weight=-1.0)

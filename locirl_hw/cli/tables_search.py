@@ -44,6 +44,19 @@ def add_parser(tsub: Any) -> None:
         help="run value lost per decision the rules changed (with --judge rules or both)",
     )
     ts.add_argument(
+        "--efficiency-weight",
+        type=float,
+        default=d.efficiency_weight,
+        help="run value gained per robot times the run's efficiency: the search then also makes the robots "
+        "brisker, and tries rows of slow clean runs too (0: efficiency not counted)",
+    )
+    ts.add_argument(
+        "--max-share",
+        type=float,
+        default=d.max_share,
+        help="rows looked up by more than this share of the runs are not tried (the cost of rerunning them)",
+    )
+    ts.add_argument(
         "--judge",
         choices=("alone", "rules", "both"),
         default="alone",
@@ -71,9 +84,11 @@ def run(args: argparse.Namespace) -> int:
             min_gain=args.min_gain,
             passes=args.passes,
             override_cost=args.override_cost,
+            efficiency_weight=args.efficiency_weight,
+            max_share=args.max_share,
         )
     except ValueError as exc:
-        raise UsageError(f"--override-cost: {exc}") from None
+        raise UsageError(f"locirl tables search: {exc}") from None
     groups = training_scenarios(args.seed0, args.count)
     try:
         tables = load_tables(args.path, check=())
@@ -98,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
             "passes": cfg.passes,
             "min_gain": cfg.min_gain,
             "override_cost": cfg.override_cost,
+            "efficiency_weight": cfg.efficiency_weight,
+            "max_share": cfg.max_share,
             "judge": args.judge,
             "changes": [list(c) for c in res.changes],
             "clean": [res.clean_before, res.clean_after, n],

@@ -182,9 +182,14 @@ class SearchConfig:
     #: a run's value loses this much per decision the rules changed (judged behind the rules: so
     #: that the search also lowers how much they steer; 0: not counted)
     override_cost: float = 0.0
+    #: a run's value gains this much per robot times the run's efficiency (so that the search also
+    #: makes the robots brisker, on the slow clean runs as well as the failed ones; 0: not counted)
+    efficiency_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rows < 0 or self.alternatives < 1 or self.passes < 1 or not 0.0 < self.max_share <= 1.0:
             raise ValueError("rows must be >= 0, alternatives and passes >= 1, and max_share in (0, 1]")
         if not 0.0 <= self.override_cost < float("inf"):
             raise ValueError(f"override_cost must be a finite number >= 0, got {self.override_cost}")
+        if not 0.0 <= self.efficiency_weight < float("inf"):
+            raise ValueError(f"efficiency_weight must be a finite number >= 0, got {self.efficiency_weight}")

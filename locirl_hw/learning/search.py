@@ -34,11 +34,19 @@ from ..tables.scores import N_SITUATIONS, ScoreTables
 from .config import CLEAN_VALUE, CONTACT_COST, TRAINING_SEED0, SearchConfig
 
 
-def run_value(o: BatchOutcome, override_cost: float = 0.0) -> float:
+def run_value(o: BatchOutcome, override_cost: float = 0.0, efficiency_weight: float = 0.0) -> float:
     """A run's worth to the search: ``CLEAN_VALUE`` for a clean success, one per robot that
     arrived, ``CONTACT_COST`` off per contact event, ``override_cost`` off per decision the
-    rules changed."""
-    return CLEAN_VALUE * o.clean + o.reached - CONTACT_COST * o.collisions - override_cost * o.overridden_decisions
+    rules changed, and ``efficiency_weight`` per robot times the run's efficiency (SPEC's: the
+    mean over robots of straight-line time at full speed over arrival time, 0 for a robot that
+    does not arrive)."""
+    return (
+        CLEAN_VALUE * o.clean
+        + o.reached
+        - CONTACT_COST * o.collisions
+        - override_cost * o.overridden_decisions
+        + efficiency_weight * o.robots * o.efficiency
+    )
 
 
 @dataclass
@@ -86,9 +94,14 @@ class _Runs:
     behind every rule setting is a set of runs of its own."""
 
     def __init__(
-        self, groups: list[list[Scenario]], rules: Sequence[DeploymentRules], override_cost: float = 0.0
+        self,
+        groups: list[list[Scenario]],
+        rules: Sequence[DeploymentRules],
+        override_cost: float = 0.0,
+        efficiency_weight: float = 0.0,
     ) -> None:
         self.override_cost = override_cost
+        self.efficiency_weight = efficiency_weight
         self.groups = [g for _ in rules for g in groups]
         self.rules = [r for r in rules for _ in groups]
         self.outcomes: list[list[BatchOutcome]] = [[] for _ in self.groups]
@@ -100,14 +113,29 @@ class _Runs:
     def n(self) -> int:
         return sum(len(g) for g in self.groups)
 
+    def value_of(self, o: BatchOutcome) -> float:
+        return run_value(o, self.override_cost, self.efficiency_weight)
+
     def value(self) -> float:
-        return sum(run_value(o, self.override_cost) for out in self.outcomes for o in out)
+        return sum(self.value_of(o) for out in self.outcomes for o in out)
 
     def clean(self) -> int:
         return sum(o.clean for out in self.outcomes for o in out)
 
     def failed(self) -> list[tuple[int, int]]:
         return [(g, w) for g, out in enumerate(self.outcomes) for w, o in enumerate(out) if not o.clean]
+
+    def wanting(self) -> list[tuple[tuple[int, int], float]]:
+        """The runs a change could mend, each with its weight: the failed ones (1), and when
+        efficiency counts the clean ones too, by the efficiency they lack (1 - efficiency)."""
+        out = []
+        for g, outs in enumerate(self.outcomes):
+            for w, o in enumerate(outs):
+                if not o.clean:
+                    out.append(((g, w), 1.0))
+                elif self.efficiency_weight > 0 and o.efficiency < 1.0:
+                    out.append(((g, w), 1.0 - o.efficiency))
+        return out
 
     def run(self, tables: ScoreTables, runs: list[tuple[int, int]], record: bool):
         """Outcomes of ``runs`` ((group, index) pairs) under ``tables``; with ``record`` they
@@ -144,11 +172,13 @@ class _Runs:
 def candidate_rows(runs: _Runs, tables: ScoreTables, cfg: SearchConfig) -> list[int]:
     """Visited rows from ``cfg.first_row`` on, looked up by at most ``cfg.max_share`` of the
     runs: first those that many failed runs and few others looked up (by f^2 / n, f failed runs
-    of n), where a change can mend much and costs little to judge."""
-    count: dict[int, int] = {}
-    for g, w in runs.failed():
+    of n), where a change can mend much and costs little to judge.  When efficiency counts
+    (``cfg.efficiency_weight``), f also counts the slow clean runs, each by the efficiency it
+    lacks (:meth:`_Runs.wanting`)."""
+    count: dict[int, float] = {}
+    for (g, w), weight in runs.wanting():
         for r in runs.rows[g][w].tolist():
-            count[r] = count.get(r, 0) + 1
+            count[r] = count.get(r, 0.0) + weight
     limit = cfg.max_share * runs.n
     rows = [
         r for r, c in count.items() if r >= cfg.first_row and tables.visited[r] and len(runs.by_row.get(r, ())) <= limit
@@ -168,14 +198,14 @@ def _best_choice(
 ) -> tuple[float, int] | None:
     """(gain, behaviour) of the best of ``row``'s next best behaviours after its choice ``old``
     that passes (module doc), judged on the ``affected`` runs; None if none does."""
-    before = sum(run_value(runs.outcomes[g][w], cfg.override_cost) for g, w in affected)
+    before = sum(runs.value_of(runs.outcomes[g][w]) for g, w in affected)
     clean = sum(runs.outcomes[g][w].clean for g, w in affected)
     order = [int(b) for b in np.argsort(-current.scores[row].astype(np.int64), kind="stable") if b != old]
     best: tuple[float, int] | None = None
     for b in order[: cfg.alternatives]:
         res.tried += 1
         outs = runs.run(with_choice(current, row, b), affected, record=False)
-        gain = sum(run_value(o, cfg.override_cost) for o in outs.values()) - before
+        gain = sum(runs.value_of(o) for o in outs.values()) - before
         kept = sum(o.clean for o in outs.values()) >= clean
         if kept and gain >= cfg.min_gain and (best is None or gain > best[0]):
             best = (gain, b)
@@ -198,7 +228,7 @@ def search_rows(
     settings = [rules] if isinstance(rules, DeploymentRules) else list(rules)
     t0 = time.perf_counter()
     current = tables.quantised()
-    runs = _Runs(groups, settings, cfg.override_cost)
+    runs = _Runs(groups, settings, cfg.override_cost, cfg.efficiency_weight)
     runs.start(current)
     res = SearchResult(current, value_before=runs.value(), clean_before=runs.clean())
     judged: dict[int, tuple] = {}  # row -> the runs (and their versions) it was last judged on
