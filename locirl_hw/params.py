@@ -116,5 +116,36 @@ class LearningParams:
     beta: float = 50.0  # per metre of robot-distance change
     gamma: float = 100.0  # per metre of goal-distance change
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"learning.{f.name} must be a finite number >= 0, got {v!r}")
+
+    def with_overrides(self, overrides: dict[str, Any]) -> LearningParams:
+        """A copy with some fields replaced; unknown names raise ``KeyError``."""
+        known = {f.name for f in fields(self)}
+        for k in overrides:
+            if k not in known:
+                raise KeyError(k)
+        return replace(self, **overrides)
+
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def parse_learning_overrides(pairs: list[str]) -> dict[str, float]:
+    """``KEY=VALUE`` strings (command-line ``locirl train --learning``) as
+    :meth:`LearningParams.with_overrides` takes them; raises ``ValueError`` naming the bad pair."""
+    known = LearningParams.__dataclass_fields__
+    out: dict[str, float] = {}
+    for kv in pairs:
+        key, sep, value = kv.partition("=")
+        key = key.strip()
+        if not sep or key not in known:
+            raise ValueError(f"expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
+    return out

@@ -110,6 +110,17 @@ def physical_overrides(pairs: list[str]) -> Any:
         raise UsageError(f"--param: {exc}") from None
 
 
+def learning_overrides(pairs: list[str]) -> Any:
+    """LearningParams with ``KEY=VALUE`` overrides (``locirl train --learning``): the weights
+    alpha, beta and gamma of the learning signal E."""
+    from ..params import LearningParams, parse_learning_overrides
+
+    try:
+        return LearningParams().with_overrides(parse_learning_overrides(pairs))
+    except ValueError as exc:
+        raise UsageError(f"--learning: {exc}") from None
+
+
 #: the rules with a ``--no-RULE`` flag
 _OFF_FLAGS = ("shield", "ranging", "sidestep", "wall_follow")
 

@@ -6,7 +6,7 @@ import argparse
 import json
 from typing import Any
 
-from .common import UsageError, needs, physical_overrides
+from .common import UsageError, learning_overrides, needs, physical_overrides
 
 
 def add_parser(sub: Any) -> None:
@@ -36,6 +36,15 @@ def add_parser(sub: Any) -> None:
         metavar="KEY=VALUE",
         help="a physical parameter to learn for, as a scenario's [params] gives it "
         "(e.g. comm_range=1.5; repeatable); the table file records them",
+    )
+    t.add_argument(
+        "--learning",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a weight of the learning signal E = alpha*dd_w + beta*dd_r - gamma*dd_g "
+        "(alpha, beta or gamma, a finite number >= 0; e.g. beta=25; repeatable; "
+        "default the paper's 50, 50, 100); the table file records them",
     )
     t.add_argument(
         "--baseline-rate",
@@ -249,11 +258,13 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.goal_hysteresis < 22.5:
         raise UsageError(f"--goal-hysteresis must be in [0, 22.5) degrees (half a sector), got {args.goal_hysteresis}")
     physical = physical_overrides(args.param)
+    learning = learning_overrides(args.learning)
     cfg = TrainConfig(
         steps_per_layer=steps,
         seed=args.seed,
         n_worlds=args.worlds,
         physical=physical,
+        learning=learning,
         baseline_rate=args.baseline_rate,
         window=args.window,
         robot_credit=args.robot_credit,
