@@ -82,11 +82,7 @@ class PhysicalParams:
 
     def with_overrides(self, overrides: dict[str, Any]) -> PhysicalParams:
         """A copy with some fields replaced; unknown names raise ``KeyError``."""
-        known = {f.name for f in fields(self)}
-        for k in overrides:
-            if k not in known:
-                raise KeyError(k)
-        return replace(self, **overrides)
+        return _replaced(self, overrides)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -124,11 +120,7 @@ class LearningParams:
 
     def with_overrides(self, overrides: dict[str, Any]) -> LearningParams:
         """A copy with some fields replaced; unknown names raise ``KeyError``."""
-        known = {f.name for f in fields(self)}
-        for k in overrides:
-            if k not in known:
-                raise KeyError(k)
-        return replace(self, **overrides)
+        return _replaced(self, overrides)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -149,3 +141,13 @@ def parse_learning_overrides(pairs: list[str]) -> dict[str, float]:
         except ValueError:
             raise ValueError(f"{key}: expected a number, got {value!r}") from None
     return out
+
+
+def _replaced(params: Any, overrides: dict[str, Any]) -> Any:
+    """A copy of the dataclass ``params`` with the fields ``overrides`` names replaced (its checks
+    run again); a name that is not a field raises ``KeyError``."""
+    known = {f.name for f in fields(params)}
+    for k in overrides:
+        if k not in known:
+            raise KeyError(k)
+    return replace(params, **overrides)
