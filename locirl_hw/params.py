@@ -88,17 +88,19 @@ class PhysicalParams:
         return asdict(self)
 
 
-def parse_overrides(pairs: list[str]) -> dict[str, float | int]:
-    """``KEY=VALUE`` strings (command-line ``--param``) as :meth:`PhysicalParams.with_overrides`
-    takes them; raises ``ValueError`` naming the bad pair."""
-    known = PhysicalParams.__dataclass_fields__
+def parse_overrides(pairs: list[str], params: type = PhysicalParams) -> dict[str, float | int]:
+    """``KEY=VALUE`` strings (command-line ``--param``, ``--learning``) as ``params``'s
+    ``with_overrides`` takes them (PhysicalParams or LearningParams; a field whose default is an
+    integer takes an integer); raises ``ValueError`` naming the bad pair."""
+    known = [f.name for f in fields(params)]
+    defaults = params()
     out: dict[str, float | int] = {}
     for kv in pairs:
         key, sep, value = kv.partition("=")
         if not sep or key not in known:
             raise ValueError(f"expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
         try:
-            out[key] = int(value) if key == "substeps" else float(value)
+            out[key] = int(value) if isinstance(getattr(defaults, key), int) else float(value)
         except ValueError:
             raise ValueError(f"{key}: expected a number, got {value!r}") from None
     return out
@@ -124,23 +126,6 @@ class LearningParams:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-def parse_learning_overrides(pairs: list[str]) -> dict[str, float]:
-    """``KEY=VALUE`` strings (command-line ``locirl train --learning``) as
-    :meth:`LearningParams.with_overrides` takes them; raises ``ValueError`` naming the bad pair."""
-    known = LearningParams.__dataclass_fields__
-    out: dict[str, float] = {}
-    for kv in pairs:
-        key, sep, value = kv.partition("=")
-        key = key.strip()
-        if not sep or key not in known:
-            raise ValueError(f"expected KEY=VALUE with KEY one of {', '.join(known)}, got {kv!r}")
-        try:
-            out[key] = float(value)
-        except ValueError:
-            raise ValueError(f"{key}: expected a number, got {value!r}") from None
-    return out
 
 
 def _replaced(params: Any, overrides: dict[str, Any]) -> Any:

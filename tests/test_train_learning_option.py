@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 
 from locirl_hw.learning.train import TrainConfig, train
-from locirl_hw.params import LearningParams, parse_learning_overrides
+from locirl_hw.params import LearningParams, parse_overrides
 
 
 def test_parse_learning_overrides():
-    assert parse_learning_overrides([]) == {}
-    assert parse_learning_overrides(["beta=25", "gamma=120.5", "beta=10"]) == {"beta": 10.0, "gamma": 120.5}
-    lp = LearningParams().with_overrides(parse_learning_overrides(["beta=0"]))
+    assert parse_overrides([], LearningParams) == {}
+    assert parse_overrides(["beta=25", "gamma=120.5", "beta=10"], LearningParams) == {"beta": 10.0, "gamma": 120.5}
+    lp = LearningParams().with_overrides(parse_overrides(["beta=0"], LearningParams))
     assert lp == LearningParams(alpha=50.0, beta=0.0, gamma=100.0)
     assert LearningParams().with_overrides({}) == LearningParams()  # the paper's 50, 50, 100 stay the default
     for bad, match in (
@@ -20,7 +20,7 @@ def test_parse_learning_overrides():
         ("beta=", "expected a number"),
     ):
         with pytest.raises(ValueError, match=match):
-            parse_learning_overrides([bad])
+            parse_overrides([bad], LearningParams)
     for value in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="learning.beta must be a finite number >= 0"):
             LearningParams(beta=value)

@@ -113,10 +113,10 @@ def physical_overrides(pairs: list[str]) -> Any:
 def learning_overrides(pairs: list[str]) -> Any:
     """LearningParams with ``KEY=VALUE`` overrides (``locirl train --learning``): the weights
     alpha, beta and gamma of the learning signal E."""
-    from ..params import LearningParams, parse_learning_overrides
+    from ..params import LearningParams, parse_overrides
 
     try:
-        return LearningParams().with_overrides(parse_learning_overrides(pairs))
+        return LearningParams().with_overrides(parse_overrides(pairs, LearningParams))
     except ValueError as exc:
         raise UsageError(f"--learning: {exc}") from None
 
