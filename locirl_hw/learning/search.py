@@ -122,9 +122,6 @@ class _Runs:
     def clean(self) -> int:
         return sum(o.clean for out in self.outcomes for o in out)
 
-    def failed(self) -> list[tuple[int, int]]:
-        return [(g, w) for g, out in enumerate(self.outcomes) for w, o in enumerate(out) if not o.clean]
-
     def wanting(self) -> list[tuple[tuple[int, int], float]]:
         """The runs a change could mend, each with its weight: the failed ones (1), and when
         efficiency counts the clean ones too, by the efficiency they lack (1 - efficiency)."""
