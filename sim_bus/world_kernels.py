@@ -872,49 +872,16 @@ def _integrate_world(
                 for s in range(1, NS):
                     m = _npmin(m, c[n, i, s])
                 cm[n, i] = m
-    # robot pairs along the capped trajectories.  Unless some pair can come within 2r (a few
-    # cycles in a thousand), only each pair's nearest point needs its exact distance: the squared
-    # distances (no division, no root) tell which points can be within 2r and which can be the
-    # nearest, with a margin far above rounding.  Otherwise every distance is taken.
+    # robot pairs along the capped trajectories: unless some pair can come within 2r (a few
+    # cycles in a thousand), only each pair's nearest point is measured exactly
     s0 = -1
-    touch = not fast_path
-    for i in range(R):
-        dmin[i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
-        for j in range(i + 1, R):
-            if touch:
-                break
-            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
-                dmin[i, j] = dmin[j, i] = pair_add[i, j, w]
-                continue
-            last = 0 if still[i] and still[j] else S  # one point: the same distance throughout
-            qmin = _INF
-            for n in range(last + 1):
-                dx = zs[n, j].real - zs[n, i].real
-                dy = zs[n, j].imag - zs[n, i].imag
-                if not _beyond(dx, dy, two_r):
-                    touch = True
-                    break
-                q = dx * dx + dy * dy
-                qmin = q if q < qmin else qmin
-            if touch:
-                break
-            # a point whose squared distance exceeds the least by more than rounding is farther
-            lim = qmin * (1.0 + 1e-12) + 1e-300
-            m = _INF
-            for n in range(last + 1):
-                dx = zs[n, j].real - zs[n, i].real
-                dy = zs[n, j].imag - zs[n, i].imag
-                if dx * dx + dy * dy <= lim:
-                    m = _npmin(m, cabs(dx, dy) + pair_add[i, j, w])
-            dmin[i, j] = dmin[j, i] = m
-    if touch:
+    may_touch = not fast_path or not _pairs_apart(zs, still, pair_add, w, S, two_r, dmin)
+    if may_touch:
         s0 = _pair_distances(zs, still, pair_add, w, S, two_r, d, dmin)
     att_p[:] = False
-    if not touch:  # free motion is the answer (fast path): d_end is taken where a contact needs it
-        att_s = sblock  # read only from here on, as is cap
-        cnt = cap
-        d_end = d[S]
-    elif fast_path and s0 < 0:
+    if fast_path and s0 < 0:
+        # free motion is the answer; without a touch d holds no distances and d_end is taken below
+        # where a contact needs it
         att_s = sblock  # read only from here on, as are cap and d
         cnt = cap
         d_end = d[S]
@@ -932,7 +899,7 @@ def _integrate_world(
             t = att_p[i, j] or dmin[i, j] < two_r
             new_p[w, i, j] = t and not contact_pair[i, j, w]
             t = t or contact_pair[i, j, w]
-            if t and not touch:
+            if t and not may_touch:
                 d_end[i, j] = cabs(zs[S, j].real - zs[S, i].real, zs[S, j].imag - zs[S, i].imag) + pair_add[i, j, w]
             contact_pair[i, j, w] = t and d_end[i, j] < two_r + release
     g = dmin[0, 0]
@@ -971,6 +938,53 @@ def _integrate_world(
 
 
 @njit(cache=True, inline="always")
+def _pairs_apart(zs, still, pair_add, w, S, two_r, dmin):
+    """Does every robot pair of world ``w`` stay surely farther apart than 2r along the trajectories?
+    If so, each pair's least distance over the points, into ``dmin`` (R, R), exactly as every
+    distance would give it: the squared distances (no division, no root) tell which points can be
+    the nearest, with a margin far above rounding, and only those are measured.  False (``dmin``
+    partly written): some pair can touch, and every distance is needed."""
+    R = zs.shape[1]
+    for i in range(R):
+        dmin[i, i] = cabs(0.0, 0.0) + pair_add[i, i, w]
+        for j in range(i + 1, R):
+            if pair_add[i, j, w] != 0.0:  # inf (symmetric): a pair that does not count
+                dmin[i, j] = dmin[j, i] = pair_add[i, j, w]
+                continue
+            last = 0 if still[i] and still[j] else S  # one point: the same distance throughout
+            qmin = _INF
+            for n in range(last + 1):
+                dx = zs[n, j].real - zs[n, i].real
+                dy = zs[n, j].imag - zs[n, i].imag
+                if not _beyond(dx, dy, two_r):
+                    return False
+                q = dx * dx + dy * dy
+                qmin = q if q < qmin else qmin
+            # a point whose squared distance exceeds the least by more than rounding is farther
+            lim = qmin * (1.0 + 1e-12) + 1e-300
+            m = _INF
+            for n in range(last + 1):
+                dx = zs[n, j].real - zs[n, i].real
+                dy = zs[n, j].imag - zs[n, i].imag
+                if dx * dx + dy * dy <= lim:
+                    m = _npmin(m, cabs(dx, dy) + pair_add[i, j, w])
+            dmin[i, j] = dmin[j, i] = m
+    return True
+
+
+@njit(cache=True, inline="always")
+def _min_over_points(d, last, dmin):
+    """``dmin[i, j]``: the least of ``d[0..last, i, j]`` (numpy's ``minimum`` in order)."""
+    R = d.shape[1]
+    for i in range(R):
+        for j in range(R):
+            m = d[0, i, j]
+            for n in range(1, last + 1):
+                m = _npmin(m, d[n, i, j])
+            dmin[i, j] = m
+
+
+@njit(cache=True, inline="always")
 def _pair_distances(zs, still, pair_add, w, S, two_r, d, dmin):
     """Every pair distance of world ``w`` at every trajectory point into ``d`` (S+1, R, R) and their
     minimum over the points into ``dmin``; returns the first substep s at which some distance falls
@@ -1004,12 +1018,7 @@ def _pair_distances(zs, still, pair_add, w, S, two_r, d, dmin):
                 break
         if s0 >= 0:
             break
-    for i in range(R):
-        for j in range(R):
-            m = d[0, i, j]
-            for n in range(1, S + 1):
-                m = _npmin(m, d[n, i, j])
-            dmin[i, j] = m
+    _min_over_points(d, S, dmin)
     return s0
 
 
@@ -1029,12 +1038,7 @@ def _resolve(zs, d_all, s0, cap, live, disp, w, pair_add, sblock, first, S, two_
         if sblock[i] and first[i] < s0:
             att_s[i] = True
     d_prev = d_all[s0].copy()
-    for i in range(R):
-        for j in range(R):
-            m = d_all[0, i, j]
-            for n in range(1, s0 + 1):
-                m = _npmin(m, d_all[n, i, j])
-            dmin[i, j] = m
+    _min_over_points(d_all, s0, dmin)
     moving = np.empty(R, np.bool_)
     tc = np.empty(R, np.int64)
     thr = np.empty((R, R))
